@@ -1,0 +1,1 @@
+"""Reference predictors sharing the model interface: batch in, (trajectories, probabilities) out."""

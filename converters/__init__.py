@@ -1,0 +1,1 @@
+"""Dataset converters: nuScenes dataroots, ScenarioNet pickles, synthetic dataroots."""

@@ -1,0 +1,347 @@
+"""The one on-disk sample schema of trajbench: versioned Parquet shards.
+
+Every converter (nuScenes, ScenarioNet, synthetic) writes this schema and every model
+reads it, so it is the contract between the two halves of the project.
+
+Layout of a converted dataset::
+
+    OUT/
+      manifest.json               counts per split, converter config, schema version,
+                                  source fingerprint
+      <split>/shard-00000.parquet one row per prediction sample, zstd compressed
+
+One row is one sample of the prediction task: a target agent at one keyframe.
+Fixed-size arrays are stored *flattened* as Parquet lists in row-major order, so any
+Parquet reader (pandas, pyarrow, duckdb, polars) can read them without trajbench:
+
+==========================  ===========  ==========================================
+column                      type         meaning (shape after reshaping)
+==========================  ===========  ==========================================
+sample_id                   string       ``"<instance_token>_<sample_token>"``
+split                       string       prediction split name
+source                      string       ``nuscenes`` | ``scenarionet`` | ...
+scene_name                  string       e.g. ``scene-0061``
+location                    string       map name, e.g. ``singapore-onenorth``
+instance_token              string       target instance
+sample_token                string       keyframe
+timestamp                   int64        keyframe time, microseconds
+frame                       string       ``agent`` (heading along +y) | ``translate``
+origin_x, origin_y          float64      target's current global position (m)
+origin_yaw                  float64      target's current global heading (rad)
+rotation                    float64      theta with local = R(theta) @ (global - origin);
+                                         ``pi/2 - yaw`` in the agent frame, 0 otherwise
+target_history              list<f32>    [H, 2], oldest first, current last (= 0, 0)
+target_history_mask         list<bool>   [H] True where a past point exists
+target_future               list<f32>    [F, 2], 0.5 s .. 6 s
+target_future_mask          list<bool>   [F]
+target_type                 int8         agent type code (see AGENT_TYPES)
+neighbor_count              int32        N surrounding agents
+neighbor_id                 list<str>    [N] instance tokens
+neighbor_type               list<int8>   [N] type codes
+neighbor_history            list<f32>    [N, H, 2] same time grid as the target
+neighbor_history_mask       list<bool>   [N, H]
+lane_count                  int32        L lane segments
+lane_points                 list<f32>    [L, P, 2] segment centreline points
+lane_point_mask             list<bool>   [L, P]
+lane_token                  list<str>    [L] source lane / connector token
+lane_is_connector           list<bool>   [L] lane connector (intersection)
+lane_has_predecessor        list<bool>   [L] the paper's predecessor indicator
+lane_predecessor            list<i32>    [L] index of the predecessor segment, -1 none
+lane_label                  list<i32>    [F] nearest segment per future step, -1 none
+==========================  ===========  ==========================================
+
+H = ``HISTORY_STEPS`` (5: current + 4 past at 2 Hz), F = ``FUTURE_STEPS`` (12),
+P = the ``lane_segment_points`` value stored in the file metadata and the manifest.
+Masked positions hold 0.
+
+Global coordinates are recovered with ``global = R(-rotation) @ local + origin``
+(see :func:`to_global`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from collections.abc import Iterable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from trajbench.errors import DataError
+
+SCHEMA_VERSION = "1.0"
+HISTORY_STEPS = 5
+FUTURE_STEPS = 12
+SAMPLE_RATE_HZ = 2.0
+
+AGENT_TYPES: dict[str, int] = {"vehicle": 0, "pedestrian": 1, "cyclist": 2}
+AGENT_TYPE_NAMES: dict[int, str] = {v: k for k, v in AGENT_TYPES.items()}
+
+PREDICTION_SPLITS = ("mini_train", "mini_val", "train", "train_val", "val")
+
+_STRING_COLUMNS = (
+    "sample_id",
+    "split",
+    "source",
+    "scene_name",
+    "location",
+    "instance_token",
+    "sample_token",
+    "frame",
+)
+
+ARROW_SCHEMA = pa.schema(
+    [
+        *(pa.field(name, pa.string(), nullable=False) for name in _STRING_COLUMNS),
+        pa.field("timestamp", pa.int64(), nullable=False),
+        pa.field("origin_x", pa.float64(), nullable=False),
+        pa.field("origin_y", pa.float64(), nullable=False),
+        pa.field("origin_yaw", pa.float64(), nullable=False),
+        pa.field("rotation", pa.float64(), nullable=False),
+        pa.field("target_history", pa.list_(pa.float32())),
+        pa.field("target_history_mask", pa.list_(pa.bool_())),
+        pa.field("target_future", pa.list_(pa.float32())),
+        pa.field("target_future_mask", pa.list_(pa.bool_())),
+        pa.field("target_type", pa.int8(), nullable=False),
+        pa.field("neighbor_count", pa.int32(), nullable=False),
+        pa.field("neighbor_id", pa.list_(pa.string())),
+        pa.field("neighbor_type", pa.list_(pa.int8())),
+        pa.field("neighbor_history", pa.list_(pa.float32())),
+        pa.field("neighbor_history_mask", pa.list_(pa.bool_())),
+        pa.field("lane_count", pa.int32(), nullable=False),
+        pa.field("lane_points", pa.list_(pa.float32())),
+        pa.field("lane_point_mask", pa.list_(pa.bool_())),
+        pa.field("lane_token", pa.list_(pa.string())),
+        pa.field("lane_is_connector", pa.list_(pa.bool_())),
+        pa.field("lane_has_predecessor", pa.list_(pa.bool_())),
+        pa.field("lane_predecessor", pa.list_(pa.int32())),
+        pa.field("lane_label", pa.list_(pa.int32())),
+    ]
+)
+
+COLUMNS = tuple(ARROW_SCHEMA.names)
+_LIST_DTYPES: dict[str, Any] = {
+    "target_history": np.float32,
+    "target_history_mask": np.bool_,
+    "target_future": np.float32,
+    "target_future_mask": np.bool_,
+    "neighbor_type": np.int8,
+    "neighbor_history": np.float32,
+    "neighbor_history_mask": np.bool_,
+    "lane_points": np.float32,
+    "lane_point_mask": np.bool_,
+    "lane_is_connector": np.bool_,
+    "lane_has_predecessor": np.bool_,
+    "lane_predecessor": np.int32,
+    "lane_label": np.int32,
+}
+_FLOAT_ARRAYS = ("target_history", "target_future", "neighbor_history", "lane_points")
+
+
+def rotation_matrix(theta: float) -> np.ndarray:
+    """R(theta) = [[cos, -sin], [sin, cos]] (counter-clockwise by theta)."""
+    c, s = np.cos(theta), np.sin(theta)
+    return np.array([[c, -s], [s, c]])
+
+
+def to_local(points: np.ndarray, origin: Sequence[float], rotation: float) -> np.ndarray:
+    """local = R(rotation) @ (global - origin), for points of shape [..., 2]."""
+    shifted = np.asarray(points, dtype=np.float64)[..., :2] - np.asarray(origin[:2], dtype=np.float64)
+    return shifted @ rotation_matrix(rotation).T
+
+
+def to_global(points: np.ndarray, origin: Sequence[float], rotation: float) -> np.ndarray:
+    """global = R(-rotation) @ local + origin: the inverse of :func:`to_local`."""
+    local = np.asarray(points, dtype=np.float64)[..., :2]
+    return local @ rotation_matrix(-rotation).T + np.asarray(origin[:2], dtype=np.float64)
+
+
+def validate_row(row: Mapping[str, Any], lane_segment_points: int, where: str) -> None:
+    """Check one sample's shapes and finiteness; raise :class:`DataError` naming it."""
+    sample = f"{where}: sample {row.get('sample_id', '?')}"
+    missing = [c for c in COLUMNS if c not in row]
+    if missing:
+        raise DataError(f"{sample}: missing fields {missing}")
+    n, lanes = int(row["neighbor_count"]), int(row["lane_count"])
+    expected = {
+        "target_history": HISTORY_STEPS * 2,
+        "target_history_mask": HISTORY_STEPS,
+        "target_future": FUTURE_STEPS * 2,
+        "target_future_mask": FUTURE_STEPS,
+        "neighbor_id": n,
+        "neighbor_type": n,
+        "neighbor_history": n * HISTORY_STEPS * 2,
+        "neighbor_history_mask": n * HISTORY_STEPS,
+        "lane_points": lanes * lane_segment_points * 2,
+        "lane_point_mask": lanes * lane_segment_points,
+        "lane_token": lanes,
+        "lane_is_connector": lanes,
+        "lane_has_predecessor": lanes,
+        "lane_predecessor": lanes,
+        "lane_label": FUTURE_STEPS,
+    }
+    for name, size in expected.items():
+        got = len(row[name])
+        if got != size:
+            raise DataError(f"{sample}: field {name} has {got} values, expected {size}")
+    for name in _FLOAT_ARRAYS:
+        values = np.asarray(row[name], dtype=np.float64)
+        if values.size and not np.all(np.isfinite(values)):
+            raise DataError(f"{sample}: non-finite coordinate in {name}")
+    for name in ("origin_x", "origin_y", "origin_yaw", "rotation"):
+        if not np.isfinite(float(row[name])):
+            raise DataError(f"{sample}: non-finite {name}")
+
+
+def rows_to_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
+    """Build an Arrow table (ARROW_SCHEMA) from sample dicts holding numpy arrays."""
+    columns: dict[str, Any] = {}
+    for name in COLUMNS:
+        values = [row[name] for row in rows]
+        if name in _LIST_DTYPES:
+            dtype = _LIST_DTYPES[name]
+            flat = [np.asarray(v, dtype=dtype).reshape(-1) for v in values]
+            lengths = np.array([len(v) for v in flat], dtype=np.int32)
+            offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+            data = np.concatenate(flat) if flat else np.zeros(0, dtype=dtype)
+            value_type = ARROW_SCHEMA.field(name).type.value_type
+            columns[name] = pa.ListArray.from_arrays(
+                pa.array(offsets), pa.array(data, type=value_type)
+            )
+        elif name in ("neighbor_id", "lane_token"):
+            columns[name] = pa.array([list(v) for v in values], type=pa.list_(pa.string()))
+        else:
+            columns[name] = pa.array(values, type=ARROW_SCHEMA.field(name).type)
+    return pa.table(columns, schema=ARROW_SCHEMA)
+
+
+def file_metadata(lane_segment_points: int, extra: Mapping[str, str] | None = None) -> dict[bytes, bytes]:
+    meta = {
+        "trajbench.schema_version": SCHEMA_VERSION,
+        "trajbench.history_steps": str(HISTORY_STEPS),
+        "trajbench.future_steps": str(FUTURE_STEPS),
+        "trajbench.lane_segment_points": str(lane_segment_points),
+    }
+    meta.update(extra or {})
+    return {k.encode(): v.encode() for k, v in meta.items()}
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder + rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def atomic_write_json(path: Path, payload: Any) -> None:
+    atomic_write_bytes(path, (json.dumps(payload, indent=2, sort_keys=True) + "\n").encode())
+
+
+def write_shard(
+    rows: Sequence[Mapping[str, Any]],
+    path: Path,
+    lane_segment_points: int,
+    where: str = "",
+    extra_metadata: Mapping[str, str] | None = None,
+) -> int:
+    """Validate ``rows`` and write them as one zstd Parquet shard, atomically.
+
+    The shard appears under its final name only once it is complete: it is written
+    to a hidden temporary file in the same directory and renamed. Returns the row count.
+    """
+    for row in rows:
+        validate_row(row, lane_segment_points, where or str(path))
+    table = rows_to_table(rows)
+    table = table.replace_schema_metadata(file_metadata(lane_segment_points, extra_metadata))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        pq.write_table(table, tmp, compression="zstd")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return table.num_rows
+
+
+def shard_paths(root: Path, split: str) -> list[Path]:
+    """The finished shards of one split (temporary files are never listed)."""
+    folder = Path(root) / split
+    if not folder.is_dir():
+        raise DataError(f"{root}: no split '{split}' (expected folder {folder})")
+    return sorted(p for p in folder.glob("shard-*.parquet"))
+
+
+def read_manifest(root: Path) -> dict[str, Any]:
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise DataError(f"{root}: no manifest.json; is this a trajbench shard folder?")
+    manifest: dict[str, Any] = json.loads(path.read_text())
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise DataError(
+            f"{path}: schema version {manifest.get('schema_version')!r}, "
+            f"this trajbench reads {SCHEMA_VERSION!r}; convert the data again"
+        )
+    return manifest
+
+
+def read_split(root: Path, split: str) -> pa.Table:
+    """All shards of a split as one Arrow table (checked against the schema version)."""
+    paths = shard_paths(Path(root), split)
+    if not paths:
+        raise DataError(f"{root}/{split}: no shards")
+    tables = []
+    for path in paths:
+        table = pq.read_table(path)
+        meta = table.schema.metadata or {}
+        version = meta.get(b"trajbench.schema_version", b"?").decode()
+        if version != SCHEMA_VERSION:
+            raise DataError(f"{path}: schema version {version!r}, expected {SCHEMA_VERSION!r}")
+        tables.append(table.cast(ARROW_SCHEMA.with_metadata(meta)))
+    return pa.concat_tables(tables, promote_options="none")
+
+
+def lane_segment_points_of(table: pa.Table) -> int:
+    meta = table.schema.metadata or {}
+    return int(meta[b"trajbench.lane_segment_points"].decode())
+
+
+def iter_samples(table: pa.Table) -> Iterable[dict[str, Any]]:
+    """Yield samples with arrays reshaped to their documented shapes."""
+    points = lane_segment_points_of(table)
+    for row in table.to_pylist():
+        yield reshape_row(row, points)
+
+
+def reshape_row(row: dict[str, Any], lane_segment_points: int) -> dict[str, Any]:
+    n, lanes = int(row["neighbor_count"]), int(row["lane_count"])
+    shapes = {
+        "target_history": (HISTORY_STEPS, 2),
+        "target_history_mask": (HISTORY_STEPS,),
+        "target_future": (FUTURE_STEPS, 2),
+        "target_future_mask": (FUTURE_STEPS,),
+        "neighbor_type": (n,),
+        "neighbor_history": (n, HISTORY_STEPS, 2),
+        "neighbor_history_mask": (n, HISTORY_STEPS),
+        "lane_points": (lanes, lane_segment_points, 2),
+        "lane_point_mask": (lanes, lane_segment_points),
+        "lane_is_connector": (lanes,),
+        "lane_has_predecessor": (lanes,),
+        "lane_predecessor": (lanes,),
+        "lane_label": (FUTURE_STEPS,),
+    }
+    out = dict(row)
+    for name, shape in shapes.items():
+        out[name] = np.asarray(row[name], dtype=_LIST_DTYPES[name]).reshape(shape)
+    return out
