@@ -190,3 +190,17 @@ def collate(
         sample_id=[str(s["sample_id"]) for s in samples],
         location=[str(s["location"]) for s in samples],
     )
+
+
+def nested_subset(num_samples: int, fraction: float, seed: int) -> list[int]:
+    """Indices of a seeded ``fraction`` of ``num_samples``, nested across fractions.
+
+    One seeded permutation is drawn and its first ``ceil(fraction * n)`` entries are
+    taken, so for the same seed the 10 % subset lies inside the 20 % one, and so on.
+    Returned sorted so that the data order does not depend on the fraction.
+    """
+    if not 0.0 < fraction <= 1.0:
+        raise DataError(f"fraction must be in (0, 1], got {fraction}")
+    order = np.random.default_rng(seed).permutation(num_samples)
+    count = max(1, int(np.ceil(fraction * num_samples - 1e-9)))
+    return sorted(int(i) for i in order[:count])

@@ -9,6 +9,8 @@ Layout of a converted dataset::
       manifest.json               counts per split, converter config, schema version,
                                   source fingerprint
       <split>/shard-00000.parquet one row per prediction sample, zstd compressed
+      maps/<location>.drivable.wkb drivable area (shapely WKB, global coordinates),
+                                  for the off-road metric
 
 One row is one sample of the prediction task: a target agent at one keyframe.
 Fixed-size arrays are stored *flattened* as Parquet lists in row-major order, so any
