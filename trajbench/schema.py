@@ -187,7 +187,7 @@ def validate_row(row: Mapping[str, Any], lane_segment_points: int, where: str) -
         "lane_label": FUTURE_STEPS,
     }
     for name, size in expected.items():
-        got = len(row[name])
+        got = int(np.size(row[name]))
         if got != size:
             raise DataError(f"{sample}: field {name} has {got} values, expected {size}")
     for name in _FLOAT_ARRAYS:
