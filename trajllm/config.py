@@ -1,0 +1,187 @@
+"""One plain dataclass configures Traj-LLM, plus the named presets ``tiny``/``small``/``paper``.
+
+Sizes follow the paper (Section V-A and the commented-out line of the seed): hidden 128,
+one encoder layer, GPT-2 with LoRA rank 64 on Query and Key, three Mamba layers, AdamW
+with lr 1e-3, batch 132, lane-loss weight lambda = 0.9. ``top_c`` follows LAformer
+(2 candidate segments per future step for K = 5, 4 for K = 10).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from trajbench.errors import ConfigError
+
+BACKBONES = ("gpt2", "minilm", "random-gpt2")
+VARIANTS = ("full", "no_llm", "no_lora", "no_lane")
+LANE_SCANS = ("per_step", "shared")
+VARIANT_NAMES = {
+    "full": "traj-llm",
+    "no_llm": "traj-llm w/o LLM",
+    "no_lora": "traj-llm w/o LoRA",
+    "no_lane": "traj-llm w/o Lane",
+}
+
+
+@dataclass
+class TrajLLMConfig:
+    """Every knob of the model and of its training, with the paper's values by default.
+
+    LoRA scaling is ``lora_alpha / lora_rank`` (1.0 for the defaults). ``lane_scan``
+    chooses how the lane module is conditioned on the future step t:
+
+    - ``per_step`` (paper-faithful, default): for every step t one Mamba sequence
+      ``[s_target + step_embedding[t], lane_1, ..., lane_L]``; cost grows with F.
+    - ``shared``: one sequence ``[s_target, lane_1, ..., lane_L]`` per sample and the
+      step embedding enters only the scoring MLP; about F times less memory.
+    """
+
+    # encoder
+    hidden: int = 128
+    num_heads: int = 8
+    encoder_layers: int = 1
+    # backbone (high-level interaction)
+    backbone: str = "gpt2"
+    backbone_path: str | None = None
+    backbone_layers: int | None = None
+    random_gpt2_layers: int = 12
+    random_gpt2_width: int = 768
+    random_gpt2_heads: int = 12
+    lora_rank: int = 64
+    lora_alpha: float = 64.0
+    lora_dropout: float = 0.0
+    # lane-aware probability learning (Mamba)
+    mamba_layers: int = 3
+    mamba_expand: int = 2
+    mamba_state: int = 16
+    mamba_conv: int = 4
+    lane_scan: str = "per_step"
+    top_c: int = 2
+    # decoder
+    num_modes: int = 5
+    latent_dim: int = 16
+    future_steps: int = 12
+    history_steps: int = 5
+    num_agent_types: int = 3
+    dropout: float = 0.1
+    # losses
+    lane_loss_weight: float = 0.9
+    variant: str = "full"
+    # training hyper-parameters (read by the trainer)
+    lr: float = 1e-3
+    weight_decay: float = 0.01
+    batch_size: int = 132
+    epochs: int = 50
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self) -> None:
+        """Raise :class:`ConfigError` naming the first invalid field."""
+        if self.backbone not in BACKBONES:
+            raise ConfigError(f"backbone must be one of {BACKBONES}, got {self.backbone!r}")
+        if self.variant not in VARIANTS:
+            raise ConfigError(f"variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.lane_scan not in LANE_SCANS:
+            raise ConfigError(f"lane_scan must be one of {LANE_SCANS}, got {self.lane_scan!r}")
+        positive = (
+            "hidden", "num_heads", "encoder_layers", "lora_rank", "mamba_expand",
+            "mamba_state", "mamba_conv", "top_c", "num_modes", "future_steps",
+            "history_steps", "batch_size", "epochs", "random_gpt2_layers",
+            "random_gpt2_width", "random_gpt2_heads",
+        )  # fmt: skip
+        for name in positive:
+            if int(getattr(self, name)) < 1:
+                raise ConfigError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.mamba_layers < 0 or self.latent_dim < 0:
+            raise ConfigError("mamba_layers and latent_dim must be >= 0")
+        if self.hidden % self.num_heads:
+            raise ConfigError(f"hidden ({self.hidden}) must be divisible by num_heads ({self.num_heads})")
+        if self.random_gpt2_width % self.random_gpt2_heads:
+            raise ConfigError("random_gpt2_width must be divisible by random_gpt2_heads")
+        if self.backbone_layers is not None and self.backbone_layers < 1:
+            raise ConfigError(f"backbone_layers must be >= 1 or None, got {self.backbone_layers}")
+        if not 0.0 <= self.dropout < 1.0 or not 0.0 <= self.lora_dropout < 1.0:
+            raise ConfigError("dropout and lora_dropout must be in [0, 1)")
+
+    @property
+    def name(self) -> str:
+        return VARIANT_NAMES[self.variant]
+
+    @property
+    def uses_llm(self) -> bool:
+        return self.variant != "no_llm"
+
+    @property
+    def uses_lora(self) -> bool:
+        return self.variant in ("full", "no_lane")
+
+    @property
+    def uses_lane(self) -> bool:
+        return self.variant != "no_lane"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TrajLLMConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
+        return cls(**values)
+
+
+def default_top_c(num_modes: int) -> int:
+    """LAformer's candidate count: 2 segments per step for K <= 5, 4 for larger K."""
+    return 2 if num_modes <= 5 else 4
+
+
+_PRESETS: dict[str, dict[str, Any]] = {
+    # seconds on CPU; real pretrained MiniLM weights (first 2 layers), shipped offline
+    "tiny": dict(
+        hidden=32, num_heads=4, backbone="minilm", backbone_layers=2, lora_rank=4,
+        lora_alpha=4.0, mamba_layers=1, mamba_state=8, latent_dim=8, dropout=0.0,
+        batch_size=8, epochs=2,
+    ),
+    # minutes on a laptop: all 6 MiniLM layers
+    "small": dict(
+        hidden=64, num_heads=4, backbone="minilm", backbone_layers=None, lora_rank=16,
+        lora_alpha=16.0, mamba_layers=2, mamba_state=16, latent_dim=16, dropout=0.1,
+        batch_size=32, epochs=10,
+    ),
+    # the published setting
+    "paper": dict(
+        hidden=128, num_heads=8, encoder_layers=1, backbone="gpt2", backbone_layers=None,
+        lora_rank=64, lora_alpha=64.0, mamba_layers=3, mamba_state=16, latent_dim=16,
+        dropout=0.1, lr=1e-3, weight_decay=0.01, batch_size=132, epochs=50,
+    ),
+}  # fmt: skip
+
+PRESETS = tuple(_PRESETS)
+
+
+def preset(name: str, **overrides: Any) -> TrajLLMConfig:
+    """The named preset with ``overrides`` applied (None values are ignored).
+
+    When ``num_modes`` is overridden and ``top_c`` is not, ``top_c`` follows
+    :func:`default_top_c`.
+    """
+    if name not in _PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
+    known = {f.name for f in fields(TrajLLMConfig)}
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
+    values = dict(_PRESETS[name])
+    values.update({k: v for k, v in overrides.items() if v is not None})
+    if "num_modes" in overrides and overrides["num_modes"] is not None and "top_c" not in overrides:
+        values["top_c"] = default_top_c(int(overrides["num_modes"]))
+    return TrajLLMConfig(**values)
+
+
+def with_variant(config: TrajLLMConfig, variant: str) -> TrajLLMConfig:
+    """A copy of ``config`` with another ablation variant."""
+    return replace(config, variant=variant)
