@@ -1,9 +1,151 @@
-"""`trajbench ablate` (not yet implemented: registers nothing)."""
+"""`trajbench ablate`: the paper's ablation study (Tables V and VI), plus baselines.
+
+Also home of :class:`MultiValueCommand`, which lets ``--k 5 10 --seeds 0 1 2`` take
+several values after one flag (click options take one value each; the command
+rewrites ``--k 5 10`` to ``--k 5 --k 10`` before parsing). Comma lists (``--k 5,10``)
+and repeated flags work as well.
+"""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, ClassVar
+
+import click
 import typer
+from rich.console import Console
+from typer.core import TyperCommand
+
+from trajbench.errors import ConfigError
+
+MULTI_VALUE_OPTIONS = ("--k", "--seeds", "--variants", "--baselines")
+
+
+def _is_number(token: str) -> bool:
+    try:
+        float(token)
+    except ValueError:
+        return False
+    return True
+
+
+def expand_multi_values(args: Sequence[str], names: Sequence[str]) -> list[str]:
+    """``[--k, 5, 10, --out, X]`` -> ``[--k, 5, --k, 10, --out, X]`` for the given flags."""
+    out: list[str] = []
+    current: str | None = None
+    values_seen = 0
+    for token in args:
+        if token == "--":
+            current = None
+            out.append(token)
+            continue
+        if token.startswith("-") and not _is_number(token):
+            current = token if token in names else None
+            values_seen = 0
+            out.append(token)
+            continue
+        if current is not None:
+            if values_seen:
+                out.append(current)
+            values_seen += 1
+        out.append(token)
+    return out
+
+
+class MultiValueCommand(TyperCommand):
+    """A typer command whose multi-value flags accept several space-separated values."""
+
+    multi_value_options: ClassVar[tuple[str, ...]] = MULTI_VALUE_OPTIONS
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        return super().parse_args(ctx, expand_multi_values(args, self.multi_value_options))
+
+
+def int_list(values: Sequence[str] | None, flag: str, default: Sequence[int]) -> tuple[int, ...]:
+    """Integers from repeated / comma-separated flag values; ConfigError when malformed."""
+    if not values:
+        return tuple(default)
+    out: list[int] = []
+    for value in values:
+        for token in str(value).split(","):
+            token = token.strip()
+            if not token:
+                raise ConfigError(f"{flag}: empty value in {list(values)}")
+            try:
+                out.append(int(token))
+            except ValueError:
+                raise ConfigError(f"{flag}: {token!r} is not an integer") from None
+    return tuple(out)
+
+
+def str_list(values: Sequence[str] | None) -> tuple[str, ...] | None:
+    if not values:
+        return None
+    return tuple(t.strip() for v in values for t in str(v).split(",") if t.strip())
+
+
+def settings_from_options(**options: Any) -> Any:
+    """A :class:`trajbench.sweep.SweepSettings` from the shared CLI options."""
+    from trajbench.sweep import SweepSettings
+
+    return SweepSettings(
+        shards=Path(options["shards"]),
+        out=Path(options["out"]),
+        preset=options["preset"],
+        ks=int_list(options["k"], "--k", (5, 10)),
+        seeds=int_list(options["seeds"], "--seeds", (0,)),
+        jobs=options["jobs"],
+        epochs=options["epochs"],
+        batch_size=options["batch_size"],
+        lr=options["lr"],
+        backbone=options["backbone"],
+        backbone_path=None if options["backbone_path"] is None else Path(options["backbone_path"]),
+        device=options["device"],
+        train_split=options["train_split"],
+        val_split=options["val_split"],
+        progress=not options["no_progress"],
+    )
 
 
 def register(app: typer.Typer) -> None:
-    """Add the command to the app. Placeholder until the command is built."""
+    """Add ``trajbench ablate``."""
+
+    @app.command("ablate", cls=MultiValueCommand)
+    def ablate(
+        shards: Path = typer.Option(..., "--shards", help="Converted shard folder (trajbench convert / synth)."),
+        out: Path = typer.Option(..., "--out", help="Results folder (runs, tables); reruns reuse finished runs."),
+        preset: str = typer.Option("tiny", "--preset", help="Model preset: tiny | small | paper."),
+        k: list[str] = typer.Option(None, "--k", help="Numbers of modes K, e.g. --k 5 10 (default 5 10)."),
+        seeds: list[str] = typer.Option(None, "--seeds", help="Seeds, e.g. --seeds 0 1 2 (default 0)."),
+        jobs: int = typer.Option(1, "--jobs", help="Runs trained in parallel (processes)."),
+        epochs: int | None = typer.Option(None, "--epochs", help="Epochs (default: the preset's)."),
+        batch_size: int | None = typer.Option(None, "--batch-size", help="Global batch size (default: preset)."),
+        lr: float | None = typer.Option(None, "--lr", help="Learning rate (default: preset)."),
+        backbone: str | None = typer.Option(None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: preset)."),
+        backbone_path: Path | None = typer.Option(None, "--backbone-path", help="Local pretrained GPT-2 directory."),
+        device: str = typer.Option("cpu", "--device", help="cpu | cuda | cuda:N."),
+        train_split: str | None = typer.Option(None, "--train-split", help="Default: train, else mini_train."),
+        val_split: str | None = typer.Option(None, "--val-split", help="Default: val, else mini_val."),
+        variants: list[str] = typer.Option(None, "--variants", help="Subset of full no_llm no_lora no_lane (default all)."),
+        baselines: list[str] = typer.Option(None, "--baselines", help="Baselines to evaluate (default: every registered one)."),
+        no_baselines: bool = typer.Option(False, "--no-baselines", help="Evaluate no non-learned baseline."),
+        no_lstm: bool = typer.Option(False, "--no-lstm", help="Do not train the learned LSTM baseline."),
+        no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+    ) -> None:
+        """Train and evaluate Traj-LLM and its ablations (w/o LLM, w/o LoRA, w/o Lane) on the
+        same data and seeds, evaluate the baselines on the same val split, and write the
+        paper's Tables V/VI (one per K) as Markdown, CSV, JSON and LaTeX under OUT/tables."""
+        from trajbench.sweep import VARIANTS, AblationConfig, print_outcome, run_ablation
+
+        settings = settings_from_options(**locals())
+        chosen = str_list(variants) or VARIANTS
+        config = AblationConfig(
+            settings=settings,
+            variants=tuple(v for v in VARIANTS if v in chosen) if set(chosen) <= set(VARIANTS) else chosen,
+            baselines=() if no_baselines else str_list(baselines),
+            learned_baselines=() if no_lstm else ("lstm",),
+        )
+        console = Console()
+        outcome = run_ablation(config, console=console)
+        print_outcome(outcome, console, settings.out)

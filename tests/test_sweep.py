@@ -1,0 +1,268 @@
+"""Ablation and few-shot sweeps end to end, with a fast deterministic stand-in runner
+(the real trainer is exercised by a separate small test at the end)."""
+
+from __future__ import annotations
+
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+sys.path.insert(0, str(Path(__file__).parent))
+
+from shard_fixtures import write_shard_folder  # noqa: E402
+
+from trajbench import sweep  # noqa: E402
+from trajbench.commands.ablate import expand_multi_values  # noqa: E402
+from trajbench.data import nested_subset  # noqa: E402
+from trajbench.errors import ConfigError, TrajbenchError  # noqa: E402
+from trajbench.schema import atomic_write_json  # noqa: E402
+
+VARIANT_SCORE = {"full": 1.0, "no_lora": 1.1, "no_lane": 1.2, "no_llm": 1.3}
+
+
+class FakeRunner:
+    """Writes what the trainer writes (config.json, DONE, metrics_<split>.json) with
+    metrics that depend on the spec: better for the full model, more data, bigger K."""
+
+    calls: list[str] = []
+
+    def train(self, spec: sweep.RunSpec, settings: sweep.SweepSettings, run_dir: Path) -> Path:
+        FakeRunner.calls.append(spec.name)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_json(run_dir / "config.json", {
+            "run": {"fraction": spec.fraction, "seed": spec.seed, "train_split": settings.train_split},
+            "model": {"trainable_parameters": 1000 + 10 * len(spec.variant)},
+        })
+        (run_dir / "DONE").write_text("{}")
+        return run_dir
+
+    def evaluate(self, run_dir: Path, split: str) -> dict[str, Any]:
+        spec = _spec_of(run_dir.name)
+        base = VARIANT_SCORE.get(spec.variant, 2.0) * (5.0 / spec.k) * (1.0 + 1.0 - spec.fraction)
+        base *= 1.0 + 0.01 * spec.seed
+        k = spec.k
+        metrics = {f"minADE_{k}": base, f"minFDE_{k}": 2 * base, f"MR_endpoint_{k}": min(1.0, base / 4),
+                   f"MR_nuscenes_{k}": min(1.0, base / 3), f"brier_minFDE_{k}": 2 * base + 0.5}
+        result = {"split": split, "metrics": metrics}
+        atomic_write_json(run_dir / f"metrics_{split}.json", result)
+        return result
+
+
+def _spec_of(name: str) -> sweep.RunSpec:
+    model, variant, k, fraction, seed = name.split("-")
+    return sweep.RunSpec(model, variant, int(k[1:]), float(fraction[1:]), int(seed[1:]))
+
+
+class FakeBaseline:
+    def __init__(self, name: str, oracle: bool, error: float) -> None:
+        self.name, self.oracle, self.error = name, oracle, error
+
+    def predict(self, batch: Any, num_modes: int) -> Any:
+        import torch
+
+        from trajbench.interface import Prediction
+
+        trajectories = batch.future[:, None].repeat(1, num_modes, 1, 1) + self.error
+        probabilities = torch.full((batch.size, num_modes), 1.0 / num_modes)
+        return Prediction(trajectories=trajectories, probabilities=probabilities)
+
+
+@pytest.fixture(scope="module")
+def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_shard_folder(tmp_path_factory.mktemp("data") / "shards", {"mini_train": 20, "mini_val": 8})
+
+
+@pytest.fixture
+def fake_baselines(monkeypatch: pytest.MonkeyPatch) -> None:
+    import baselines
+
+    registry = {"cv": FakeBaseline("constant velocity", False, 3.0),
+                "oracle": FakeBaseline("physics oracle", True, 0.0)}
+    monkeypatch.setattr(baselines, "get_baseline", registry.__getitem__, raising=False)
+
+
+def _settings(shards: Path, out: Path, **kw: Any) -> sweep.SweepSettings:
+    values: dict[str, Any] = dict(shards=shards, out=out, ks=(5,), seeds=(0,), progress=False)
+    values.update(kw)
+    return sweep.SweepSettings(**values)
+
+
+def test_ablation_writes_every_format_and_reuses_finished_runs(shards: Path, tmp_path: Path, fake_baselines: None) -> None:
+    FakeRunner.calls = []
+    config = sweep.AblationConfig(_settings(shards, tmp_path, seeds=(0, 1)), baselines=("cv", "oracle"),
+                                  learned_baselines=())
+    outcome = sweep.run_ablation(config, runner=FakeRunner())
+    assert len(FakeRunner.calls) == 8  # 4 variants x 2 seeds
+    paths = outcome.tables["ablation_k5"]
+    assert sorted(paths) == ["csv", "json", "md", "tex"]
+    data = json.loads(paths["json"].read_text())
+    rows = {r["model"]: r for r in data["rows"]}
+    full = rows["Traj-LLM"]
+    assert full["llm"] and full["lora"] and full["lane"]
+    assert not rows["w/o LLM"]["llm"] and rows["w/o LLM"]["lane"]
+    assert rows["w/o Lane"]["lane"] is False and rows["w/o LoRA"]["lora"] is False
+    # mean and sample std over the two seeds (1.00 and 1.01)
+    assert full["minADE"]["mean"] == pytest.approx(1.005)
+    assert full["minADE"]["std"] == pytest.approx(math.sqrt(2 * 0.005**2))
+    assert full["paper_minADE"] == 1.24 and rows["w/o LLM"]["paper_MR"] == 0.47
+    assert full["paper_params"] == 7_720_000
+    assert full["params"] == 1040  # as the run recorded it
+    # the oracle is shown, not ranked; the full model is best among the rest
+    oracle_index = [i for i, r in enumerate(data["rows"]) if r["model"].startswith("physics oracle")][0]
+    assert data["rows"][oracle_index]["ranked"] is False
+    best = [i for i, m in data["highlights"]["minADE"].items() if m == "best"]
+    assert [data["rows"][int(i)]["model"] for i in best] == ["Traj-LLM"]
+    assert data["provenance"]["data_source"] == "fixture"
+    assert data["provenance"]["seeds"] == [0, 1]
+    assert "mini_val (8 samples)" in data["provenance"]["extra"]["val split"]
+    tex = paths["tex"].read_text()
+    assert r"\textbf{1.005}" in tex and r"\toprule" in tex and r"\bottomrule" in tex
+    md = paths["md"].read_text()
+    assert "data source: fixture" in md and "commit:" in md and "date:" in md
+    assert (tmp_path / "ablation_runs.json").is_file() and (tmp_path / "ablation_runs.csv").is_file()
+
+    # A second sweep reuses every finished run (DONE present) and trains nothing.
+    FakeRunner.calls = []
+    again = sweep.run_ablation(config, runner=FakeRunner())
+    assert FakeRunner.calls == [] and all(r.reused for r in again.runs)
+    # An interrupted run (no DONE) is trained again, the others are not.
+    (Path(again.runs[0].run_dir) / "DONE").unlink()
+    sweep.run_ablation(config, runner=FakeRunner())
+    assert FakeRunner.calls == [again.runs[0].spec.name]
+
+
+def test_changed_settings_do_not_reuse_runs(shards: Path, tmp_path: Path) -> None:
+    FakeRunner.calls = []
+    for epochs in (1, 2):
+        config = sweep.AblationConfig(_settings(shards, tmp_path, epochs=epochs), variants=("full",),
+                                      baselines=(), learned_baselines=())
+        sweep.run_ablation(config, runner=FakeRunner())
+    assert len(FakeRunner.calls) == 2
+
+
+def test_parallel_jobs_give_the_same_table(shards: Path, tmp_path: Path) -> None:
+    tables = []
+    for jobs in (1, 2):
+        config = sweep.AblationConfig(_settings(shards, tmp_path / f"j{jobs}", jobs=jobs),
+                                      variants=("full", "no_llm"), baselines=(), learned_baselines=())
+        outcome = sweep.run_ablation(config, runner=FakeRunner())
+        tables.append(json.loads(outcome.tables["ablation_k5"]["json"].read_text())["rows"])
+    assert tables[0] == tables[1]
+
+
+class FailingRunner(FakeRunner):
+    def train(self, spec: sweep.RunSpec, settings: sweep.SweepSettings, run_dir: Path) -> Path:
+        if spec.variant == "no_lane":
+            raise TrajbenchError("planted failure")
+        return super().train(spec, settings, run_dir)
+
+
+def test_a_failed_run_is_reported_and_the_others_are_kept(shards: Path, tmp_path: Path) -> None:
+    config = sweep.AblationConfig(_settings(shards, tmp_path), baselines=(), learned_baselines=())
+    with pytest.raises(TrajbenchError, match=r"(?s)1 of 4 runs failed.*no_lane.*planted failure"):
+        sweep.run_ablation(config, runner=FailingRunner())
+    done = sorted(p.parent.name for p in tmp_path.glob("runs/*/*/DONE"))
+    assert done == ["trajllm-full-k5-f1-s0", "trajllm-no_llm-k5-f1-s0", "trajllm-no_lora-k5-f1-s0"]
+
+
+def test_fewshot_tables_curves_and_nested_subsets(shards: Path, tmp_path: Path) -> None:
+    FakeRunner.calls = []
+    config = sweep.FewshotConfig(_settings(shards, tmp_path, ks=(5, 10)), ratios=(0.25, 0.5))
+    outcome = sweep.run_fewshot(config, runner=FakeRunner())
+    # 2 ratios + the 100 % reference, for each K
+    assert sorted(FakeRunner.calls) == sorted(
+        f"trajllm-full-k{k}-f{f:g}-s0" for k in (5, 10) for f in (0.25, 0.5, 1.0))
+    for k in (5, 10):
+        data = json.loads(outcome.tables[f"fewshot_k{k}"]["json"].read_text())
+        labels = [r["ratio"] for r in data["rows"]]
+        assert labels == ["25%", "50%", "100% (full data, reference)"]
+        assert [r["train_samples"] for r in data["rows"]] == [5, 10, 20]
+        assert data["rows"][2]["ranked"] is False
+        assert data["rows"][1]["paper_minADE"] == {5: 1.30, 10: 1.02}[k]
+        assert data["rows"][2]["paper_minADE"] == {5: 1.24, 10: 0.99}[k]  # Table I/II
+        assert (tmp_path / "figures" / f"fewshot_k{k}.png").stat().st_size > 1000
+        assert (tmp_path / "figures" / f"fewshot_k{k}.svg").read_text().lstrip().startswith("<?xml")
+    # the subsets the trainer draws for one seed are nested
+    small, large = nested_subset(20, 0.25, 0), nested_subset(20, 0.5, 0)
+    assert set(small) < set(large) and len(small) == 5
+
+
+@pytest.mark.parametrize("text, step, expected", [
+    ("0.1..0.5", None, (0.1, 0.2, 0.3, 0.4, 0.5)),
+    ("0.1..0.5", 0.2, (0.1, 0.3, 0.5)),
+    ("0.2..0.2", None, (0.2,)),
+    ("0.1,0.25,0.5", None, (0.1, 0.25, 0.5)),
+    ("1", None, (1.0,)),
+])
+def test_parse_ratios(text: str, step: float | None, expected: tuple[float, ...]) -> None:
+    assert sweep.parse_ratios(text, step) == pytest.approx(expected)
+
+
+@pytest.mark.parametrize("text, step, message", [
+    ("0..0.5", None, "outside"),
+    ("0.1..1.5", None, "outside"),
+    ("-0.1,0.2", None, "outside"),
+    ("0.5..0.1", None, "empty range"),
+    ("0.1..0.5", 0.0, "step must be > 0"),
+    ("0.1..", None, "malformed"),
+    ("a,b", None, "not a number"),
+    ("0.1,,0.2", None, "empty item"),
+    ("0.1,0.1", None, "duplicate"),
+    ("", None, "empty"),
+    ("0.1,0.2", 0.1, "only applies to a range"),
+])
+def test_bad_ratios_are_config_errors(text: str, step: float | None, message: str) -> None:
+    with pytest.raises(ConfigError, match=message):
+        sweep.parse_ratios(text, step)
+
+
+def test_cli_rejects_bad_ratios_with_a_nonzero_exit(shards: Path, tmp_path: Path) -> None:
+    from trajbench.cli import _app
+
+    result = CliRunner().invoke(_app, ["fewshot", "--shards", str(shards), "--out", str(tmp_path),
+                                       "--ratios", "0.5..0.1", "--k", "5"])
+    assert result.exit_code != 0
+    assert isinstance(result.exception, ConfigError) and "empty range" in str(result.exception)
+
+
+def test_cli_exit_code_2_for_bad_ratios(shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                        capsys: pytest.CaptureFixture[str]) -> None:
+    from trajbench import cli
+
+    monkeypatch.setattr(sys, "argv", ["trajbench", "fewshot", "--shards", str(shards), "--out",
+                                      str(tmp_path), "--ratios", "0,0.5"])
+    with pytest.raises(SystemExit) as exit_info:
+        cli.app()
+    assert exit_info.value.code == 2
+    assert "outside (0, 1]" in capsys.readouterr().err
+
+
+def test_multi_value_flags_expand() -> None:
+    args = ["--k", "5", "10", "--seeds", "0", "1", "2", "--out", "x", "--lr", "-1e-3"]
+    assert expand_multi_values(args, ("--k", "--seeds")) == [
+        "--k", "5", "--k", "10", "--seeds", "0", "--seeds", "1", "--seeds", "2", "--out", "x", "--lr", "-1e-3"]
+
+
+def test_cli_ablate_passes_ks_and_seeds(shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from trajbench.cli import _app
+
+    seen: dict[str, Any] = {}
+
+    def fake_run(config: sweep.AblationConfig, console: Any = None) -> sweep.SweepOutcome:
+        seen["config"] = config
+        return sweep.SweepOutcome()
+
+    monkeypatch.setattr(sweep, "run_ablation", fake_run)
+    result = CliRunner().invoke(_app, ["ablate", "--shards", str(shards), "--out", str(tmp_path),
+                                       "--k", "5", "10", "--seeds", "0", "1", "2", "--jobs", "2",
+                                       "--epochs", "1", "--backbone", "minilm", "--no-lstm"])
+    assert result.exit_code == 0, result.output
+    settings = seen["config"].settings
+    assert settings.ks == (5, 10) and settings.seeds == (0, 1, 2) and settings.jobs == 2
+    assert settings.epochs == 1 and settings.backbone == "minilm"
+    assert seen["config"].learned_baselines == ()

@@ -1,0 +1,836 @@
+"""Ablation and few-shot sweeps: plan runs, train/evaluate them (reusing finished ones),
+evaluate the baselines on the same split, and write the paper's tables and curves.
+
+Layout of a sweep's output folder ``OUT``::
+
+    OUT/runs/<preset>-<settings hash>/<model>-<variant>-k<K>-f<fraction>-s<seed>/
+                                  one trainer run dir each (config.json, DONE, metrics_*)
+    OUT/baselines/<val split>/<name>-k<K>.json   baseline metrics on the val split
+    OUT/tables/ablation_k<K>.{md,csv,json,tex}   Tables V / VI
+    OUT/tables/fewshot_k<K>.{md,csv,json,tex}    Tables VII / VIII
+    OUT/figures/fewshot_k<K>.{png,svg}           few-shot curves
+    OUT/ablation_runs.json, OUT/fewshot_runs.json  every run's metrics, per seed
+
+The settings hash covers everything that changes what a run learns (data folder,
+splits, preset, epochs, batch size, lr, backbone), so a run directory is reused only
+for the same settings: a sweep that was interrupted continues where it stopped, and
+an ablation and a few-shot sweep written to the same ``OUT`` share their full-data
+runs. A run counts as finished only when its ``DONE`` file exists.
+
+Spread over seeds is the sample standard deviation (ddof = 1); with one seed there is
+no spread and none is printed.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import hashlib
+import io
+import json
+import math
+import os
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any, Protocol
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from trajbench import provenance as prov
+from trajbench import report
+from trajbench.errors import ConfigError, DataError, TrajbenchError
+from trajbench.report import Column, Row, Stat, Table
+from trajbench.schema import atomic_write_bytes, atomic_write_json
+
+# Paper order of Tables V / VI; the display names the paper uses.
+VARIANTS = ("no_llm", "no_lora", "no_lane", "full")
+VARIANT_LABELS = {"full": "Traj-LLM", "no_llm": "w/o LLM", "no_lora": "w/o LoRA", "no_lane": "w/o Lane"}
+# Which components each variant keeps (what the code builds, not the paper's marks).
+VARIANT_PARTS = {
+    "full": {"llm": True, "lora": True, "lane": True},
+    "no_llm": {"llm": False, "lora": False, "lane": True},
+    "no_lora": {"llm": True, "lora": False, "lane": True},
+    "no_lane": {"llm": True, "lora": True, "lane": False},
+}
+LEARNED_BASELINES = ("lstm",)
+METRICS = ("minADE", "minFDE", "MR", "MR_nuscenes", "brier_minFDE")
+_METRIC_KEYS = {
+    "minADE": "minADE_{k}",
+    "minFDE": "minFDE_{k}",
+    "MR": "MR_endpoint_{k}",
+    "MR_nuscenes": "MR_nuscenes_{k}",
+    "brier_minFDE": "brier_minFDE_{k}",
+}
+_TRAIN_SPLITS = ("train", "mini_train")
+_VAL_SPLITS = ("val", "mini_val")
+
+
+# ------------------------------------------------------------------------ parsing
+
+
+def parse_ratios(text: str, step: float | None = None) -> tuple[float, ...]:
+    """Few-shot ratios from ``"0.1..0.5"`` (with ``step``, default 0.1; both ends
+    included) or a comma list ``"0.1,0.25,0.5"``. Every ratio must lie in (0, 1].
+
+    Raises :class:`ConfigError` for malformed text, a ratio <= 0 or > 1, an empty
+    range (start > end), a step <= 0, or duplicates.
+    """
+    raw = text.strip()
+    if not raw:
+        raise ConfigError("--ratios is empty; give e.g. 0.1..0.5 or 0.1,0.25,0.5")
+
+    def number(token: str) -> float:
+        try:
+            value = float(token)
+        except ValueError:
+            raise ConfigError(f"--ratios: {token!r} is not a number (in {text!r})") from None
+        if not math.isfinite(value):
+            raise ConfigError(f"--ratios: {token!r} is not a finite number")
+        return value
+
+    if ".." in raw:
+        parts = raw.split("..")
+        if len(parts) != 2 or not parts[0].strip() or not parts[1].strip():
+            raise ConfigError(f"--ratios: malformed range {text!r}; expected START..END, e.g. 0.1..0.5")
+        start, end = number(parts[0]), number(parts[1])
+        step = 0.1 if step is None else float(step)
+        if not (math.isfinite(step) and step > 0):
+            raise ConfigError(f"--step must be > 0, got {step}")
+        if start > end:
+            raise ConfigError(f"--ratios: empty range {text!r} (start {start} > end {end})")
+        count = math.floor((end - start) / step + 1e-9) + 1
+        ratios = [round(start + i * step, 10) for i in range(count)]
+    else:
+        if step is not None:
+            raise ConfigError("--step only applies to a range START..END, not to a list")
+        tokens = [t.strip() for t in raw.split(",")]
+        if any(not t for t in tokens):
+            raise ConfigError(f"--ratios: empty item in {text!r}")
+        ratios = [number(t) for t in tokens]
+    for ratio in ratios:
+        if not 0.0 < ratio <= 1.0:
+            raise ConfigError(f"--ratios: {ratio:g} is outside (0, 1]; a ratio is a fraction of the training split")
+    if len(set(ratios)) != len(ratios):
+        raise ConfigError(f"--ratios: duplicate ratios in {text!r}")
+    return tuple(ratios)
+
+
+def _check_positive_ints(name: str, values: Sequence[int], minimum: int = 1) -> tuple[int, ...]:
+    if not values:
+        raise ConfigError(f"{name}: give at least one value")
+    for v in values:
+        if int(v) != v or v < minimum:
+            raise ConfigError(f"{name}: {v} is not an integer >= {minimum}")
+    if len(set(values)) != len(values):
+        raise ConfigError(f"{name}: duplicate values {list(values)}")
+    return tuple(int(v) for v in values)
+
+
+# ----------------------------------------------------------------------- settings
+
+
+@dataclass
+class SweepSettings:
+    """What every run of a sweep shares. ``None`` means the preset's value."""
+
+    shards: Path
+    out: Path
+    preset: str = "tiny"
+    ks: tuple[int, ...] = (5, 10)
+    seeds: tuple[int, ...] = (0,)
+    jobs: int = 1
+    epochs: int | None = None
+    batch_size: int | None = None
+    lr: float | None = None
+    backbone: str | None = None
+    backbone_path: Path | None = None
+    device: str = "cpu"
+    train_split: str | None = None
+    val_split: str | None = None
+    progress: bool = True
+
+    def validate(self) -> None:
+        self.ks = _check_positive_ints("--k", self.ks)
+        self.seeds = _check_positive_ints("--seeds", self.seeds, minimum=0)
+        if self.jobs < 1:
+            raise ConfigError(f"--jobs must be >= 1, got {self.jobs}")
+        if self.epochs is not None and self.epochs < 1:
+            raise ConfigError(f"--epochs must be >= 1, got {self.epochs}")
+        if not Path(self.shards).is_dir():
+            raise ConfigError(f"--shards {self.shards}: no such folder")
+
+    def fingerprint(self) -> str:
+        """Short hash of the settings that change what a run learns."""
+        key = {
+            "shards": str(Path(self.shards).resolve()),
+            "preset": self.preset,
+            "epochs": self.epochs,
+            "batch_size": self.batch_size,
+            "lr": self.lr,
+            "backbone": self.backbone,
+            "backbone_path": None if self.backbone_path is None else str(self.backbone_path),
+            "train_split": self.train_split,
+            "val_split": self.val_split,
+        }
+        return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
+
+    def runs_dir(self) -> Path:
+        return Path(self.out) / "runs" / f"{self.preset}-{self.fingerprint()}"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: model (``trajllm`` | ``lstm``), variant, K, data fraction, seed."""
+
+    model: str
+    variant: str
+    k: int
+    fraction: float
+    seed: int
+
+    @property
+    def name(self) -> str:
+        return f"{self.model}-{self.variant}-k{self.k}-f{self.fraction:g}-s{self.seed}"
+
+
+@dataclass
+class RunResult:
+    spec: RunSpec
+    run_dir: str
+    metrics: dict[str, float]  # METRICS names -> value
+    reused: bool
+    trainable_parameters: int | None = None
+
+
+def resolve_splits(settings: SweepSettings) -> tuple[str, str]:
+    """(train split, val split): the ones given, else the first present of
+    ``train``/``mini_train`` and ``val``/``mini_val``."""
+    root = Path(settings.shards)
+    present = {p.name for p in root.iterdir() if p.is_dir() and any(p.glob("shard-*.parquet"))}
+
+    def pick(given: str | None, choices: Sequence[str], what: str) -> str:
+        if given is not None:
+            if given not in present:
+                raise DataError(f"{root}: no {what} split {given!r} (present: {sorted(present)})")
+            return given
+        for name in choices:
+            if name in present:
+                return name
+        raise DataError(f"{root}: no {what} split among {list(choices)} (present: {sorted(present)}); "
+                        f"name one with --{what}-split")
+
+    return pick(settings.train_split, _TRAIN_SPLITS, "train"), pick(settings.val_split, _VAL_SPLITS, "val")
+
+
+def split_size(shards: Path, split: str) -> int:
+    """Number of samples in a split, from the Parquet footers (no data read)."""
+    import pyarrow.parquet as pq
+
+    from trajbench.schema import shard_paths
+
+    return sum(pq.ParquetFile(p).metadata.num_rows for p in shard_paths(Path(shards), split))
+
+
+# ------------------------------------------------------------------------ runners
+
+
+class Runner(Protocol):
+    """Trains and evaluates one run; the default wraps :mod:`trajbench.experiment`."""
+
+    def train(self, spec: RunSpec, settings: SweepSettings, run_dir: Path) -> Path: ...
+
+    def evaluate(self, run_dir: Path, split: str) -> Mapping[str, Any]: ...
+
+
+class ExperimentRunner:
+    """:func:`trajbench.experiment.train` / :func:`~trajbench.experiment.evaluate`."""
+
+    def train(self, spec: RunSpec, settings: SweepSettings, run_dir: Path) -> Path:
+        from trajbench import experiment
+
+        config = experiment.RunConfig(
+            shards=str(settings.shards),
+            out=str(run_dir),
+            preset=settings.preset,
+            variant=spec.variant,
+            k=spec.k,
+            fraction=spec.fraction,
+            seed=spec.seed,
+            train_split=settings.train_split,
+            val_split=settings.val_split,
+            epochs=settings.epochs,
+            batch_size=settings.batch_size,
+            lr=settings.lr,
+            backbone=settings.backbone,
+            backbone_path=None if settings.backbone_path is None else str(settings.backbone_path),
+            model=spec.model,
+            device=settings.device,
+        )
+        return Path(experiment.train(config, resume=True, progress=False))
+
+    def evaluate(self, run_dir: Path, split: str) -> Mapping[str, Any]:
+        from trajbench import experiment
+
+        return experiment.evaluate(run_dir, split=split)
+
+
+def pick_metrics(values: Mapping[str, Any], k: int, where: str) -> dict[str, float]:
+    """The table's metrics for K out of an evaluation dict (top level or ``"metrics"``)."""
+    source: Mapping[str, Any] = values
+    if _METRIC_KEYS["minADE"].format(k=k) not in values and isinstance(values.get("metrics"), Mapping):
+        source = values["metrics"]
+    out: dict[str, float] = {}
+    for name, pattern in _METRIC_KEYS.items():
+        key = pattern.format(k=k)
+        if key not in source:
+            raise DataError(f"{where}: metric {key!r} missing (have {sorted(source)})")
+        out[name] = float(source[key])
+    return out
+
+
+@dataclass
+class _Job:
+    spec: RunSpec
+    settings: SweepSettings
+    run_dir: Path
+    runner: Runner
+    threads: int
+
+
+def _trainable_parameters_recorded(run_dir: Path) -> int | None:
+    for name in ("metrics.json", "config.json", "model.json"):
+        path = run_dir / name
+        if not path.is_file():
+            continue
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, ValueError):
+            continue
+        found = _find_key(data, "trainable_parameters")
+        if isinstance(found, int):
+            return found
+    return None
+
+
+def _find_key(data: Any, key: str) -> Any:
+    if isinstance(data, Mapping):
+        if key in data:
+            return data[key]
+        for value in data.values():
+            found = _find_key(value, key)
+            if found is not None:
+                return found
+    return None
+
+
+def _run_job(job: _Job) -> RunResult:
+    """Train (unless ``DONE``) and evaluate one run; runs in a worker process too."""
+    import torch
+
+    torch.set_num_threads(job.threads)
+    run_dir = job.run_dir
+    reused = (run_dir / "DONE").is_file()
+    if not reused:
+        run_dir.parent.mkdir(parents=True, exist_ok=True)
+        run_dir = Path(job.runner.train(job.spec, job.settings, run_dir))
+        if not (run_dir / "DONE").is_file():
+            raise TrajbenchError(f"{run_dir}: training returned but wrote no DONE file")
+    val_split = str(job.settings.val_split)
+    cached = run_dir / f"metrics_{val_split}.json"
+    metrics: dict[str, float] | None = None
+    if reused and cached.is_file() and cached.stat().st_mtime >= (run_dir / "DONE").stat().st_mtime:
+        try:
+            metrics = pick_metrics(json.loads(cached.read_text()), job.spec.k, str(cached))
+        except (ValueError, DataError):
+            metrics = None  # an older or partial file: evaluate again
+    if metrics is None:
+        values = job.runner.evaluate(run_dir, val_split)
+        metrics = pick_metrics(values, job.spec.k, f"{run_dir} ({val_split})")
+    return RunResult(job.spec, str(run_dir), metrics, reused, _trainable_parameters_recorded(run_dir))
+
+
+def execute_runs(
+    specs: Sequence[RunSpec],
+    settings: SweepSettings,
+    runner: Runner | None = None,
+    console: Console | None = None,
+) -> list[RunResult]:
+    """Run every spec (``settings.jobs`` processes at once), reusing finished runs.
+
+    A failed run does not stop the others; after all have ended the failures are
+    raised together as one :class:`TrajbenchError` (finished runs stay reusable).
+    """
+    runner = runner or ExperimentRunner()
+    runs_dir = settings.runs_dir()
+    threads = max(1, (os.cpu_count() or 1) // settings.jobs)
+    jobs = [_Job(spec, settings, runs_dir / spec.name, runner, threads) for spec in specs]
+    results: dict[RunSpec, RunResult] = {}
+    failures: list[str] = []
+    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("runs"), TimeElapsedColumn()]
+    with Progress(*columns, console=console, disable=not settings.progress) as bar:
+        task = bar.add_task("train+evaluate", total=len(jobs))
+
+        def finished(job: _Job, outcome: Callable[[], RunResult]) -> None:
+            try:
+                results[job.spec] = outcome()
+            except TrajbenchError as error:
+                failures.append(f"{job.spec.name}: {error}")
+            except Exception as error:  # noqa: BLE001 - reported with its traceback below
+                failures.append(f"{job.spec.name}: {type(error).__name__}: {error}\n{traceback.format_exc()}")
+            bar.advance(task)
+
+        if settings.jobs == 1 or len(jobs) <= 1:
+            for job in jobs:
+                bar.update(task, description=job.spec.name)
+                finished(job, functools.partial(_run_job, job))
+        else:
+            import multiprocessing
+
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=settings.jobs, mp_context=context) as pool:
+                futures: list[tuple[_Job, Future[RunResult]]] = [(job, pool.submit(_run_job, job)) for job in jobs]
+                for job, future in futures:
+                    finished(job, future.result)
+    if failures:
+        raise TrajbenchError(f"{len(failures)} of {len(jobs)} runs failed (finished runs are kept and "
+                             "will be reused):\n" + "\n".join(failures))
+    return [results[spec] for spec in specs]
+
+
+# ---------------------------------------------------------------------- baselines
+
+
+def default_baselines() -> tuple[str, ...]:
+    """Every registered non-learned baseline (``baselines.BASELINES`` / ``available()``)."""
+    import baselines
+
+    for attribute in ("available_baselines", "available", "names"):
+        function = getattr(baselines, attribute, None)
+        if callable(function):
+            return tuple(str(n) for n in function())
+    registry = getattr(baselines, "BASELINES", None) or getattr(baselines, "REGISTRY", None)
+    if isinstance(registry, Mapping):
+        return tuple(str(n) for n in registry)
+    raise ConfigError("the baselines package lists no baselines; name them with --baselines")
+
+
+def evaluate_predictor(predictor: Any, shards: Path, split: str, k: int, batch_size: int = 64) -> dict[str, float]:
+    """Run a predictor over a whole split and compute the metrics for K."""
+    import torch
+
+    from trajbench.data import ShardDataset
+    from trajbench.metrics import compute_metrics
+
+    dataset = ShardDataset(shards, split)
+    trajectories, probabilities, futures, masks = [], [], [], []
+    with torch.no_grad():
+        for batch in dataset.batches(batch_size):
+            prediction = predictor.predict(batch, k)
+            trajectories.append(prediction.trajectories.detach().cpu())
+            probabilities.append(prediction.probabilities.detach().cpu())
+            futures.append(batch.future)
+            masks.append(batch.future_mask)
+    values = compute_metrics(
+        torch.cat(trajectories), torch.cat(probabilities), torch.cat(futures), torch.cat(masks), ks=(k,)
+    )
+    return pick_metrics(values, k, f"baseline {getattr(predictor, 'name', predictor)}")
+
+
+@dataclass
+class BaselineResult:
+    name: str
+    label: str
+    k: int
+    metrics: dict[str, float]
+    oracle: bool
+
+
+def evaluate_baselines(
+    names: Sequence[str], settings: SweepSettings, console: Console | None = None
+) -> list[BaselineResult]:
+    """Each named baseline on the val split for every K, cached under ``OUT/baselines``."""
+    from baselines import get_baseline
+
+    data_key = _data_key(Path(settings.shards))
+    out: list[BaselineResult] = []
+    for name in names:
+        predictor = get_baseline(name)
+        label = str(getattr(predictor, "name", name))
+        oracle = bool(getattr(predictor, "oracle", False) or getattr(predictor, "is_oracle", False)
+                      or "oracle" in name.lower())
+        for k in settings.ks:
+            path = Path(settings.out) / "baselines" / str(settings.val_split) / f"{report.safe_file_name(name)}-k{k}.json"
+            cached = json.loads(path.read_text()) if path.is_file() else None
+            if cached and cached.get("data") == data_key:
+                metrics = {m: float(v) for m, v in cached["metrics"].items()}
+            else:
+                if console and settings.progress:
+                    console.print(f"baseline {label} (K={k}) on {settings.val_split}")
+                metrics = evaluate_predictor(predictor, Path(settings.shards), str(settings.val_split), k)
+                atomic_write_json(path, {"name": name, "label": label, "k": k, "oracle": oracle,
+                                         "data": data_key, "metrics": metrics})
+            out.append(BaselineResult(name, label, k, metrics, oracle))
+    return out
+
+
+def _data_key(shards: Path) -> str:
+    """Identifies the converted data: the manifest's fingerprint, else the manifest hash."""
+    manifest = (shards / "manifest.json").read_bytes()
+    fingerprint = json.loads(manifest).get("fingerprint")
+    return str(fingerprint) if fingerprint else hashlib.sha256(manifest).hexdigest()
+
+
+# --------------------------------------------------------------------- parameters
+
+
+def trainable_parameters(spec: RunSpec, settings: SweepSettings) -> int | None:
+    """Trainable parameters of a Traj-LLM variant as built for these settings (the
+    model is built, not trained); ``None`` for other models."""
+    if spec.model != "trajllm":
+        return None
+    return _trajllm_parameters(settings.preset, spec.variant, spec.k, settings.backbone,
+                               None if settings.backbone_path is None else str(settings.backbone_path))
+
+
+_PARAMETER_CACHE: dict[tuple[Any, ...], int] = {}
+
+
+def _trajllm_parameters(preset: str, variant: str, k: int, backbone: str | None, backbone_path: str | None) -> int:
+    key = (preset, variant, k, backbone, backbone_path)
+    if key not in _PARAMETER_CACHE:
+        from trajllm.config import preset as make_preset
+        from trajllm.model import build_model, count_trainable_parameters
+
+        config = make_preset(preset, variant=variant, num_modes=k, backbone=backbone, backbone_path=backbone_path)
+        _PARAMETER_CACHE[key] = count_trainable_parameters(build_model(config))
+    return _PARAMETER_CACHE[key]
+
+
+def backbone_text(settings: SweepSettings) -> str:
+    """The backbone of the LLM variants, with whether its weights are pretrained."""
+    from trajllm.config import preset as make_preset
+    from trajllm.llm import backbone_label
+
+    config = make_preset(settings.preset, backbone=settings.backbone,
+                         backbone_path=None if settings.backbone_path is None else str(settings.backbone_path))
+    return backbone_label(config)
+
+
+def make_provenance(settings: SweepSettings, train_split: str, val_split: str, extra: Mapping[str, str] | None = None) -> prov.Provenance:
+    source = prov.data_source(settings.shards)
+    details = {
+        "data folder": str(settings.shards),
+        "train split": f"{train_split} ({split_size(Path(settings.shards), train_split)} samples)",
+        "val split": f"{val_split} ({split_size(Path(settings.shards), val_split)} samples)",
+        "epochs": "preset default" if settings.epochs is None else str(settings.epochs),
+    }
+    details.update(extra or {})
+    return prov.Provenance(
+        data_source=source.label,
+        backbone=backbone_text(settings),
+        preset=settings.preset,
+        seeds=list(settings.seeds),
+        commit=prov.git_commit(),
+        date=prov.utc_now(),
+        command=prov.command_line(),
+        extra=details,
+    )
+
+
+# ------------------------------------------------------------------------- tables
+
+
+def _stat(results: Iterable[RunResult], metric: str) -> Stat | None:
+    values = [r.metrics[metric] for r in results]
+    return Stat.of(values) if values else None
+
+
+def _metric_columns(k: int) -> list[Column]:
+    return [
+        Column("minADE", f"minADE_{k}", rf"minADE$_{{{k}}}$"),
+        Column("minFDE", f"minFDE_{k}", rf"minFDE$_{{{k}}}$"),
+        Column("MR", f"MR_{k} (endpoint)", rf"MR$_{{{k}}}$"),
+        Column("MR_nuscenes", f"MR_{k} (nuScenes)", rf"MR$_{{{k}}}^{{\mathrm{{nuSc}}}}$"),
+    ]
+
+
+def _published_columns() -> list[Column]:
+    return [
+        Column("paper_minADE", "minADE", group="published", decimals=2),
+        Column("paper_minFDE", "minFDE", group="published", decimals=2),
+        Column("paper_MR", "MR", group="published", decimals=2),
+    ]
+
+
+MR_NOTE = ("MR (endpoint): a miss iff the minFDE mode's final error > 2 m (the paper's "
+           "convention); MR (nuScenes): the devkit's MissRateTopK_2, a miss iff every top-K "
+           "mode's pointwise maximum error >= 2 m.")
+GROUPS = {"measured": "this project (measured)", "published": "paper (published, nuScenes val)"}
+
+
+def ablation_table(
+    k: int,
+    runs: Sequence[RunResult],
+    baselines: Sequence[BaselineResult],
+    parameters: Mapping[str, int | None],
+    provenance: prov.Provenance,
+    variants: Sequence[str] = VARIANTS,
+) -> Table:
+    """Table V (K=5) / VI (K=10): variants, then baselines; measured and published columns."""
+    published = report.published_ablation(k)
+    published_params = report.published_parameters()
+    columns = [
+        Column("model", "Model", kind="text", group=""),
+        Column("llm", "LLM", kind="check", group=""),
+        Column("lora", "LoRA", kind="check", group=""),
+        Column("lane", "Lane", kind="check", group=""),
+        Column("params", "Trainable params", kind="params", group=""),
+        Column("seeds", "Seeds", kind="int", group=""),
+        *_metric_columns(k),
+        *_published_columns(),
+        Column("paper_params", "Params", kind="params", group="published"),
+    ]
+    rows: list[Row] = []
+    for variant in variants:
+        chosen = [r for r in runs if r.spec.model == "trajllm" and r.spec.variant == variant and r.spec.k == k]
+        if not chosen:
+            continue
+        paper = published.get(variant, {})
+        cells: dict[str, Any] = {
+            "model": VARIANT_LABELS[variant],
+            **VARIANT_PARTS[variant],
+            "params": parameters.get(variant),
+            "seeds": len(chosen),
+            "paper_minADE": paper.get("minADE"),
+            "paper_minFDE": paper.get("minFDE"),
+            "paper_MR": paper.get("MR"),
+            "paper_params": published_params.get(variant),
+        }
+        cells.update({m: _stat(chosen, m) for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
+        rows.append(Row(cells))
+    for model in sorted({r.spec.model for r in runs if r.spec.model != "trajllm"}):
+        chosen = [r for r in runs if r.spec.model == model and r.spec.k == k]
+        cells = {"model": f"{model.upper()} (baseline, learned)", "llm": False, "lora": False, "lane": False,
+                 "params": chosen[0].trainable_parameters if chosen else None, "seeds": len(chosen)}
+        cells.update({m: _stat(chosen, m) for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
+        rows.append(Row(cells))
+    for base in (b for b in baselines if b.k == k):
+        label = f"{base.label} (oracle, not ranked)" if base.oracle else f"{base.label} (baseline)"
+        cells = {"model": label, "llm": False, "lora": False, "lane": False, "params": 0, "seeds": None}
+        cells.update({m: base.metrics[m] for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
+        rows.append(Row(cells, rank=not base.oracle))
+    number = {5: "V", 10: "VI"}.get(k)
+    title = f"Ablation of Traj-LLM, K={k}" + (f" (the paper's Table {number})" if number else "")
+    notes = [
+        MR_NOTE,
+        "Measured: mean ± sample std over seeds (no spread with one seed). "
+        "LLM / LoRA / Lane: the components each variant keeps in this code.",
+        "Published columns: the paper's numbers on the full nuScenes val split, for reference; "
+        "not comparable to measurements on other data. The paper prints no Lane mark for "
+        "w/o LoRA, though its text keeps the lane module in that variant.",
+        "An oracle sees the future and is shown for scale only.",
+    ]
+    if not published:
+        notes.append(f"The paper publishes no ablation for K={k}.")
+    return Table(name=f"ablation_k{k}", title=title, columns=columns, rows=rows, provenance=provenance,
+                 notes=notes, label=f"tab:ablation_k{k}", groups=GROUPS)
+
+
+def _ratio_label(ratio: float) -> str:
+    return f"{100 * ratio:g}%"
+
+
+def fewshot_table(
+    k: int,
+    runs: Sequence[RunResult],
+    ratios: Sequence[float],
+    train_samples: Mapping[float, int],
+    provenance: prov.Provenance,
+) -> Table:
+    """Table VII (K=5) / VIII (K=10): one row per ratio, plus the 100 % reference."""
+    published = report.published_fewshot(k)
+    paper_full = report.published_full_result(k) or {}
+    columns = [
+        Column("ratio", "Few-shot ratio", kind="text", group=""),
+        Column("train_samples", "Train samples", kind="int", group=""),
+        Column("seeds", "Seeds", kind="int", group=""),
+        *_metric_columns(k),
+        *_published_columns(),
+    ]
+    rows: list[Row] = []
+    extra_full = 1.0 not in ratios and any(r.spec.fraction == 1.0 and r.spec.k == k for r in runs)
+    for ratio in [*ratios, *([1.0] if extra_full else [])]:
+        chosen = [r for r in runs if r.spec.k == k and r.spec.fraction == ratio]
+        if not chosen:
+            continue
+        paper = published.get(round(ratio, 6)) or (paper_full if ratio == 1.0 else {})
+        label = _ratio_label(ratio) + (" (full data, reference)" if ratio == 1.0 and extra_full else "")
+        cells: dict[str, Any] = {
+            "ratio": label,
+            "train_samples": train_samples.get(ratio),
+            "seeds": len(chosen),
+            "paper_minADE": paper.get("minADE"),
+            "paper_minFDE": paper.get("minFDE"),
+            "paper_MR": paper.get("MR"),
+        }
+        cells.update({m: _stat(chosen, m) for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
+        rows.append(Row(cells, rank=not (ratio == 1.0 and extra_full)))
+    number = {5: "VII", 10: "VIII"}.get(k)
+    title = f"Few-shot study of Traj-LLM, K={k}" + (f" (the paper's Table {number})" if number else "")
+    notes = [
+        MR_NOTE,
+        "Each ratio trains on a nested seeded subset of the training split (for one seed the "
+        "smaller subset lies inside the larger) and is evaluated on the same full val split.",
+        "Measured: mean ± sample std over seeds. The full-data row is a reference, not ranked.",
+        "Published columns: the paper's numbers (nuScenes, 50 epochs; 100 %: its Table I/II).",
+    ]
+    return Table(name=f"fewshot_k{k}", title=title, columns=columns, rows=rows, provenance=provenance,
+                 notes=notes, label=f"tab:fewshot_k{k}", groups=GROUPS)
+
+
+def write_runs(path: Path, runs: Sequence[RunResult], baselines: Sequence[BaselineResult] = ()) -> None:
+    """Every run's metrics per seed, as JSON and CSV (``path`` with .json and .csv)."""
+    records = [{**asdict(r.spec), "run_dir": r.run_dir, "reused": r.reused, **r.metrics} for r in runs]
+    records += [{"model": b.name, "variant": "baseline", "k": b.k, "fraction": 1.0, "seed": None,
+                 "run_dir": None, "reused": None, **b.metrics} for b in baselines]
+    atomic_write_json(path.with_suffix(".json"), records)
+    buffer = io.StringIO()
+    keys = ["model", "variant", "k", "fraction", "seed", *METRICS, "run_dir", "reused"]
+    writer = csv.DictWriter(buffer, fieldnames=keys, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(records)
+    atomic_write_bytes(path.with_suffix(".csv"), buffer.getvalue().encode())
+
+
+# -------------------------------------------------------------------------- sweeps
+
+
+@dataclass
+class AblationConfig:
+    settings: SweepSettings
+    variants: tuple[str, ...] = VARIANTS
+    baselines: tuple[str, ...] | None = None  # None: every registered baseline
+    learned_baselines: tuple[str, ...] = LEARNED_BASELINES
+
+
+@dataclass
+class FewshotConfig:
+    settings: SweepSettings
+    ratios: tuple[float, ...] = (0.1, 0.2, 0.3, 0.4, 0.5)
+    variant: str = "full"
+    include_full: bool = True
+
+
+@dataclass
+class SweepOutcome:
+    tables: dict[str, dict[str, Path]] = field(default_factory=dict)
+    figures: list[Path] = field(default_factory=list)
+    runs: list[RunResult] = field(default_factory=list)
+    runs_file: Path | None = None
+
+    def paths(self) -> list[Path]:
+        out = [p for formats in self.tables.values() for p in formats.values()] + list(self.figures)
+        return out + ([self.runs_file.with_suffix(".json"), self.runs_file.with_suffix(".csv")] if self.runs_file else [])
+
+
+def _prepare(settings: SweepSettings) -> tuple[SweepSettings, str, str]:
+    settings.validate()
+    train_split, val_split = resolve_splits(settings)
+    # pin the resolved splits so every run and every baseline sees the same ones
+    settings = replace(settings, train_split=train_split, val_split=val_split)
+    return settings, train_split, val_split
+
+
+def run_ablation(config: AblationConfig, runner: Runner | None = None, console: Console | None = None) -> SweepOutcome:
+    """Train/evaluate every variant x K x seed (+ learned baselines), evaluate the other
+    baselines on the same val split, and write Tables V/VI for each K."""
+    console = console or Console()
+    settings, train_split, val_split = _prepare(config.settings)
+    unknown = sorted(set(config.variants) - set(VARIANTS))
+    if unknown or not config.variants:
+        raise ConfigError(f"variants must be among {VARIANTS}, got {list(config.variants)}")
+    learned = tuple(config.learned_baselines)
+    unknown = sorted(set(learned) - set(LEARNED_BASELINES))
+    if unknown:
+        raise ConfigError(f"unknown learned baselines {unknown}; known: {LEARNED_BASELINES}")
+    baseline_names = default_baselines() if config.baselines is None else tuple(config.baselines)
+    specs = [RunSpec("trajllm", v, k, 1.0, s) for v in VARIANTS if v in config.variants
+             for k in settings.ks for s in settings.seeds]
+    specs += [RunSpec(m, "full", k, 1.0, s) for m in learned for k in settings.ks for s in settings.seeds]
+    runs = execute_runs(specs, settings, runner, console)
+    baselines = evaluate_baselines(baseline_names, settings, console)
+    provenance = make_provenance(settings, train_split, val_split)
+    outcome = SweepOutcome(runs=runs)
+    tables_dir = Path(settings.out) / "tables"
+    for k in settings.ks:
+        parameters: dict[str, int | None] = {}
+        for variant in config.variants:
+            recorded = [r.trainable_parameters for r in runs
+                        if r.spec.model == "trajllm" and r.spec.variant == variant and r.spec.k == k]
+            parameters[variant] = (recorded[0] if recorded and recorded[0] is not None
+                                   else trainable_parameters(RunSpec("trajllm", variant, k, 1.0, 0), settings))
+        table = ablation_table(k, runs, baselines, parameters, provenance, variants=config.variants)
+        outcome.tables[table.name] = report.write_table(table, tables_dir)
+    outcome.runs_file = Path(settings.out) / "ablation_runs.json"
+    write_runs(outcome.runs_file, runs, baselines)
+    return outcome
+
+
+def run_fewshot(config: FewshotConfig, runner: Runner | None = None, console: Console | None = None) -> SweepOutcome:
+    """Train on nested seeded fractions of the training split, evaluate on the full val
+    split, and write Tables VII/VIII and the curves for each K."""
+    from trajbench.data import nested_subset
+
+    console = console or Console()
+    settings, train_split, val_split = _prepare(config.settings)
+    if config.variant not in VARIANTS:
+        raise ConfigError(f"variant must be one of {VARIANTS}, got {config.variant!r}")
+    ratios = tuple(config.ratios)
+    if not ratios:
+        raise ConfigError("no few-shot ratios given")
+    for ratio in ratios:
+        if not 0.0 < ratio <= 1.0:
+            raise ConfigError(f"few-shot ratio {ratio:g} is outside (0, 1]")
+    fractions = list(ratios) + ([1.0] if config.include_full and 1.0 not in ratios else [])
+    n_train = split_size(Path(settings.shards), train_split)
+    train_samples = {f: len(nested_subset(n_train, f, settings.seeds[0])) for f in fractions}
+    specs = [RunSpec("trajllm", config.variant, k, f, s) for f in fractions for k in settings.ks for s in settings.seeds]
+    runs = execute_runs(specs, settings, runner, console)
+    extra = {"variant": VARIANT_LABELS[config.variant],
+             "subsets": f"nested, seeded by the run seed, of {n_train} {train_split} samples"}
+    provenance = make_provenance(settings, train_split, val_split, extra)
+    outcome = SweepOutcome(runs=runs)
+    tables_dir = Path(settings.out) / "tables"
+    figures_dir = Path(settings.out) / "figures"
+    for k in settings.ks:
+        table = fewshot_table(k, runs, ratios, train_samples, provenance)
+        outcome.tables[table.name] = report.write_table(table, tables_dir)
+        points = [report.CurvePoint(r, {m: s for m in ("minADE", "minFDE", "MR")
+                                        if (s := _stat([x for x in runs if x.spec.k == k and x.spec.fraction == r], m))})
+                  for r in ratios]
+        full_runs = [x for x in runs if x.spec.k == k and x.spec.fraction == 1.0]
+        full = {m: s for m in ("minADE", "minFDE", "MR") if (s := _stat(full_runs, m))} or None
+        outcome.figures += report.fewshot_figure(
+            k, points, full, report.published_fewshot(k) or None, report.published_full_result(k),
+            provenance, figures_dir / f"fewshot_k{k}",
+        )
+    outcome.runs_file = Path(settings.out) / "fewshot_runs.json"
+    write_runs(outcome.runs_file, runs)
+    return outcome
+
+
+def print_outcome(outcome: SweepOutcome, console: Console, out: Path) -> None:
+    """A short summary: the Markdown tables and where every file is."""
+    for formats in outcome.tables.values():
+        if "md" in formats:
+            console.print(formats["md"].read_text(), markup=False, highlight=False)
+    reused = sum(r.reused for r in outcome.runs)
+    console.print(f"{len(outcome.runs)} runs ({reused} reused from earlier). Results in {out}:")
+    for path in outcome.paths():
+        console.print(f"  {path}", markup=False, highlight=False)
+
