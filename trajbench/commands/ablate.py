@@ -12,7 +12,6 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, ClassVar
 
-import click
 import typer
 from rich.console import Console
 from typer.core import TyperCommand
@@ -58,7 +57,7 @@ class MultiValueCommand(TyperCommand):
 
     multi_value_options: ClassVar[tuple[str, ...]] = MULTI_VALUE_OPTIONS
 
-    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+    def parse_args(self, ctx: Any, args: list[str]) -> list[str]:
         return super().parse_args(ctx, expand_multi_values(args, self.multi_value_options))
 
 
