@@ -1,9 +1,31 @@
-"""`trajbench evaluate` (not yet implemented: registers nothing)."""
+"""`trajbench evaluate`: predict a split with a trained run; write predictions and metrics."""
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import typer
+
+from trajbench.experiment import evaluate
 
 
 def register(app: typer.Typer) -> None:
-    """Add the command to the app. Placeholder until the command is built."""
+    """Add ``evaluate`` to the app."""
+
+    @app.command("evaluate")
+    def evaluate_command(
+        run: Path = typer.Option(..., "--run", help="Run directory written by `trajbench train`."),
+        split: str = typer.Option("val", "--split", help="Split to predict (e.g. val, mini_val)."),
+        shards: Path | None = typer.Option(
+            None, "--shards", help="Shard folder (default: the run's)."
+        ),
+        checkpoint: str = typer.Option(
+            "best", "--checkpoint", help="best | last | a checkpoint path."
+        ),
+        device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+    ) -> None:
+        """Write RUN/predictions_<split>.parquet and RUN/metrics_<split>.json; print the metrics."""
+        result = evaluate(run, split=split, shards=shards, checkpoint=checkpoint, device=device)
+        summary = {key: result[key] for key in ("split", "num_samples", "metrics", "offroad_rate")}
+        typer.echo(json.dumps(summary, indent=2, sort_keys=True))

@@ -1,9 +1,83 @@
-"""`trajbench train` (not yet implemented: registers nothing)."""
+"""`trajbench train`: train Traj-LLM (or the LSTM baseline) into a run directory.
+
+Under ``torchrun --nproc_per_node N -m trajbench train ...`` it trains with DDP.
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import typer
+
+from trajbench.experiment import RunConfig, train
 
 
 def register(app: typer.Typer) -> None:
-    """Add the command to the app. Placeholder until the command is built."""
+    """Add ``train`` to the app."""
+
+    @app.command("train")
+    def train_command(
+        shards: Path = typer.Option(
+            ..., "--shards", help="Converted shard folder (with manifest.json)."
+        ),
+        out: Path = typer.Option(
+            ..., "--out", help="Run directory to create (or continue with --resume)."
+        ),
+        preset: str = typer.Option("tiny", "--preset", help="Model preset: tiny | small | paper."),
+        variant: str = typer.Option("full", "--variant", help="full | no_llm | no_lora | no_lane."),
+        k: int = typer.Option(5, "--k", help="Number of predicted modes K (5 or 10 in the paper)."),
+        fraction: float = typer.Option(
+            1.0, "--fraction", help="Nested seeded fraction of the train split, in (0, 1]."
+        ),
+        seed: int = typer.Option(
+            0, "--seed", help="Seed of the model init, data order and subset."
+        ),
+        epochs: int | None = typer.Option(None, "--epochs", help="Epochs (default: the preset's)."),
+        batch_size: int | None = typer.Option(
+            None, "--batch-size", help="Global batch size (default: the preset's)."
+        ),
+        lr: float | None = typer.Option(
+            None, "--lr", help="AdamW learning rate (default: the preset's)."
+        ),
+        backbone: str | None = typer.Option(
+            None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: the preset's)."
+        ),
+        backbone_path: str | None = typer.Option(
+            None, "--backbone-path", help="Local folder of pretrained backbone weights."
+        ),
+        model: str = typer.Option(
+            "trajllm", "--model", help="trajllm | lstm (the learned baseline)."
+        ),
+        train_split: str | None = typer.Option(
+            None, "--train-split", help="Default: train, else mini_train."
+        ),
+        val_split: str | None = typer.Option(
+            None, "--val-split", help="Default: val, else mini_val."
+        ),
+        device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+        resume: bool = typer.Option(
+            False, "--resume", help="Continue an unfinished run from checkpoints/last.pt."
+        ),
+        quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+    ) -> None:
+        """Train a model; writes config.json, env.json, metrics.csv/json, checkpoints/, DONE."""
+        config = RunConfig(
+            shards=str(shards),
+            out=str(out),
+            preset=preset,
+            variant=variant,
+            k=k,
+            fraction=fraction,
+            seed=seed,
+            train_split=train_split,
+            val_split=val_split,
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            backbone=backbone,
+            backbone_path=backbone_path,
+            model=model,
+            device=device,
+        )
+        run_dir = train(config, resume=resume, progress=not quiet)
+        typer.echo(str(run_dir))
