@@ -1,0 +1,174 @@
+"""Table rendering (highlighting, provenance, every format), published data, provenance."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from trajbench import provenance, report
+from trajbench.errors import DataError
+from trajbench.provenance import Provenance
+from trajbench.report import Column, Row, Stat, Table
+from trajbench.schema import SCHEMA_VERSION, atomic_write_json
+
+PROV = Provenance(data_source="synthetic", backbone="minilm-l6 (pretrained)", preset="tiny",
+                  seeds=[0, 1], commit="abc123", date="2025-01-01T00:00:00Z",
+                  command="trajbench ablate --k 5", extra={"val split": "val (8 samples)"})
+
+
+def _table() -> Table:
+    columns = [
+        Column("model", "Model", kind="text", group=""),
+        Column("llm", "LLM", kind="check", group=""),
+        Column("params", "Params", kind="params", group=""),
+        Column("minADE", "minADE_5", r"minADE$_5$"),
+        Column("MR", "MR_5"),
+        Column("paper_minADE", "minADE", group="published", decimals=2),
+    ]
+    rows = [
+        Row({"model": "Traj-LLM", "llm": True, "params": 7_720_000, "minADE": Stat.of([1.0, 1.2]),
+             "MR": 0.30, "paper_minADE": 1.24}),
+        Row({"model": "w/o LLM", "llm": False, "params": 1_690_000, "minADE": Stat.of([1.3]),
+             "MR": 0.20, "paper_minADE": 1.30}),
+        Row({"model": "w/o Lane", "llm": True, "params": 5_010_000, "minADE": Stat.of([1.5]),
+             "MR": 0.2000004, "paper_minADE": 1.32}),
+        Row({"model": "oracle_x & co", "llm": False, "params": 0, "minADE": 0.01, "MR": 0.0,
+             "paper_minADE": None}, rank=False),
+    ]
+    return Table("t", "Ablation, K=5", columns, rows, PROV, notes=["50% of data"], label="tab:t",
+                 groups={"published": "paper"})
+
+
+def test_stat_mean_and_sample_std() -> None:
+    s = Stat.of([1.0, 2.0, 3.0])
+    assert s.mean == 2.0 and s.std == pytest.approx(1.0) and s.n == 3
+    assert Stat.of([4.0]).std is None
+
+
+def test_highlights_lower_is_better_ties_and_unranked_rows() -> None:
+    marks = _table().highlights()
+    assert marks["minADE"] == {0: "best", 1: "second"}  # the oracle (row 3) takes no rank
+    # 0.2 and 0.2000004 print the same at 3 decimals: both best, then 0.3 second
+    assert marks["MR"] == {1: "best", 2: "best", 0: "second"}
+    assert marks["paper_minADE"] == {0: "best", 1: "second"}
+    assert "params" not in marks and "llm" not in marks
+
+
+def test_latex_booktabs_bold_underline_and_provenance() -> None:
+    tex = report.to_latex(_table())
+    assert r"\toprule" in tex and r"\midrule" in tex and r"\bottomrule" in tex
+    assert r"\begin{tabular}{@{}l|c|c|cc|c@{}}" in tex
+    lines = {line.split(" & ")[0]: line for line in tex.splitlines() if " & " in line}
+    assert r"\textbf{1.100} $\pm$ 0.141" in lines["Traj-LLM"]
+    assert r"\underline{0.300}" in lines["Traj-LLM"] and r"\textbf{1.24}" in lines["Traj-LLM"]
+    assert r"\underline{1.300}" in lines["w/o LLM"] and r"\textbf{0.200}" in lines["w/o LLM"]
+    assert r"$\checkmark$" in lines["Traj-LLM"] and "7.72M" in lines["Traj-LLM"]
+    oracle = lines[r"oracle\_x \& co"]  # escaped, and never highlighted
+    assert r"\textbf" not in oracle and r"\underline" not in oracle
+    assert r"\multicolumn{1}{c}{paper}" in tex and r"\cmidrule(lr){6-6}" in tex
+    assert r"\label{tab:t}" in tex and r"50\% of data" in tex
+    for line in PROV.lines():
+        assert f"% {line}" in tex
+    assert "data source: synthetic" in tex.split(r"\bottomrule")[1]
+
+
+def test_markdown_highlight_and_provenance() -> None:
+    md = report.to_markdown(_table())
+    row = next(line for line in md.splitlines() if line.startswith("| Traj-LLM"))
+    assert "**1.100** ± 0.141" in row and "<u>0.300</u>" in row and "✓" in row
+    assert "| minADE (paper) |" in md
+    for line in PROV.lines():
+        assert f"- {line}" in md
+
+
+def test_csv_reads_back_with_pandas_and_carries_provenance(tmp_path: Path) -> None:
+    paths = report.write_table(_table(), tmp_path)
+    assert sorted(paths) == ["csv", "json", "md", "tex"]
+    text = paths["csv"].read_text()
+    assert text.startswith("# data source: synthetic\n")
+    frame = pd.read_csv(paths["csv"], comment="#")
+    assert list(frame["model"]) == ["Traj-LLM", "w/o LLM", "w/o Lane", "oracle_x & co"]
+    assert frame.loc[0, "minADE"] == pytest.approx(1.1)
+    assert frame.loc[0, "minADE_std"] == pytest.approx(np.std([1.0, 1.2], ddof=1))
+    assert np.isnan(frame.loc[1, "minADE_std"]) and frame.loc[1, "minADE_n"] == 1
+    assert list(frame["ranked"]) == [True, True, True, False]
+    data = json.loads(paths["json"].read_text())
+    assert data["status"] == "measured" and data["provenance"]["commit"] == "abc123"
+    assert data["rows"][0]["minADE"] == {"mean": pytest.approx(1.1), "std": pytest.approx(0.1414, abs=1e-4), "n": 2}
+    assert data["highlights"]["MR"] == {"1": "best", "2": "best", "0": "second"}
+    assert not list(tmp_path.glob(".*tmp"))  # atomic writes leave no temporaries
+
+
+@pytest.mark.parametrize("name", ["table1_comparison_k5", "table2_comparison_k10", "table3_compute",
+                                  "table5_ablation_k5", "table6_ablation_k10", "table7_fewshot_k5",
+                                  "table8_fewshot_k10"])
+def test_published_tables_are_labelled_published(name: str) -> None:
+    data = report.load_published(name)
+    assert data["status"] == "published" and data["rows"] and "source" in data
+
+
+def test_published_numbers_match_the_reference() -> None:
+    assert report.published_ablation(5)["no_lane"] == {
+        "model": "w/o Lane", "variant": "no_lane", "llm": True, "lane": False,
+        "minADE": 1.32, "minFDE": 2.64, "MR": 0.49}
+    assert report.published_ablation(10)["full"]["MR"] == 0.23
+    assert report.published_fewshot(5)[0.1] == {"ratio": 0.1, "minADE": 3.26, "minFDE": 10.07, "MR": 0.72}
+    assert report.published_fewshot(10)[0.4]["minFDE"] == 1.99
+    assert report.published_full_result(10) == {"model": "Traj-LLM", "minADE": 0.99, "minFDE": 1.73, "MR": 0.23}
+    assert report.published_parameters() == {"no_lane": 5_010_000, "no_llm": 1_690_000, "full": 7_720_000}
+    k5 = {r["model"]: r for r in report.load_published("table1_comparison_k5")["rows"]}
+    assert k5["LAformer"] == {"model": "LAformer", "minADE": 1.19, "minFDE": None, "MR": 0.48}
+    assert k5["PGP"]["MR"] == 0.52
+    assert report.published_ablation(1) == {} and report.published_fewshot(6) == {}
+
+
+def test_format_params() -> None:
+    assert [report.format_params(n) for n in (7_720_000, 12_345, 512, None)] == ["7.72M", "12.3K", "512", "-"]
+
+
+def _manifest(root: Path, source: str, splits: dict[str, int], **extra: object) -> Path:
+    atomic_write_json(root / "manifest.json", {"schema_version": SCHEMA_VERSION, "source": source,
+                                               "splits": {s: {"samples": n} for s, n in splits.items()},
+                                               **extra})
+    return root
+
+
+@pytest.mark.parametrize("source, splits, extra, label", [
+    ("synthetic", {"train": 10, "val": 5}, {}, provenance.DATA_SOURCE_SYNTHETIC),
+    ("scenarionet", {"mini_train": 10}, {}, provenance.DATA_SOURCE_SCENARIONET_MINI),
+    ("nuscenes", {"mini_train": 10, "mini_val": 4}, {}, provenance.DATA_SOURCE_NUSCENES_MINI),
+    ("nuscenes", {"train": 10, "val": 4}, {"version": "v1.0-mini"}, provenance.DATA_SOURCE_NUSCENES_MINI),
+    ("nuscenes", {"train": 10, "train_val": 3, "val": 4}, {"version": "v1.0-trainval"},
+     provenance.DATA_SOURCE_NUSCENES_FULL),
+])
+def test_data_source_labels(tmp_path: Path, source: str, splits: dict[str, int], extra: dict[str, object],
+                            label: str) -> None:
+    found = provenance.data_source(_manifest(tmp_path, source, splits, **extra))
+    assert found.label == label and found.kind == source
+    assert found.splits == splits
+
+
+def test_data_source_without_manifest_is_a_data_error(tmp_path: Path) -> None:
+    with pytest.raises(DataError, match="manifest"):
+        provenance.data_source(tmp_path)
+
+
+def test_git_commit_outside_a_checkout(tmp_path: Path) -> None:
+    assert provenance.git_commit(tmp_path) == "unknown (no git checkout)"
+    here = provenance.git_commit()
+    assert here != "unknown (no git checkout)" and len(here.split("-")[0]) == 12
+
+
+def test_sample_figure_writes_a_png(tmp_path: Path) -> None:
+    scene = report.SampleScene(
+        sample_id="a/b", lanes=[np.array([[0.0, -5.0], [0.0, 40.0]])],
+        history=np.array([[0.0, -4.0], [0.0, -2.0], [0.0, 0.0]]),
+        future=np.stack([np.zeros(12), np.arange(1, 13) * 2.0], axis=1),
+        predictions=np.stack([np.stack([np.zeros(12) + dx, np.arange(1, 13) * 2.0], axis=1) for dx in (0, 1, 2)]),
+        probabilities=np.array([0.6, 0.3, 0.1]), neighbors=[np.array([[3.5, 0.0], [3.5, 2.0]])])
+    paths = report.sample_figure(scene, tmp_path / report.safe_file_name(scene.sample_id))
+    assert [p.name for p in paths] == ["a_b.png"] and paths[0].read_bytes()[:4] == b"\x89PNG"
