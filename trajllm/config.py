@@ -98,7 +98,9 @@ class TrajLLMConfig:
         if self.mamba_layers < 0 or self.latent_dim < 0:
             raise ConfigError("mamba_layers and latent_dim must be >= 0")
         if self.hidden % self.num_heads:
-            raise ConfigError(f"hidden ({self.hidden}) must be divisible by num_heads ({self.num_heads})")
+            raise ConfigError(
+                f"hidden ({self.hidden}) must be divisible by num_heads ({self.num_heads})"
+            )
         if self.random_gpt2_width % self.random_gpt2_heads:
             raise ConfigError("random_gpt2_width must be divisible by random_gpt2_heads")
         if self.backbone_layers is not None and self.backbone_layers < 1:

@@ -33,7 +33,9 @@ class LaplaceDecoder(nn.Module):
         self.latent_dim = config.latent_dim
         self.candidate_embed = MLP(d + 1, d)
         self.candidate_step = nn.Parameter(torch.randn(config.future_steps, d) * 0.02)
-        self.lane_attention = nn.MultiheadAttention(d, config.num_heads, dropout=config.dropout, batch_first=True)
+        self.lane_attention = nn.MultiheadAttention(
+            d, config.num_heads, dropout=config.dropout, batch_first=True
+        )
         self.lane_norm = nn.LayerNorm(d)
         self.mode_queries = nn.Parameter(torch.randn(config.num_modes, d))
         self.mode_mlp = MLP(3 * d + config.latent_dim, d, hidden=2 * d)
@@ -52,19 +54,30 @@ class LaplaceDecoder(nn.Module):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Returns ``(loc [B,K,F,2], scale [B,K,F,2], mode_logits [B,K])``."""
         b, d = s_target.shape
-        if lanes is not None and cand_index is not None and cand_prob is not None and cand_mask is not None:
+        if (
+            lanes is not None
+            and cand_index is not None
+            and cand_prob is not None
+            and cand_mask is not None
+        ):
             steps, c = cand_index.shape[1], cand_index.shape[2]
             flat = cand_index.reshape(b, steps * c)
             feats = torch.gather(lanes, 1, flat[..., None].expand(-1, -1, d))
-            tokens = self.candidate_embed(torch.cat([feats, cand_prob.reshape(b, -1, 1).to(feats.dtype)], -1))
+            tokens = self.candidate_embed(
+                torch.cat([feats, cand_prob.reshape(b, -1, 1).to(feats.dtype)], -1)
+            )
             tokens = tokens + self.candidate_step[:steps].repeat_interleave(c, 0)[None]
-            attended = masked_attention(self.lane_attention, s_target[:, None], tokens, cand_mask.reshape(b, -1))
+            attended = masked_attention(
+                self.lane_attention, s_target[:, None], tokens, cand_mask.reshape(b, -1)
+            )
             s_lane = self.lane_norm(s_target + attended[:, 0])
         else:
             s_lane = self.lane_norm(s_target)
         k = self.num_modes
         if self.training and self.latent_dim:
-            latent = torch.randn(b, k, self.latent_dim, device=s_target.device, dtype=s_target.dtype)
+            latent = torch.randn(
+                b, k, self.latent_dim, device=s_target.device, dtype=s_target.dtype
+            )
         else:
             latent = s_target.new_zeros(b, k, self.latent_dim)
         context = torch.cat([g_target, s_lane], -1)[:, None].expand(-1, k, -1)

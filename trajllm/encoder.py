@@ -34,11 +34,15 @@ LANE_VECTOR_FEATURES = 9  # start(2), end(2), displacement(2), valid, connector,
 
 
 class MLP(nn.Module):
-    """Linear -> LayerNorm -> ReLU -> Linear (the small block used throughout)."""
+    """Linear -> LayerNorm -> ReLU -> Linear (the small block used throughout).
+
+    The hidden width defaults to the input width (never to a 1-wide output, whose
+    LayerNorm would output a constant).
+    """
 
     def __init__(self, in_features: int, out_features: int, hidden: int | None = None) -> None:
         super().__init__()
-        hidden = hidden or out_features
+        hidden = hidden or in_features
         self.net = nn.Sequential(
             nn.Linear(in_features, hidden),
             nn.LayerNorm(hidden),
@@ -83,26 +87,35 @@ class MaskedGRU(nn.Module):
         return state
 
 
-def agent_vectors(history: torch.Tensor, history_mask: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def agent_vectors(
+    history: torch.Tensor, history_mask: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
     """[B, N, H, 2] positions -> ([B, N, H-1, 8] vector features, [B, N, H-1] valid)."""
     start, end = history[..., :-1, :], history[..., 1:, :]
     valid = history_mask[..., :-1] & history_mask[..., 1:]
     steps = history.shape[-2] - 1
     time = torch.arange(1, steps + 1, device=history.device, dtype=history.dtype) / max(steps, 1)
     time = time.expand(*valid.shape)
-    feats = torch.cat([start, end, end - start, valid[..., None].to(history.dtype), time[..., None]], -1)
+    feats = torch.cat(
+        [start, end, end - start, valid[..., None].to(history.dtype), time[..., None]], -1
+    )
     return feats * valid[..., None].to(history.dtype), valid
 
 
 def lane_vectors(
-    points: torch.Tensor, point_mask: torch.Tensor, connector: torch.Tensor, predecessor: torch.Tensor
+    points: torch.Tensor,
+    point_mask: torch.Tensor,
+    connector: torch.Tensor,
+    predecessor: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """[B, L, P, 2] centreline points -> ([B, L, P-1, 9] vector features, [B, L, P-1] valid)."""
     start, end = points[..., :-1, :], points[..., 1:, :]
     valid = point_mask[..., :-1] & point_mask[..., 1:]
     count = valid.shape[-1]
     flags = torch.stack([connector, predecessor], -1)[:, :, None, :].expand(-1, -1, count, -1)
-    feats = torch.cat([start, end, end - start, valid[..., None].to(points.dtype), flags.to(points.dtype)], -1)
+    feats = torch.cat(
+        [start, end, end - start, valid[..., None].to(points.dtype), flags.to(points.dtype)], -1
+    )
     return feats * valid[..., None].to(points.dtype), valid
 
 
@@ -125,8 +138,12 @@ class FusionLayer(nn.Module):
         super().__init__()
         self.agent_self = nn.MultiheadAttention(hidden, heads, dropout=dropout, batch_first=True)
         self.glu = GatedFusion(hidden)
-        self.lane_from_agent = nn.MultiheadAttention(hidden, heads, dropout=dropout, batch_first=True)
-        self.agent_from_lane = nn.MultiheadAttention(hidden, heads, dropout=dropout, batch_first=True)
+        self.lane_from_agent = nn.MultiheadAttention(
+            hidden, heads, dropout=dropout, batch_first=True
+        )
+        self.agent_from_lane = nn.MultiheadAttention(
+            hidden, heads, dropout=dropout, batch_first=True
+        )
         self.lane_norm = nn.LayerNorm(hidden)
         self.agent_norm = nn.LayerNorm(hidden)
         self.drop = nn.Dropout(dropout)
@@ -144,7 +161,9 @@ class FusionLayer(nn.Module):
 class SparseContextEncoder(nn.Module):
     """Batch tensors -> agent tokens h~ [B, N, D], lane tokens f~ [B, L, D]."""
 
-    def __init__(self, hidden: int, heads: int, layers: int, num_agent_types: int, dropout: float) -> None:
+    def __init__(
+        self, hidden: int, heads: int, layers: int, num_agent_types: int, dropout: float
+    ) -> None:
         super().__init__()
         self.num_agent_types = num_agent_types
         agent_in = AGENT_STEP_FEATURES + num_agent_types + 1

@@ -24,7 +24,7 @@ Sequence and step conditioning (design choice, see ``TrajLLMConfig.lane_scan``):
 Valid lanes are packed to the front (in their given order, nearest first from the
 converters) before the scan, so padding never precedes a valid lane in the causal
 scan. Scores: ``p_{l,t} = softmax_l(MLP(S_l))`` over valid lanes; invalid lanes get
-the most negative finite logit (a sample without lanes yields a uniform, finite row).
+the logit ``MASKED_LOGIT`` = -1e9 (a sample without lanes yields a uniform, finite row).
 Top-c candidates per step are returned with their probabilities.
 """
 
@@ -36,6 +36,8 @@ from torch import nn
 
 from trajllm.config import TrajLLMConfig
 from trajllm.encoder import MLP
+
+MASKED_LOGIT = -1e9  # logit of a padded lane: softmax weight exactly 0, sums stay finite
 
 
 def instance_norm(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
@@ -64,7 +66,9 @@ class MambaLayer(nn.Module):
         self.block = MambaBlock(self.mamba_config)
         self._cuda_kernel = _mamba_ssm_available()
         self.drop = nn.Dropout(dropout)
-        self.ffn = nn.Sequential(nn.Linear(hidden, 4 * hidden), nn.ReLU(inplace=True), nn.Linear(4 * hidden, hidden))
+        self.ffn = nn.Sequential(
+            nn.Linear(hidden, 4 * hidden), nn.ReLU(inplace=True), nn.Linear(4 * hidden, hidden)
+        )
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         use_cuda = self._cuda_kernel and x.is_cuda and x.dtype == torch.float32
@@ -96,7 +100,9 @@ class LaneAwareModule(nn.Module):
         self.scan = config.lane_scan
         self.step_embedding = nn.Parameter(torch.randn(config.future_steps, d) * 0.02)
         self.layers = nn.ModuleList(
-            MambaLayer(d, config.mamba_expand, config.mamba_state, config.mamba_conv, config.dropout)
+            MambaLayer(
+                d, config.mamba_expand, config.mamba_state, config.mamba_conv, config.dropout
+            )
             for _ in range(config.mamba_layers)
         )
         self.score = MLP(d, 1)
@@ -124,10 +130,12 @@ class LaneAwareModule(nn.Module):
         packed_logits = self.score(lane_states).squeeze(-1).float()  # [B, F, L]
         logits = torch.empty_like(packed_logits)
         logits.scatter_(2, order[:, None].expand(-1, steps, -1), packed_logits)
-        logits = logits.masked_fill(~lane_mask[:, None], torch.finfo(logits.dtype).min)
+        logits = logits.masked_fill(~lane_mask[:, None], MASKED_LOGIT)
         probs = logits.softmax(-1)
         c = min(self.top_c, num_lanes)
         cand_prob, cand_index = probs.topk(c, dim=-1)
         valid_count = lane_mask.sum(-1)  # [B]
-        cand_mask = (torch.arange(c, device=lanes.device)[None, None] < valid_count[:, None, None]).expand(-1, steps, -1)
+        cand_mask = (
+            torch.arange(c, device=lanes.device)[None, None] < valid_count[:, None, None]
+        ).expand(-1, steps, -1)
         return logits, cand_index, cand_prob * cand_mask, cand_mask

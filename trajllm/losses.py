@@ -23,7 +23,9 @@ import torch
 import torch.nn.functional as F
 
 
-def winner_modes(loc: torch.Tensor, future: torch.Tensor, future_mask: torch.Tensor) -> torch.Tensor:
+def winner_modes(
+    loc: torch.Tensor, future: torch.Tensor, future_mask: torch.Tensor
+) -> torch.Tensor:
     """k* [B]: the mode with the smallest summed L2 error over valid steps."""
     error = torch.linalg.vector_norm(loc - future[:, None], dim=-1)  # [B, K, F]
     error = (error * future_mask[:, None].to(error.dtype)).sum(-1)
@@ -58,15 +60,23 @@ def regression_and_classification(
     return reg, cls
 
 
-def lane_loss(lane_logits: torch.Tensor, lane_label: torch.Tensor, lane_mask: torch.Tensor) -> torch.Tensor:
+def lane_loss(
+    lane_logits: torch.Tensor, lane_label: torch.Tensor, lane_mask: torch.Tensor
+) -> torch.Tensor:
     """sum over steps of the per-step cross-entropy, averaged over labelled samples."""
     b, steps, lanes = lane_logits.shape
     label = lane_label.clamp(min=0, max=max(lanes - 1, 0))
-    on_valid_lane = torch.gather(lane_mask, 1, label) if lanes else torch.zeros_like(lane_label, dtype=torch.bool)
+    on_valid_lane = (
+        torch.gather(lane_mask, 1, label)
+        if lanes
+        else torch.zeros_like(lane_label, dtype=torch.bool)
+    )
     valid = (lane_label >= 0) & (lane_label < lanes) & on_valid_lane
     if lanes == 0 or not bool(valid.any()):
-        return lane_logits.sum() * 0.0
-    ce = F.cross_entropy(lane_logits.float().reshape(b * steps, lanes), label.reshape(-1), reduction="none")
+        return (lane_logits * 0.0).sum()
+    ce = F.cross_entropy(
+        lane_logits.float().reshape(b * steps, lanes), label.reshape(-1), reduction="none"
+    )
     ce = (ce.view(b, steps) * valid).sum(-1)
     labelled = valid.any(-1)
     return (ce * labelled).sum() / labelled.sum().clamp(min=1)

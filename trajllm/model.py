@@ -33,7 +33,7 @@ class TrajLLMOutput:
     loc: torch.Tensor  # [B, K, F, 2] Laplace locations (the trajectories)
     scale: torch.Tensor  # [B, K, F, 2] Laplace scales, > 0
     mode_logits: torch.Tensor  # [B, K]
-    lane_logits: torch.Tensor | None  # [B, F, L]; padded lanes hold the most negative float
+    lane_logits: torch.Tensor | None  # [B, F, L]; padded lanes hold -1e9
     candidate_index: torch.Tensor | None = None  # [B, F, c] top-c lane indices per step
     candidate_prob: torch.Tensor | None = None  # [B, F, c]
 
@@ -51,7 +51,11 @@ class TrajLLM(nn.Module):
         self.config = config
         self.name = config.name
         self.encoder = SparseContextEncoder(
-            config.hidden, config.num_heads, config.encoder_layers, config.num_agent_types, config.dropout
+            config.hidden,
+            config.num_heads,
+            config.encoder_layers,
+            config.num_agent_types,
+            config.dropout,
         )
         self.interaction: InteractionModule | None = (
             InteractionModule(config, use_lora=config.uses_lora) if config.uses_llm else None
@@ -73,12 +77,18 @@ class TrajLLM(nn.Module):
             batch.lane_has_predecessor,
         )
         g = torch.cat([h, f], 1)
-        s = g if self.interaction is None else self.interaction(g, batch.agent_mask, batch.lane_mask)
+        s = (
+            g
+            if self.interaction is None
+            else self.interaction(g, batch.agent_mask, batch.lane_mask)
+        )
         g_target, s_target = g[:, 0], s[:, 0]
         lane_logits = cand_index = cand_prob = None
         if self.lane is not None:
             lane_logits, cand_index, cand_prob, cand_mask = self.lane(s_target, f, batch.lane_mask)
-            loc, scale, mode_logits = self.decoder(g_target, s_target, f, cand_index, cand_prob, cand_mask)
+            loc, scale, mode_logits = self.decoder(
+                g_target, s_target, f, cand_index, cand_prob, cand_mask
+            )
         else:
             loc, scale, mode_logits = self.decoder(g_target, s_target)
         return TrajLLMOutput(loc, scale, mode_logits, lane_logits, cand_index, cand_prob)
