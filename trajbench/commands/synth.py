@@ -1,9 +1,46 @@
-"""`trajbench synth` (not yet implemented: registers nothing)."""
+"""`trajbench synth`: write a synthetic nuScenes dataroot (see :mod:`converters.synthetic`)."""
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
 import typer
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+from converters.synthetic import SynthConfig, write_dataroot_summary
 
 
 def register(app: typer.Typer) -> None:
-    """Add the command to the app. Placeholder until the command is built."""
+    """Add ``synth`` to the app."""
+
+    @app.command("synth")
+    def synth(
+        out: Path = typer.Argument(..., help="Dataroot folder to write (created if missing)."),
+        scenes: int = typer.Option(6, "--scenes", help="Number of scenes (official nuScenes names)."),
+        seed: int = typer.Option(0, "--seed", help="Random seed; same seed -> byte-identical files."),
+        version: str = typer.Option("v1.0-trainval", "--version", help="v1.0-trainval or v1.0-mini."),
+        overwrite: bool = typer.Option(False, "--overwrite", help="Replace a dataroot already in OUT."),
+    ) -> None:
+        """Write a synthetic nuScenes dataroot (tables, map expansion, prediction split) that the devkit loads."""
+        config = SynthConfig(scenes=scenes, seed=seed, version=version, overwrite=overwrite)
+        config.validate()
+        console = Console()
+        start = time.perf_counter()
+        with Progress(
+            TextColumn("synth"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console, transient=True
+        ) as bar:
+            task = bar.add_task("scenes", total=scenes)
+            written = write_dataroot_summary(out, config, progress=lambda done, _total: bar.update(task, completed=done))
+        s = written.summary
+        console.print(
+            f"wrote {s.version} synthetic dataroot to {out} in {time.perf_counter() - start:.1f} s: "
+            f"{s.scenes} scenes, {s.samples} samples, {s.instances} instances, {s.annotations} annotations; "
+            f"locations {', '.join(s.locations)}",
+            highlight=False,
+        )
+        console.print(
+            "prediction entries: " + ", ".join(f"{split} {n}" for split, n in s.prediction_entries.items()),
+            highlight=False,
+        )
