@@ -80,7 +80,7 @@ def test_markdown_highlight_and_provenance() -> None:
     md = report.to_markdown(_table())
     row = next(line for line in md.splitlines() if line.startswith("| Traj-LLM"))
     assert "**1.100** ± 0.141" in row and "<u>0.300</u>" in row and "✓" in row
-    assert "| minADE (paper) |" in md
+    assert "Column groups: paper: minADE." in md
     for line in PROV.lines():
         assert f"- {line}" in md
 
@@ -172,3 +172,69 @@ def test_sample_figure_writes_a_png(tmp_path: Path) -> None:
         probabilities=np.array([0.6, 0.3, 0.1]), neighbors=[np.array([[3.5, 0.0], [3.5, 2.0]])])
     paths = report.sample_figure(scene, tmp_path / report.safe_file_name(scene.sample_id))
     assert [p.name for p in paths] == ["a_b.png"] and paths[0].read_bytes()[:4] == b"\x89PNG"
+
+
+def _fake_run(tmp_path: Path, k: int = 3) -> Path:
+    """A run directory with what ``trajbench plot`` reads: config.json and predictions
+    in the trainer's format (modes ranked, agent and global frames)."""
+    import sys
+
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from shard_fixtures import write_shard_folder
+
+    from trajbench.data import ShardDataset
+    from trajbench.schema import to_global
+
+    shards = write_shard_folder(tmp_path / "shards", {"mini_train": 4, "mini_val": 5}, with_maps=False)
+    run = tmp_path / "run"
+    atomic_write_json(run / "config.json", {"run": {"shards": str(shards), "model": "trajllm", "variant": "full",
+                                                    "val_split": "mini_val"},
+                                            "data": {"val_split": "mini_val"}})
+    rows: dict[str, list[object]] = {"sample_id": [], "mode": [], "probability": [], "trajectory": [],
+                                     "trajectory_global": []}
+    for s in ShardDataset(shards, "mini_val").samples:
+        for mode in range(k):
+            local = s["target_future"] + np.array([mode * 0.5, 0.0], np.float32)
+            rows["sample_id"].append(s["sample_id"])
+            rows["mode"].append(mode)
+            rows["probability"].append([0.5, 0.3, 0.2][mode])
+            rows["trajectory"].append(local.reshape(-1).tolist())
+            rows["trajectory_global"].append(
+                to_global(local, (s["origin_x"], s["origin_y"]), s["rotation"]).reshape(-1).tolist())
+    pq.write_table(pa.table(rows), run / "predictions_mini_val.parquet")
+    return run
+
+
+def test_qualitative_scenes_in_both_frames_agree(tmp_path: Path) -> None:
+    from trajbench.schema import to_global
+
+    run = _fake_run(tmp_path)
+    local = report.qualitative_scenes(run, "mini_val", 2, seed=1)
+    world = report.qualitative_scenes(run, "mini_val", 2, seed=1, frame="global")
+    assert [s.sample_id for s in local] == [s.sample_id for s in world] and len(local) == 2
+    from trajbench.data import ShardDataset
+
+    sample = {s["sample_id"]: s for s in ShardDataset(tmp_path / "shards", "mini_val").samples}[local[0].sample_id]
+    origin, rotation = (sample["origin_x"], sample["origin_y"]), sample["rotation"]
+    np.testing.assert_allclose(to_global(local[0].predictions, origin, rotation), world[0].predictions, atol=1e-3)
+    np.testing.assert_allclose(to_global(local[0].future, origin, rotation), world[0].future, atol=1e-3)
+    np.testing.assert_allclose(local[0].predictions[0], local[0].future, atol=1e-5)  # mode 0 = ground truth
+    assert local[0].probabilities.tolist() == pytest.approx([0.5, 0.3, 0.2])
+    assert len(local[0].neighbors) == 2 and local[0].lanes
+
+
+def test_plot_command_writes_one_png_per_sample(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from trajbench.cli import _app
+
+    run = _fake_run(tmp_path)
+    result = CliRunner().invoke(_app, ["plot", "--run", str(run), "--samples", "3", "--out", str(tmp_path / "fig")])
+    assert result.exit_code == 0, result.output
+    pngs = sorted((tmp_path / "fig").glob("*.png"))
+    assert len(pngs) == 3 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    bad = CliRunner().invoke(_app, ["plot", "--run", str(run), "--samples", "0", "--out", str(tmp_path / "x")])
+    assert bad.exit_code != 0 and "--samples must be >= 1" in str(bad.exception)

@@ -225,10 +225,7 @@ def to_markdown(table: Table) -> str:
     provenance."""
     marks = table.highlights()
     lines = [f"## {table.title}", ""]
-    headers = []
-    for c in table.columns:
-        heading = table.groups.get(c.group)
-        headers.append(f"{c.header} ({heading})" if heading and c.group != "measured" else c.header)
+    headers = [c.header for c in table.columns]
     lines.append("| " + " | ".join(headers) + " |")
     aligns = [":---" if c.kind == "text" else ":---:" if c.kind == "check" else "---:" for c in table.columns]
     lines.append("| " + " | ".join(aligns) + " |")
@@ -238,6 +235,11 @@ def to_markdown(table: Table) -> str:
     lines.append("")
     lines.append("Lower is better for every metric; best in **bold**, second <u>underlined</u>"
                  " (ranked within each column; rows marked as not ranked are excluded).")
+    if table.groups:
+        lines.append("Column groups: " + "; ".join(
+            f"{heading}: {', '.join(c.header for c in table.columns if c.group == group)}"
+            for group, heading in table.groups.items()
+            if any(c.group == group for c in table.columns)) + ".")
     for note in table.notes:
         lines.append(f"- {note}")
     lines.append("")
@@ -566,25 +568,30 @@ def sample_figure(scene: SampleScene, stem: Path, formats: Sequence[str] = ("png
             axis.plot(track[:, 0], track[:, 1], color="0.35", linewidth=1.2, zorder=2,
                       label="other agents" if i == 0 else None)
             axis.scatter(track[-1:, 0], track[-1:, 1], color="0.35", s=12, zorder=2)
-    order = np.argsort(-scene.probabilities)
+    order = np.argsort(-scene.probabilities, kind="stable")
     p_max = float(scene.probabilities.max()) if scene.probabilities.size else 1.0
-    for rank, mode in enumerate(order):
+    for rank, mode in enumerate(order, start=1):
         trajectory, p = scene.predictions[mode], float(scene.probabilities[mode])
-        path = np.vstack([scene.history[-1:], trajectory])
+        path = np.vstack([scene.history[-1:], trajectory]) if len(scene.history) else trajectory
         axis.plot(path[:, 0], path[:, 1], color="red", alpha=0.85,
                   linewidth=0.8 + 2.2 * p / max(p_max, 1e-9), zorder=3,
-                  label="predictions" if rank == 0 else None)
-        axis.annotate(f"{p:.2f}", trajectory[-1], fontsize=7, color="darkred", zorder=5)
-    axis.plot(scene.history[:, 0], scene.history[:, 1], color="tab:blue", linewidth=2,
-              marker="o", markersize=3, zorder=4, label="target history")
+                  label=f"prediction {rank}: p={p:.2f}")
+        axis.annotate(str(rank), trajectory[-1], fontsize=7, color="darkred", zorder=5,
+                      xytext=(2, 2), textcoords="offset points")
+    if len(scene.history):
+        axis.plot(scene.history[:, 0], scene.history[:, 1], color="tab:blue", linewidth=2,
+                  marker="o", markersize=3, zorder=4, label="target history")
     if len(scene.future):
-        truth = np.vstack([scene.history[-1:], scene.future])
+        truth = np.vstack([scene.history[-1:], scene.future]) if len(scene.history) else scene.future
         axis.plot(truth[:, 0], truth[:, 1], color="green", linewidth=2, zorder=4, label="ground truth")
-    axis.set_aspect("equal", adjustable="datalim")
-    extent = np.vstack([scene.history, scene.future.reshape(-1, 2), scene.predictions.reshape(-1, 2)])
-    centre, half = extent.mean(axis=0), max(15.0, 0.6 * float(np.ptp(extent, axis=0).max()))
+    # a square view around the target's history, future and predictions, 5 m margin
+    extent = np.vstack([scene.history.reshape(-1, 2), scene.future.reshape(-1, 2),
+                        scene.predictions.reshape(-1, 2)])
+    low, high = extent.min(axis=0), extent.max(axis=0)
+    centre, half = (low + high) / 2.0, max(15.0, float((high - low).max()) / 2.0 + 5.0)
     axis.set_xlim(centre[0] - half, centre[0] + half)
     axis.set_ylim(centre[1] - half, centre[1] + half)
+    axis.set_aspect("equal", adjustable="box")
     axis.set_xlabel("x (m)")
     axis.set_ylabel("y (m)")
     axis.legend(fontsize=7, loc="upper left")
@@ -595,3 +602,77 @@ def sample_figure(scene: SampleScene, stem: Path, formats: Sequence[str] = ("png
 def safe_file_name(text: str) -> str:
     """``text`` with anything but letters, digits, ``-``, ``_`` and ``.`` replaced by ``_``."""
     return re.sub(r"[^A-Za-z0-9._-]+", "_", text)[:120]
+
+
+def run_record(run_dir: Path | str) -> dict[str, Any]:
+    """A run directory's ``config.json`` (written by :func:`trajbench.experiment.train`)."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise ConfigError(f"{run_dir}: no config.json; is this a trajbench run directory?")
+    record: dict[str, Any] = json.loads(path.read_text())
+    return record
+
+
+def qualitative_scenes(
+    run_dir: Path | str,
+    split: str,
+    samples: int,
+    seed: int = 0,
+    frame: str = "agent",
+    shards: Path | str | None = None,
+) -> list[SampleScene]:
+    """Scenes for :func:`sample_figure` from a run's ``predictions_<split>.parquet``.
+
+    ``samples`` samples of the split are drawn with ``numpy.random.default_rng(seed)``
+    (in split order; all of them when the split is smaller). ``frame`` = ``agent``
+    (the target at the origin heading along +y) or ``global`` (map coordinates, via
+    ``global = R(-rotation) @ local + origin``).
+    """
+    import pyarrow.parquet as pq
+
+    from trajbench.data import ShardDataset
+    from trajbench.errors import DataError
+    from trajbench.schema import FUTURE_STEPS, to_global
+
+    if samples < 1:
+        raise ConfigError(f"--samples must be >= 1, got {samples}")
+    if frame not in ("agent", "global"):
+        raise ConfigError(f"--frame must be agent or global, got {frame!r}")
+    run_dir = Path(run_dir)
+    record = run_record(run_dir)
+    path = run_dir / f"predictions_{split}.parquet"
+    if not path.is_file():
+        raise DataError(f"{path} not found: evaluate the run on {split!r} first")
+    table = pq.read_table(path).to_pandas()
+    root = Path(shards) if shards is not None else Path(record["run"]["shards"])
+    dataset = ShardDataset(root, split)
+    by_id = {str(s["sample_id"]): s for s in dataset.samples}
+    ids = list(dict.fromkeys(table["sample_id"]))
+    missing = [i for i in ids if i not in by_id]
+    if missing:
+        raise DataError(f"{path}: {len(missing)} predicted samples are not in {root}/{split} "
+                        f"(first: {missing[0]}); pass the shard folder the run was evaluated on")
+    chosen = sorted(np.random.default_rng(seed).choice(len(ids), size=min(samples, len(ids)), replace=False))
+    column = "trajectory" if frame == "agent" else "trajectory_global"
+    run = record.get("run", {})
+    scenes = []
+    for index in chosen:
+        sample_id = ids[int(index)]
+        sample = by_id[sample_id]
+        rows = table[table["sample_id"] == sample_id].sort_values("mode")
+        predictions = np.stack([np.asarray(t, np.float64).reshape(FUTURE_STEPS, 2) for t in rows[column]])
+        probabilities = rows["probability"].to_numpy(np.float64)
+        origin, rotation = (sample["origin_x"], sample["origin_y"]), float(sample["rotation"])
+
+        def place(points: np.ndarray, origin: Any = origin, rotation: float = rotation) -> np.ndarray:
+            points = np.asarray(points, np.float64)
+            return points if frame == "agent" else to_global(points, origin, rotation)
+
+        lanes = [place(p[m]) for p, m in zip(sample["lane_points"], sample["lane_point_mask"], strict=True) if m.sum() >= 2]
+        neighbors = [place(h[m]) for h, m in zip(sample["neighbor_history"], sample["neighbor_history_mask"], strict=True) if m.any()]
+        history = place(sample["target_history"][sample["target_history_mask"]])
+        future = place(sample["target_future"][sample["target_future_mask"]])
+        title = (f"{sample_id} | {run.get('model', '?')} {run.get('variant', '')} K={len(probabilities)} | "
+                 f"{split} | {frame} frame")
+        scenes.append(SampleScene(sample_id, lanes, history, future, predictions, probabilities, neighbors, title))
+    return scenes

@@ -406,17 +406,21 @@ def execute_runs(
 
 
 def default_baselines() -> tuple[str, ...]:
-    """Every registered non-learned baseline (``baselines.BASELINES`` / ``available()``)."""
+    """Every registered baseline (``baselines.BASELINES``) except the learned ones,
+    which are trained as runs (``LEARNED_BASELINES``)."""
     import baselines
 
-    for attribute in ("available_baselines", "available", "names"):
-        function = getattr(baselines, attribute, None)
-        if callable(function):
-            return tuple(str(n) for n in function())
-    registry = getattr(baselines, "BASELINES", None) or getattr(baselines, "REGISTRY", None)
-    if isinstance(registry, Mapping):
-        return tuple(str(n) for n in registry)
-    raise ConfigError("the baselines package lists no baselines; name them with --baselines")
+    registry = getattr(baselines, "BASELINES", None)
+    if not isinstance(registry, Mapping) or not registry:
+        raise ConfigError("the baselines package lists no baselines; name them with --baselines")
+    return tuple(str(n) for n in registry if n not in LEARNED_BASELINES)
+
+
+def is_oracle(name: str, predictor: Any) -> bool:
+    """A baseline that reads the ground truth (``baselines.ORACLES`` or its own flag)."""
+    import baselines
+
+    return name in getattr(baselines, "ORACLES", ()) or bool(getattr(predictor, "oracle", False))
 
 
 def evaluate_predictor(predictor: Any, shards: Path, split: str, k: int, batch_size: int = 64) -> dict[str, float]:
@@ -461,8 +465,7 @@ def evaluate_baselines(
     for name in names:
         predictor = get_baseline(name)
         label = str(getattr(predictor, "name", name))
-        oracle = bool(getattr(predictor, "oracle", False) or getattr(predictor, "is_oracle", False)
-                      or "oracle" in name.lower())
+        oracle = is_oracle(name, predictor)
         for k in settings.ks:
             path = Path(settings.out) / "baselines" / str(settings.val_split) / f"{report.safe_file_name(name)}-k{k}.json"
             cached = json.loads(path.read_text()) if path.is_file() else None
@@ -559,11 +562,11 @@ def _metric_columns(k: int) -> list[Column]:
     ]
 
 
-def _published_columns() -> list[Column]:
+def _published_columns(k: int) -> list[Column]:
     return [
-        Column("paper_minADE", "minADE", group="published", decimals=2),
-        Column("paper_minFDE", "minFDE", group="published", decimals=2),
-        Column("paper_MR", "MR", group="published", decimals=2),
+        Column("paper_minADE", f"paper minADE_{k}", rf"minADE$_{{{k}}}$", group="published", decimals=2),
+        Column("paper_minFDE", f"paper minFDE_{k}", rf"minFDE$_{{{k}}}$", group="published", decimals=2),
+        Column("paper_MR", f"paper MR_{k}", rf"MR$_{{{k}}}$", group="published", decimals=2),
     ]
 
 
@@ -592,8 +595,8 @@ def ablation_table(
         Column("params", "Trainable params", kind="params", group=""),
         Column("seeds", "Seeds", kind="int", group=""),
         *_metric_columns(k),
-        *_published_columns(),
-        Column("paper_params", "Params", kind="params", group="published"),
+        *_published_columns(k),
+        Column("paper_params", "paper params", "Params", kind="params", group="published"),
     ]
     rows: list[Row] = []
     for variant in variants:
@@ -620,7 +623,10 @@ def ablation_table(
         cells.update({m: _stat(chosen, m) for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
         rows.append(Row(cells))
     for base in (b for b in baselines if b.k == k):
-        label = f"{base.label} (oracle, not ranked)" if base.oracle else f"{base.label} (baseline)"
+        if base.oracle:
+            label = f"{base.label} (not ranked)" if "oracle" in base.label else f"{base.label} (oracle, not ranked)"
+        else:
+            label = f"{base.label} (baseline)"
         cells = {"model": label, "llm": False, "lora": False, "lane": False, "params": 0, "seeds": None}
         cells.update({m: base.metrics[m] for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
         rows.append(Row(cells, rank=not base.oracle))
@@ -660,7 +666,7 @@ def fewshot_table(
         Column("train_samples", "Train samples", kind="int", group=""),
         Column("seeds", "Seeds", kind="int", group=""),
         *_metric_columns(k),
-        *_published_columns(),
+        *_published_columns(k),
     ]
     rows: list[Row] = []
     extra_full = 1.0 not in ratios and any(r.spec.fraction == 1.0 and r.spec.k == k for r in runs)
@@ -828,9 +834,9 @@ def print_outcome(outcome: SweepOutcome, console: Console, out: Path) -> None:
     """A short summary: the Markdown tables and where every file is."""
     for formats in outcome.tables.values():
         if "md" in formats:
-            console.print(formats["md"].read_text(), markup=False, highlight=False)
+            console.print(formats["md"].read_text(), markup=False, highlight=False, soft_wrap=True)
     reused = sum(r.reused for r in outcome.runs)
     console.print(f"{len(outcome.runs)} runs ({reused} reused from earlier). Results in {out}:")
     for path in outcome.paths():
-        console.print(f"  {path}", markup=False, highlight=False)
+        console.print(f"  {path}", markup=False, highlight=False, soft_wrap=True)
 
