@@ -266,6 +266,7 @@ class PhysicsOracle:
     """
 
     name = "physics oracle (uses ground truth)"
+    oracle = True  # reads batch.future: report apart from real predictors
 
     def __init__(self, criterion: str = "frobenius", heading_update: str = "start") -> None:
         if criterion not in ORACLE_CRITERIA:

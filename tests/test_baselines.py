@@ -421,6 +421,7 @@ def test_predictors_satisfy_the_protocol(name, kwargs):
     assert (prediction.probabilities >= 0).all()
     torch.testing.assert_close(prediction.probabilities.sum(1), torch.ones(6), rtol=0, atol=1e-5)
     assert (name in baselines.ORACLES) == ("ground truth" in predictor.name)
+    assert (name in baselines.ORACLES) == bool(getattr(predictor, "oracle", False))
 
 
 def test_registry_rejects_unknown_names():
