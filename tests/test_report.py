@@ -238,3 +238,10 @@ def test_plot_command_writes_one_png_per_sample(tmp_path: Path) -> None:
     assert len(pngs) == 3 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
     bad = CliRunner().invoke(_app, ["plot", "--run", str(run), "--samples", "0", "--out", str(tmp_path / "x")])
     assert bad.exit_code != 0 and "--samples must be >= 1" in str(bad.exception)
+
+
+def test_a_synthetic_dataroot_converted_as_nuscenes_is_labelled_synthetic(tmp_path: Path) -> None:
+    root = _manifest(tmp_path, "nuscenes", {"train": 5, "val": 2}, nuscenes_version="v1.0-trainval",
+                     data_source="synthetic nuScenes-format dataroot")
+    found = provenance.data_source(root)
+    assert (found.kind, found.label) == ("synthetic", provenance.DATA_SOURCE_SYNTHETIC)

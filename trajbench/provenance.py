@@ -120,11 +120,12 @@ def _source_column(root: Path) -> set[str]:
 def data_source(root: Path | str) -> DataSource:
     """Identify the data behind a shard folder from its manifest and ``source`` column.
 
-    - ``synthetic`` -> "synthetic"
+    - ``synthetic``, or a nuScenes conversion whose manifest ``data_source`` says
+      synthetic (a `trajbench synth` dataroot) -> "synthetic"
     - ``scenarionet`` -> "real nuScenes-mini via ScenarioNet" when the manifest or the
       split names say v1.0-mini, else "real nuScenes via ScenarioNet"
-    - ``nuscenes`` -> "real nuScenes v1.0-mini" when the version/splits are mini, else
-      "full nuScenes (v1.0-trainval)"
+    - ``nuscenes`` -> "real nuScenes v1.0-mini" when the manifest's ``nuscenes_version``
+      (else the split names) says mini, else "full nuScenes (v1.0-trainval)"
 
     Raises :class:`DataError` when the folder has no manifest or mixes sources.
     """
@@ -144,14 +145,20 @@ def data_source(root: Path | str) -> DataSource:
             f"column give {sorted(sources) or 'nothing'})"
         )
     kind = sources.pop()
-    splits = _manifest_splits(manifest)
+    splits = _manifest_splits(manifest, root)
     split_names = set(splits) or {p.name for p in root.iterdir() if p.is_dir() and p.name != "maps"}
-    text = _manifest_text(manifest)
-    mini = ("v1.0-mini" in text or "nuscenes-mini" in text) or (
-        bool(split_names) and split_names <= _MINI_SPLITS
-    )
-    if kind == "synthetic":
-        label = DATA_SOURCE_SYNTHETIC
+    declared_data = str(manifest.get("data_source", "")).lower()
+    version = manifest.get("nuscenes_version", manifest.get("version"))
+    if isinstance(version, str):
+        mini = version == "v1.0-mini"
+    else:
+        text = _manifest_text(manifest)
+        mini = ("v1.0-mini" in text or "nuscenes-mini" in text) or (
+            bool(split_names) and split_names <= _MINI_SPLITS
+        )
+    if kind == "synthetic" or declared_data.startswith("synthetic"):
+        # `trajbench synth` dataroots pass through the nuScenes converter, which says so
+        kind, label = "synthetic", DATA_SOURCE_SYNTHETIC
     elif kind == "scenarionet":
         label = DATA_SOURCE_SCENARIONET_MINI if mini else DATA_SOURCE_SCENARIONET
     elif kind == "nuscenes":
