@@ -145,7 +145,7 @@ def data_source(root: Path | str) -> DataSource:
             f"column give {sorted(sources) or 'nothing'})"
         )
     kind = sources.pop()
-    splits = _manifest_splits(manifest, root)
+    splits = _manifest_splits(manifest)
     split_names = set(splits) or {p.name for p in root.iterdir() if p.is_dir() and p.name != "maps"}
     declared_data = str(manifest.get("data_source", "")).lower()
     version = manifest.get("nuscenes_version", manifest.get("version"))
