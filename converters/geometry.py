@@ -118,8 +118,11 @@ def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
 def yaw_from_quaternion(quaternion: np.ndarray) -> np.ndarray:
     """Yaw of quaternions [w, x, y, z] (..., 4): the angle of the rotated x axis in the xy plane.
 
-    yaw = atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)), the nuScenes devkit's ``quaternion_yaw``.
+    yaw = atan2(2 (w z + x y), w^2 + x^2 - y^2 - z^2), the nuScenes devkit's
+    ``quaternion_yaw``. The form is scale-free, so like the devkit (which normalises
+    first) it gives the same yaw for the not-quite-unit quaternions that rounded files
+    hold; for a unit quaternion it equals atan2(2 (w z + x y), 1 - 2 (y^2 + z^2)).
     """
     q = np.asarray(quaternion, dtype=np.float64)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.arctan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z)
