@@ -46,6 +46,7 @@ import json
 from array import array
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from itertools import repeat
 from pathlib import Path
 from typing import Any
 
@@ -139,78 +140,105 @@ class _Columns:
     timestamp), ``vec3`` / ``vec4`` (a list of that many numbers; stored flat as float64),
     ``ref`` (a token of another table, resolved through ``refs[name]`` to an index; -2
     when it names nothing) or ``ptr`` (a token of this table or "", resolved later).
+    The per-record work is a few appends; types are checked per column afterwards, and
+    a record that does not fit is diagnosed field by field for the error message.
     """
 
     def __init__(self, path: Path, fields: Mapping[str, str], refs: Mapping[str, Mapping[str, int]]):
         self.path = path
         self.fields = dict(fields)
-        self.refs = refs
         self.count = 0
         self.strings: dict[str, list[str]] = {}
         self.numbers: dict[str, array] = {}
         self.ints: dict[str, array] = {}
-        self.first_dangling: dict[str, tuple[int, str, str]] = {}
+        ops: list[tuple[str, Callable[[Any], Any]]] = []
         for name, kind in self.fields.items():
             if kind in ("str", "ptr"):
                 self.strings[name] = []
+                ops.append((name, self.strings[name].append))
             elif kind in ("vec3", "vec4"):
                 self.numbers[name] = array("d")
-            else:
-                self.ints[name] = array("q")
-
-    def _where(self, record: Mapping[str, Any]) -> str:
-        token = record.get("token")
-        label = f" (token {token!r})" if isinstance(token, str) else ""
-        return f"{self.path}: record {self.count}{label}"
-
-    def hook(self, pairs: list[tuple[str, Any]]) -> None:
-        record = dict(pairs)
-        for name, kind in self.fields.items():
-            if name not in record:
-                raise DataError(f"{self._where(record)} lacks the field {name!r}")
-            value = record[name]
-            if kind == "str" or kind == "ptr":
-                if not isinstance(value, str):
-                    raise DataError(f"{self._where(record)}: field {name!r} must be a string, got {value!r}")
-                self.strings[name].append(value)
+                ops.append((name, self._vector(self.numbers[name], 3 if kind == "vec3" else 4)))
             elif kind == "ref":
-                if not isinstance(value, str):
-                    raise DataError(f"{self._where(record)}: field {name!r} must be a token string, got {value!r}")
-                index = self.refs[name].get(value, -2)
-                if index == -2 and name not in self.first_dangling:
-                    self.first_dangling[name] = (self.count, str(record.get("token", "?")), value)
-                self.ints[name].append(index)
+                self.ints[name] = array("q")
+                ops.append((name, self._reference(self.ints[name], refs[name])))
             elif kind == "int":
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or (
-                    isinstance(value, float) and not value.is_integer()
-                ):
-                    raise DataError(f"{self._where(record)}: field {name!r} must be an integer, got {value!r}")
-                self.ints[name].append(int(value))
+                self.ints[name] = array("q")
+                ops.append((name, self.ints[name].append))
             else:
-                size = 3 if kind == "vec3" else 4
-                if not isinstance(value, list) or len(value) != size:
-                    raise DataError(
-                        f"{self._where(record)}: field {name!r} must be a list of {size} numbers, got {value!r}"
-                    )
-                try:
-                    self.numbers[name].extend(value)
-                except TypeError:
-                    raise DataError(
-                        f"{self._where(record)}: field {name!r} must be a list of {size} numbers, got {value!r}"
-                    ) from None
+                raise ValueError(f"unknown field kind {kind!r}")
+        self._ops = tuple(ops)
+
+    @staticmethod
+    def _vector(store: array, size: int) -> Callable[[Any], None]:
+        def add(value: Any) -> None:
+            if type(value) is not list or len(value) != size:
+                raise ValueError
+            store.extend(value)
+
+        return add
+
+    @staticmethod
+    def _reference(store: array, index: Mapping[str, int]) -> Callable[[Any], None]:
+        get = index.get
+
+        def add(value: Any) -> None:
+            store.append(get(value, -2))
+
+        return add
+
+    def hook(self, record: dict[str, Any]) -> None:
+        try:
+            for name, op in self._ops:
+                op(record[name])
+        except (KeyError, TypeError, ValueError, OverflowError):
+            self._diagnose(record)
         self.count += 1
         return None
 
-    def check_references(self, target_table: Mapping[str, str]) -> None:
-        """Raise for the first token of a ``ref`` field that names no record."""
-        for name, (index, token, value) in self.first_dangling.items():
-            raise DataError(
-                f"{self.path}: record {index} (token {token!r}): {name} {value!r} names no record "
-                f"of {target_table[name]}"
-            )
+    def _where(self, record: Mapping[str, Any], index: int | None = None) -> str:
+        token = record.get("token")
+        label = f" (token {token!r})" if isinstance(token, str) else ""
+        return f"{self.path}: record {self.count if index is None else index}{label}"
+
+    def _diagnose(self, record: Mapping[str, Any]) -> None:
+        """Name the first field of ``record`` that does not fit; always raises."""
+        where = self._where(record)
+        for name, kind in self.fields.items():
+            if name not in record:
+                raise DataError(f"{where} lacks the field {name!r}")
+            value = record[name]
+            if kind in ("str", "ptr", "ref") and not isinstance(value, str):
+                raise DataError(f"{where}: field {name!r} must be a string, got {value!r}")
+            if kind == "int" and (isinstance(value, bool) or not isinstance(value, int) or abs(value) >= 2**63):
+                raise DataError(f"{where}: field {name!r} must be an integer, got {value!r}")
+            if kind in ("vec3", "vec4"):
+                size = 3 if kind == "vec3" else 4
+                if not isinstance(value, list) or len(value) != size or not all(
+                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+                ):
+                    raise DataError(f"{where}: field {name!r} must be a list of {size} numbers, got {value!r}")
+        raise DataError(f"{where}: malformed record")
+
+    def finish(self, targets: Mapping[str, str]) -> None:
+        """Column checks after parsing: string types and references that name nothing."""
+        tokens = self.strings.get("token")
+        for name, column in self.strings.items():
+            if set(map(type, column)) - {str}:
+                i = next(i for i, v in enumerate(column) if not isinstance(v, str))
+                raise DataError(f"{self.path}: record {i}: field {name!r} must be a string, got {column[i]!r}")
+        for name, kind in self.fields.items():
+            if kind != "ref":
+                continue
+            resolved = np.frombuffer(self.ints[name], dtype=np.int64) if len(self.ints[name]) else np.zeros(0, np.int64)
+            bad = np.flatnonzero(resolved == -2)
+            if len(bad):
+                i = int(bad[0])
+                token = f" (token {tokens[i]!r})" if tokens is not None else ""
+                raise DataError(f"{self.path}: record {i}{token}: {name} names no record of {targets[name]}")
 
 
-def _read_table(path: Path, columns: _Columns) -> None:
+def _read_table(path: Path, columns: _Columns, targets: Mapping[str, str]) -> None:
     if not path.is_file():
         raise DataError(f"{path}: table not found")
     try:
@@ -220,11 +248,13 @@ def _read_table(path: Path, columns: _Columns) -> None:
     if not text.lstrip().startswith("["):
         raise DataError(f"{path}: malformed table, expected a JSON list of records")
     try:
-        parsed = json.loads(text, object_pairs_hook=columns.hook)
+        parsed = json.loads(text, object_hook=columns.hook)
     except json.JSONDecodeError as error:
         raise DataError(f"{path}: invalid JSON ({error})") from None
+    del text
     if not isinstance(parsed, list) or len(parsed) != columns.count or any(v is not None for v in parsed):
         raise DataError(f"{path}: malformed table, expected a JSON list of records (objects)")
+    columns.finish(targets)
 
 
 def _index(tokens: Sequence[str], path: Path) -> dict[str, int]:
@@ -284,8 +314,7 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     def table(name: str, fields: Mapping[str, str], refs: Mapping[str, Mapping[str, int]] | None = None,
               targets: Mapping[str, str] | None = None) -> _Columns:
         columns = _Columns(version_dir / f"{name}.json", fields, refs or {})
-        _read_table(columns.path, columns)
-        columns.check_references(targets or {})
+        _read_table(columns.path, columns, targets or {})
         return columns
 
     category = table("category", {"token": "str", "name": "str"})
@@ -310,10 +339,13 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
         {"sample_token": "sample.json", "instance_token": "instance.json"},
     )
     ann_index = _index(ann.strings["token"], ann.path)
+    if "" in ann_index:
+        raise DataError(f"{ann.path}: record {ann_index['']} has an empty token")
+    ann_index[""] = -1  # "" ends a chain
     pointers = {}
     for name in ("prev", "next"):
-        resolved = np.fromiter((ann_index.get(t, -2) if t else -1 for t in ann.strings[name]),
-                               dtype=np.int64, count=ann.count)
+        resolved = np.fromiter(map(ann_index.get, ann.strings[name], repeat(-2)), dtype=np.int64,
+                               count=ann.count)
         bad = np.flatnonzero(resolved == -2)
         if len(bad):
             i = int(bad[0])
