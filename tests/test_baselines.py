@@ -48,6 +48,7 @@ def make_sample(
         "origin_x": 0.0,
         "origin_y": 0.0,
         "rotation": 0.0,
+        "origin_yaw": np.pi / 2,  # heading along +y in this (already local) frame
         "target_history": np.where(mask[:, None], history, 0.0).astype(np.float32),
         "target_history_mask": mask,
         "target_future": np.asarray(future, np.float32),
@@ -62,6 +63,7 @@ def make_sample(
         "lane_point_mask": lane_mask,
         "lane_is_connector": np.zeros(len(segments), bool),
         "lane_has_predecessor": np.zeros(len(segments), bool),
+        "lane_predecessor": np.full(len(segments), -1, np.int32),
         "lane_predecessor": np.full(len(segments), -1, np.int32),
         "lane_label": np.full(F, -1, np.int32),
     }

@@ -11,11 +11,15 @@ P points per lane segment):
 - ``lane_points`` [B, L, P, 2], ``lane_point_mask`` [B, L, P], ``lane_mask`` [B, L],
   ``lane_is_connector`` / ``lane_has_predecessor`` [B, L] (float 0/1)
 - ``future`` [B, F, 2], ``future_mask`` [B, F], ``lane_label`` [B, F] (-1 = none)
+- ``lane_predecessor`` [B, L] (long; index of the predecessor segment in the sample, -1 none)
+- ``heading`` [B]: the target's current heading in the batch frame (pi/2 in the agent
+  frame, the global yaw in the translate frame)
 - ``origin`` [B, 2] (float64), ``rotation`` [B] (float64), ``sample_id`` list[str]
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -46,6 +50,14 @@ class Batch:
     rotation: torch.Tensor
     sample_id: list[str]
     location: list[str]
+    lane_predecessor: torch.Tensor | None = None  # filled with -1 when not given
+    heading: torch.Tensor | None = None  # filled with pi/2 (agent frame) when not given
+
+    def __post_init__(self) -> None:
+        if self.lane_predecessor is None:
+            self.lane_predecessor = torch.full(self.lane_mask.shape, -1, dtype=torch.long)
+        if self.heading is None:
+            self.heading = torch.full((self.future.shape[0],), math.pi / 2)
 
     @property
     def size(self) -> int:
@@ -142,6 +154,8 @@ def collate(
     lane_point_mask = np.zeros((b, lanes, p), bool)
     lane_is_connector = np.zeros((b, lanes), np.float32)
     lane_has_predecessor = np.zeros((b, lanes), np.float32)
+    lane_predecessor = np.full((b, lanes), -1, np.int64)
+    heading = np.zeros((b,), np.float32)
     future = np.zeros((b, f, 2), np.float32)
     future_mask = np.zeros((b, f), bool)
     lane_label = np.full((b, f), -1, np.int64)
@@ -163,12 +177,16 @@ def collate(
             lane_point_mask[i, :m] = s["lane_point_mask"][:m]
             lane_is_connector[i, :m] = s["lane_is_connector"][:m]
             lane_has_predecessor[i, :m] = s["lane_has_predecessor"][:m]
+            pred = np.asarray(s["lane_predecessor"][:m], np.int64)
+            lane_predecessor[i, :m] = np.where(pred < m, pred, -1)
         future[i] = s["target_future"]
         future_mask[i] = s["target_future_mask"]
         labels = np.asarray(s["lane_label"], np.int64)
         lane_label[i] = np.where(labels < m, labels, -1)  # a label beyond the cap is unknown
         origin[i] = (s["origin_x"], s["origin_y"])
         rotation[i] = s["rotation"]
+        # local heading = global yaw + rotation (pi/2 in the agent frame)
+        heading[i] = float(s["origin_yaw"]) + float(s["rotation"])
 
     agent_mask = agent_history_mask.any(axis=-1)
     lane_mask = lane_point_mask.any(axis=-1)
@@ -182,6 +200,8 @@ def collate(
         lane_mask=torch.from_numpy(lane_mask),
         lane_is_connector=torch.from_numpy(lane_is_connector),
         lane_has_predecessor=torch.from_numpy(lane_has_predecessor),
+        lane_predecessor=torch.from_numpy(lane_predecessor),
+        heading=torch.from_numpy(heading),
         future=torch.from_numpy(future),
         future_mask=torch.from_numpy(future_mask),
         lane_label=torch.from_numpy(lane_label),
