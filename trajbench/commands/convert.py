@@ -17,6 +17,7 @@ import typer
 from rich.console import Console
 
 from converters.common import ConvertConfig
+from converters.scenarionet import DEFAULT_MIN_DISPLACEMENT
 from trajbench.errors import ConfigError
 
 SOURCES = ("nuscenes", "scenarionet")
@@ -31,8 +32,13 @@ def convert_source(
     splits: list[str],
     config: ConvertConfig,
     progress: bool,
+    scenarionet_options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Dispatch to the converter of ``source``; returns the manifest."""
+    """Dispatch to the converter of ``source``; returns the manifest.
+
+    ``scenarionet_options`` (split_mode, val_fraction, split_seed, min_displacement,
+    include_sdc) go to :func:`converters.scenarionet.convert_scenarionet`.
+    """
     console = Console(stderr=True)
 
     def log(message: str) -> None:
@@ -45,9 +51,10 @@ def convert_source(
         return convert_nuscenes(source_path, out, version=version, splits=splits, config=config,
                                 progress=progress, log=log)
     if source == "scenarionet":
-        from converters.scenarionet import convert_scenarionet  # written alongside; imported lazily
+        from converters.scenarionet import convert_scenarionet
 
-        return convert_scenarionet(source_path, out, splits=splits, config=config, progress=progress)
+        return convert_scenarionet(source_path, out, splits=splits, config=config, progress=progress,
+                                   **(scenarionet_options or {}))
     raise ConfigError(f"unknown source {source!r}; use one of {list(SOURCES)}")
 
 
@@ -71,6 +78,17 @@ def register(app: typer.Typer) -> None:
         scenes_per_shard: int = typer.Option(16, "--scenes-per-shard", help="Scenes per Parquet shard."),
         workers: int = typer.Option(1, "--workers", help="Worker processes (shards are written in parallel)."),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress output."),
+        split_mode: str = typer.Option(
+            "auto", "--split-mode",
+            help="ScenarioNet: auto (official nuScenes split for nuScenes scenes, else seeded) | official | seeded.",
+        ),
+        val_fraction: float = typer.Option(0.25, "--val-fraction", help="ScenarioNet seeded split: share of scenes in val."),
+        split_seed: int = typer.Option(0, "--split-seed", help="ScenarioNet seeded split: seed."),
+        min_displacement: float = typer.Option(
+            DEFAULT_MIN_DISPLACEMENT, "--min-displacement",
+            help="ScenarioNet: a target must move this many metres over history + future (parked cars are left out).",
+        ),
+        include_sdc: bool = typer.Option(False, "--include-sdc", help="ScenarioNet: the ego as target and neighbour."),
     ) -> None:
         """Convert prediction samples to trajbench Parquet shards; print the per-split counts."""
         config = ConvertConfig(
@@ -81,7 +99,10 @@ def register(app: typer.Typer) -> None:
             scenes_per_shard=scenes_per_shard,
             workers=workers,
         )
+        scenarionet_options = {"split_mode": split_mode, "val_fraction": val_fraction, "split_seed": split_seed,
+                               "min_displacement": min_displacement, "include_sdc": include_sdc}
         manifest = convert_source(dataroot, out, source=source, version=version, splits=list(split),
-                                  config=config, progress=not no_progress)
+                                  config=config, progress=not no_progress,
+                                  scenarionet_options=scenarionet_options if source == "scenarionet" else None)
         typer.echo(json.dumps({"out": str(out), "splits": manifest["splits"],
                                "data_source": manifest.get("data_source")}, indent=2, sort_keys=True))
