@@ -217,6 +217,7 @@ class LaneFollowing:
         points: np.ndarray,
         point_mask: np.ndarray,
         steps: int,
+        heading: float = HEADING,
     ) -> tuple[list[np.ndarray], list[float]]:
         cfg = self.config
         segments = [points[i][point_mask[i]] for i in range(len(points))]
@@ -229,7 +230,7 @@ class LaneFollowing:
         modes: list[np.ndarray] = []
         scores: list[float] = []
         distances, pieces, directions, feet = _project_all(origin, segments)
-        heading_gaps = np.abs(_wrap(directions - HEADING))
+        heading_gaps = np.abs(_wrap(directions - heading))
         merge = np.clip(1.0 - DT * np.arange(1, steps + 1) / cfg.merge_time, 0.0, 1.0)
         for index in range(len(segments)):
             distance, piece = float(distances[index]), int(pieces[index])
@@ -305,7 +306,8 @@ class LaneFollowing:
         lane_counts = np.zeros(b, dtype=np.int64)
         for i in range(b):
             modes, scores = self._lane_modes(
-                kin.position[i], float(kin.speed[i]), points[i], point_mask[i], steps
+                kin.position[i], float(kin.speed[i]), points[i], point_mask[i], steps,
+                float(kin.heading[i]),
             )
             modes, scores = self._deduplicate(modes, scores, num_modes)
             lane_counts[i] = len(modes)

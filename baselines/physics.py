@@ -5,9 +5,8 @@ Everything works in the batch's agent frame: the target's history
 ``batch.agent_history[:, 0]`` [B, H, 2] (mask ``agent_history_mask[:, 0]``), 2 Hz
 (dt = 0.5 s), oldest first, the current position last (= (0, 0)), and the current
 heading along +y (the schema's ``agent`` frame, rotation = pi/2 - yaw). In a
-``translate``-frame batch (rotation 0) the heading is not known from the frame, so
-the heading-based models below would be wrong there; :class:`ConstantVelocity` is the
-one physics model that needs no heading.
+``translate``-frame batch the heading-based models take the heading from
+``Batch.heading`` (the global yaw there).
 
 Kinematics from the history, and how they correspond to the devkit's
 (``nuscenes/prediction/models/physics.py`` with ``PredictHelper``), with p0 the current,
@@ -107,8 +106,14 @@ def trailing_valid_count(mask: np.ndarray) -> np.ndarray:
     return run.sum(axis=1)
 
 
-def history_kinematics(history: np.ndarray, mask: np.ndarray, dt: float = DT) -> Kinematics:
-    """Speed, acceleration, yaw rate and velocity from a [B, H, 2] history (see module doc)."""
+def history_kinematics(
+    history: np.ndarray, mask: np.ndarray, dt: float = DT, heading: np.ndarray | None = None
+) -> Kinematics:
+    """Speed, acceleration, yaw rate and velocity from a [B, H, 2] history (see module doc).
+
+    ``heading`` [B] is the target's heading in the history's frame (``Batch.heading``);
+    None means the agent frame (+y).
+    """
     history = np.asarray(history, np.float64)
     b, h, _ = history.shape
     count = trailing_valid_count(mask)
@@ -135,12 +140,15 @@ def history_kinematics(history: np.ndarray, mask: np.ndarray, dt: float = DT) ->
         speed=speed,
         acceleration=acceleration,
         yaw_rate=yaw_rate,
-        heading=np.full(b, HEADING),
+        heading=np.full(b, HEADING) if heading is None else np.asarray(heading, np.float64),
     )
 
 
 def batch_kinematics(batch: Batch) -> Kinematics:
-    return history_kinematics(_numpy(batch.target_history), _numpy(batch.target_history_mask))
+    heading = None if batch.heading is None else _numpy(batch.heading)
+    return history_kinematics(
+        _numpy(batch.target_history), _numpy(batch.target_history_mask), heading=heading
+    )
 
 
 def _times(steps: int, dt: float) -> np.ndarray:

@@ -64,7 +64,6 @@ def make_sample(
         "lane_is_connector": np.zeros(len(segments), bool),
         "lane_has_predecessor": np.zeros(len(segments), bool),
         "lane_predecessor": np.full(len(segments), -1, np.int32),
-        "lane_predecessor": np.full(len(segments), -1, np.int32),
         "lane_label": np.full(F, -1, np.int32),
     }
 
@@ -127,6 +126,19 @@ def test_constant_velocity_heading_uses_the_frame_heading():
     path = physics.ConstantVelocityHeading().predict(batch, 1).trajectories[0, 0].numpy()
     np.testing.assert_allclose(path[:, 0], 0.0, atol=1e-6)
     np.testing.assert_allclose(path[:, 1], 6.0 * DT * np.arange(1, F + 1), atol=1e-4)
+
+
+def test_heading_models_follow_the_heading_in_the_translate_frame():
+    # translate frame: no rotation, the heading is the global yaw (30 degrees here)
+    yaw = np.deg2rad(30)
+    history, future = straight_track(speed=6.0, angle=yaw)
+    sample = make_sample(history, future)
+    sample["origin_yaw"], sample["rotation"] = yaw, 0.0
+    batch = batch_of([sample])
+    np.testing.assert_allclose(batch.heading.numpy(), [yaw])
+    for model in (physics.ConstantVelocityHeading(), physics.PhysicsOracle()):
+        path = model.predict(batch, 1).trajectories[0, 0].numpy()
+        np.testing.assert_allclose(path, future, atol=1e-4)
 
 
 def test_one_history_point_means_zero_velocity():

@@ -57,7 +57,7 @@ class Batch:
         if self.lane_predecessor is None:
             self.lane_predecessor = torch.full(self.lane_mask.shape, -1, dtype=torch.long)
         if self.heading is None:
-            self.heading = torch.full((self.future.shape[0],), math.pi / 2)
+            self.heading = torch.full((self.future.shape[0],), math.pi / 2, dtype=torch.float64)
 
     @property
     def size(self) -> int:
@@ -155,7 +155,7 @@ def collate(
     lane_is_connector = np.zeros((b, lanes), np.float32)
     lane_has_predecessor = np.zeros((b, lanes), np.float32)
     lane_predecessor = np.full((b, lanes), -1, np.int64)
-    heading = np.zeros((b,), np.float32)
+    heading = np.zeros((b,), np.float64)
     future = np.zeros((b, f, 2), np.float32)
     future_mask = np.zeros((b, f), bool)
     lane_label = np.full((b, f), -1, np.int64)
