@@ -212,9 +212,9 @@ class SynthConfig:
     keyframes_min: int = 39
     keyframes_max: int = 41
     jitter_ms: float = 20.0
-    vehicles_per_lane: float = 1.3
+    vehicles_per_lane: float = 0.65
     pedestrians: tuple[int, int] = (2, 8)
-    parked: tuple[int, int] = (0, 6)
+    parked: tuple[int, int] = (1, 9)
     cyclists: tuple[int, int] = (0, 2)
     lane_change_probability: float = 0.2
     stationary_threshold_m: float = 1.0
@@ -510,6 +510,17 @@ class Lane:
     arm: int = -1  # lanes: the arm of `intersection` they arrive through
     incoming: list[int] = field(default_factory=list)
     outgoing: list[int] = field(default_factory=list)
+    yaw: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) unwrapped heading
+    seg: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N-1,) segment lengths
+    kappa: np.ndarray = field(default_factory=lambda: np.zeros(0))  # (N,) |curvature|
+
+    def finish(self, yaw: np.ndarray) -> Lane:
+        """Store the dense heading and derive segment lengths and curvature."""
+        self.yaw = np.asarray(yaw, dtype=float)
+        self.seg = np.linalg.norm(np.diff(self.xy, axis=0), axis=1)
+        k = np.abs(np.diff(self.yaw)) / np.maximum(self.seg, 1e-9)
+        self.kappa = np.maximum(np.concatenate([k[:1], k]), np.concatenate([k, k[-1:]]))
+        return self
 
 
 @dataclass
@@ -573,11 +584,9 @@ class _MapWriter:
         }
 
     def nodes(self, xy: np.ndarray) -> list[str]:
-        out = []
-        for x, y in np.asarray(xy).reshape(-1, 2):
-            t = self.token()
-            self.layers["node"].append({"token": t, "x": round(float(x), 4), "y": round(float(y), 4)})
-            out.append(t)
+        pts = np.round(np.asarray(xy, dtype=float).reshape(-1, 2), 4).tolist()
+        out = [self.token() for _ in pts]
+        self.layers["node"].extend({"token": t, "x": x, "y": y} for t, (x, y) in zip(out, pts))
         return out
 
     def line(self, node_tokens: list[str]) -> str:
@@ -738,7 +747,7 @@ def build_map(location: str, seed: int, grid: int = 5) -> SynthMap:
                 lane = Lane(
                     token=token(), is_connector=False, start=lstart, pieces=lp, xy=xy, road=rid,
                     direction=direction, index=kk, offset=d, intersection=end_int, arm=end_arm,
-                )
+                ).finish(ryaw if direction == 1 else ryaw[::-1] + math.pi)
                 lid = len(lanes)
                 lanes.append(lane)
                 (road.fwd if direction == 1 else road.bwd).append(lid)
@@ -808,8 +817,9 @@ def _connector(src: Lane, dst: Lane, turn: str, where: int, token: _Tokens) -> L
         pieces = [p for p in ([Piece(0, 0.0, dx - lat), arc] if dx >= lat else [arc, Piece(0, 0.0, lat - dx)]) if p.length > 1e-9]
     start: Pose = (x0, y0, yaw0)
     length = path_length(pieces)
-    cx, cy, _ = sample_path(start, pieces, dense_stations(length, DENSE_STEP))
-    return Lane(token=token(), is_connector=True, start=start, pieces=pieces, xy=np.stack([cx, cy], axis=1), turn=turn, intersection=where)
+    cx, cy, cyaw = sample_path(start, pieces, dense_stations(length, DENSE_STEP))
+    lane = Lane(token=token(), is_connector=True, start=start, pieces=pieces, xy=np.stack([cx, cy], axis=1), turn=turn, intersection=where)
+    return lane.finish(cyaw)
 
 
 def _offset_line(ref: np.ndarray, d: float) -> np.ndarray:
@@ -990,8 +1000,11 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
 # Scene simulation
 # --------------------------------------------------------------------------------------
 
-SIM_DT = 0.1
-SIM_LEAD = 5.0  # s simulated before the first keyframe
+SIM_DT = 0.25
+POSITION_NOISE_M = 0.03  # annotation noise, per keyframe
+YAW_NOISE_RAD = 0.005
+CYCLIST_CURB_OFFSET = 0.6  # m from the curbside lane's centre toward the curb
+SIM_LEAD = 4.0  # s simulated before the first keyframe
 
 
 @dataclass
@@ -1022,6 +1035,7 @@ class _Route:
     xy: np.ndarray
     yaw: np.ndarray
     s: np.ndarray  # arc length, 0 at the start of the approach lane
+    kappa: np.ndarray  # |curvature| of the lanes
     s_stop: float  # end of the approach lane (stop line of the watched intersection)
     group: int  # signal group of the approach arm (arm % 2)
     leg_end_s: np.ndarray  # arc length at the end of each leg
@@ -1038,53 +1052,56 @@ def _build_route(smap: SynthMap, legs: list[tuple[int, int]], approach_leg: int,
     A lane change blends the two parallel lanes point by point (same reference stations):
     p = (1 - w) p_a + w p_b with w = smoothstep over the change interval.
     """
-    pieces: list[np.ndarray] = []
-    approach_start = 0
-    count = 0
+    xys: list[np.ndarray] = []
+    yaws: list[np.ndarray] = []
+    segs: list[np.ndarray] = []
+    kappas: list[np.ndarray] = []
     leg_last: list[int] = []
+    approach_start = count = 0
     for i, (a, b) in enumerate(legs):
-        xy = smap.lanes[a].xy
-        if b != a:
+        lane = smap.lanes[a]
+        if b == a:
+            xy, yaw, seg, kappa = lane.xy, lane.yaw, lane.seg, lane.kappa
+        else:
             assert change_at is not None
-            n_pts = len(xy)
-            idx = np.arange(n_pts) * DENSE_STEP
-            wgt = _smoothstep((idx - change_at[0]) / (change_at[1] - change_at[0]))[:, None]
-            xy = (1.0 - wgt) * xy + wgt * smap.lanes[b].xy
+            station = np.arange(len(lane.xy)) * DENSE_STEP
+            wgt = _smoothstep((station - change_at[0]) / (change_at[1] - change_at[0]))[:, None]
+            xy = (1.0 - wgt) * lane.xy + wgt * smap.lanes[b].xy
+            d = np.diff(xy, axis=0)
+            seg = np.linalg.norm(d, axis=1)
+            seg_yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
+            yaw = np.concatenate([seg_yaw[:1], 0.5 * (seg_yaw[:-1] + seg_yaw[1:]), seg_yaw[-1:]])
+            yaw += 2 * math.pi * round((lane.yaw[0] - yaw[0]) / (2 * math.pi))
+            kappa = np.maximum(lane.kappa, smap.lanes[b].kappa)
         if i > 0:
-            xy = xy[1:]
+            yaw = yaw + 2 * math.pi * round((yaws[-1][-1] - yaw[0]) / (2 * math.pi))
+            xy, yaw, kappa = xy[1:], yaw[1:], kappa[1:]
         if i == approach_leg:
             approach_start = count
-        pieces.append(xy)
+        xys.append(xy)
+        yaws.append(yaw)
+        segs.append(seg)
+        kappas.append(kappa)
         count += len(xy)
         leg_last.append(count - 1)
-    pts = np.concatenate(pieces)
-    steps = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-    keep = np.concatenate([[True], steps > 1e-6])
-    pts = pts[keep]
-    kept_index = np.cumsum(keep) - 1
-    approach_start = int(kept_index[approach_start])
-    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))])
+    pts = np.concatenate(xys)
+    s = np.concatenate([[0.0], np.cumsum(np.concatenate(segs))])
     s -= s[approach_start]
-    leg_end_s = s[kept_index[np.array(leg_last)]]
-    d = np.diff(pts, axis=0)
-    seg_yaw = np.unwrap(np.arctan2(d[:, 1], d[:, 0]))
-    yaw = np.empty(len(pts))
-    yaw[1:-1] = 0.5 * (seg_yaw[:-1] + seg_yaw[1:])
-    yaw[0], yaw[-1] = seg_yaw[0], seg_yaw[-1]
+    leg_end_s = s[np.array(leg_last)]
     approach_lane = smap.lanes[legs[approach_leg][1]]
-    return _Route(legs=legs, xy=pts, yaw=yaw, s=s, s_stop=float(leg_end_s[approach_leg]), group=approach_lane.arm % 2, leg_end_s=leg_end_s)
+    return _Route(
+        legs=legs, xy=pts, yaw=np.concatenate(yaws), s=s, kappa=np.concatenate(kappas),
+        s_stop=float(leg_end_s[approach_leg]), group=approach_lane.arm % 2, leg_end_s=leg_end_s,
+    )
 
 
 def _allowed_speed(route: _Route, cruise: float, lateral_acc: float, brake: float) -> np.ndarray:
     """Speed limit along the route with anticipation.
 
-    v_lim = min(cruise, sqrt(a_lat / kappa)), kappa = |dyaw/ds| (smoothed);
+    v_lim = min(cruise, sqrt(a_lat / kappa)) with kappa the lanes' curvature;
     v_allowed(s)^2 = min_{s' >= s} (v_lim(s')^2 + 2 b (s' - s)).
     """
-    ds = np.maximum(np.gradient(route.s), 1e-6)
-    kappa = np.abs(np.gradient(route.yaw)) / ds
-    kappa = np.convolve(kappa, np.ones(5) / 5, mode="same")
-    v_lim = np.minimum(cruise, np.sqrt(lateral_acc / np.maximum(kappa, 1e-9)))
+    v_lim = np.minimum(cruise, np.sqrt(lateral_acc / np.maximum(route.kappa, 1e-9)))
     key = v_lim**2 + 2 * brake * route.s
     key = np.minimum.accumulate(key[::-1])[::-1]
     return np.sqrt(np.maximum(key - 2 * brake * route.s, 0.0))
@@ -1116,6 +1133,78 @@ def _longest_run(mask: np.ndarray) -> tuple[int, int]:
                 best, best_start = i - start, start
             start = -1
     return best_start, best
+
+
+def _drive(
+    t_grid: np.ndarray,
+    s: np.ndarray,
+    v: np.ndarray,
+    offsets: np.ndarray,
+    s_all: np.ndarray,
+    v_all: np.ndarray,
+    s_hi: np.ndarray,
+    stop_at: np.ndarray,
+    half_len: np.ndarray,
+    leader: np.ndarray,
+    shared_hi: np.ndarray,
+    a_max: np.ndarray,
+    b_comf: np.ndarray,
+    headway: np.ndarray,
+    group: np.ndarray,
+    cycle: tuple[float, float, float, float],
+    yields: tuple[np.ndarray, np.ndarray],
+    slows: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> tuple[np.ndarray, np.ndarray]:
+    """Intelligent-driver-model integration of all vehicles of a scene along their routes.
+
+    a = a_max [1 - (v / v_des)^4 - (s*(v, dv) / gap)^2], s* = 2 + v T + v dv / (2 sqrt(a_max b)),
+    with v_des the route's allowed speed (times a slow-down factor while one is on) and
+    the gap to the leader (while both are on shared lanes) or to a stop point: the stop
+    line while the approach's signal is red and the vehicle can still stop
+    (gap > v^2 / 8, i.e. at 4 m/s^2), or a yield point v^2 / 4 + 3 m ahead while a yield
+    event lasts. a is clipped to [-7, a_max]; s and v are integrated with step SIM_DT.
+    Returns s and v at every time of ``t_grid`` (rows).
+    """
+    n_steps, n_veh = len(t_grid), len(s)
+    tt = t_grid[:, None]
+    slow = np.where((tt >= slows[0]) & (tt < slows[0] + slows[1]), slows[2], 1.0)
+    green0, green1 = _signal_green(t_grid, cycle)
+    red = np.where(group == 0, ~green0[:, None], ~green1[:, None])
+    yield_on = (tt >= yields[0]) & (tt < yields[0] + yields[1])
+    first_on = np.argmax(yield_on, axis=0)
+    starts: dict[int, list[int]] = {}
+    for vi in np.flatnonzero(yield_on.any(axis=0)):
+        starts.setdefault(int(first_on[vi]), []).append(int(vi))
+    yield_pos = np.full(n_veh, np.inf)
+    has_leader = leader >= 0
+    lead = np.where(has_leader, leader, 0)
+    lead_gap = half_len[lead] + half_len
+    lead_limit = np.where(has_leader, shared_hi + half_len[lead] + 2.0, -np.inf)
+    root = 2.0 * np.sqrt(a_max * b_comf)
+    s_hist = np.empty((n_steps, n_veh))
+    v_hist = np.empty((n_steps, n_veh))
+    for step in range(n_steps):
+        s_hist[step] = s
+        v_hist[step] = v
+        if step in starts:
+            idx = starts[step]
+            yield_pos[idx] = s[idx] + v[idx] ** 2 / 4.0 + half_len[idx] + 3.0
+        vdes = np.interp(s + offsets, s_all, v_all) * slow[step]
+        np.maximum(vdes, 0.5, out=vdes)
+        acc = 1.0 - (v / vdes) ** 4
+        s_lead = s[lead]
+        s_star = 2.0 + np.maximum(0.0, v * headway + v * (v - v[lead]) / root)
+        inter = np.where(s_lead <= lead_limit, (s_star / np.maximum(s_lead - s - lead_gap, 0.2)) ** 2, 0.0)
+        gap = stop_at - s
+        gap = np.where(red[step] & (gap > v * v / 8.0), gap, np.inf)
+        gap = np.where(yield_on[step], np.minimum(gap, yield_pos - s - half_len), gap)
+        s_star0 = 2.0 + v * headway + v * v / root
+        np.maximum(inter, (s_star0 / np.maximum(gap + 2.0, 0.2)) ** 2, out=inter)
+        acc = np.clip(a_max * (acc - inter), -7.0, a_max)
+        v_new = np.maximum(v + acc * SIM_DT, 0.0)
+        s = np.minimum(s + 0.5 * (v + v_new) * SIM_DT, s_hi)
+        v = v_new
+    return s_hist, v_hist
 
 
 def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> SceneResult:
@@ -1182,10 +1271,11 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
                 legs += [(c2, c2), (smap.lanes[c2].outgoing[0],) * 2]
         return _build_route(smap, legs, approach_leg, change_at), change_at
 
+    type_names = list(VEHICLE_TYPES)
+    type_cdf = np.cumsum([VEHICLE_TYPES[n][0] for n in type_names])
+
     def vehicle_type() -> str:
-        names = list(VEHICLE_TYPES)
-        shares = np.array([VEHICLE_TYPES[n][0] for n in names])
-        return names[int(rng.choice(len(names), p=shares / shares.sum()))]
+        return type_names[min(int(np.searchsorted(type_cdf, rng.random() * type_cdf[-1])), len(type_names) - 1)]
 
     def add_vehicle(route: _Route, category: str, s0: float, kind: str, platoon: int) -> None:
         _, wr, lr, hr, vr = VEHICLE_TYPES.get(category, (0, (0.55, 0.7), (1.6, 1.9), (1.2, 1.4), (3.0, 6.0)))
@@ -1285,48 +1375,17 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     red0 = np.where(group == 0, ~g0, ~g1)
     gap0 = s_stop - s - half_len - 1.0
     v = np.where(red0 & (gap0 > 0), np.minimum(v, np.sqrt(2 * 2.0 * np.maximum(gap0 - 3.0, 0.0))), v)
-    # Yield events: brake to a stop for a while (a pedestrian, a car pulling out).
+    # Yield events: brake to a stop for a while (a pedestrian, a car pulling out);
+    # slow-downs: cruise at a fraction of the allowed speed for a while.
     yield_t = np.where(rng.random(n_veh) < 0.12, rng.uniform(-3, 16, n_veh), np.inf)
     yield_dur = rng.uniform(2, 6, n_veh)
-    yield_pos = np.full(n_veh, np.inf)
     slow_t = np.where(rng.random(n_veh) < 0.2, rng.uniform(-3, 16, n_veh), np.inf)
     slow_dur = rng.uniform(2, 5, n_veh)
     slow_factor = rng.uniform(0.35, 0.7, n_veh)
-    is_leader = leader >= 0
-    lead_idx = np.where(is_leader, leader, 0)
-    s_hist = np.empty((len(t_grid), n_veh))
-    v_hist = np.empty((len(t_grid), n_veh))
-    green0, green1 = _signal_green(t_grid, cycle)
-    for step, t in enumerate(t_grid):
-        s_hist[step], v_hist[step] = s, v
-        vdes = np.interp(s + offsets, s_all, v_all)
-        vdes = np.where((t >= slow_t) & (t < slow_t + slow_dur), vdes * slow_factor, vdes)
-        vdes = np.maximum(vdes, 0.5)
-        acc = a_max * (1.0 - (v / vdes) ** 4)
-        root = 2.0 * np.sqrt(a_max * b_comf)
-        # leader
-        gap_l = s[lead_idx] - half_len[lead_idx] - s - half_len
-        active_l = is_leader & (s[lead_idx] <= shared_hi + half_len[lead_idx] + 2.0)
-        dv = v - v[lead_idx]
-        s_star = 2.0 + np.maximum(0.0, v * headway + v * dv / root)
-        acc_l = -a_max * (s_star / np.maximum(gap_l, 0.2)) ** 2
-        # stop line of the watched intersection
-        red = np.where(group == 0, ~green0[step], ~green1[step])
-        gap_s = s_stop - s - half_len - 1.0
-        can_stop = gap_s > v**2 / (2 * 4.0)
-        starting = (t >= yield_t) & ~np.isfinite(yield_pos)
-        yield_pos = np.where(starting, s + v**2 / (2 * 2.0) + half_len + 3.0, yield_pos)
-        active_y = (t >= yield_t) & (t < yield_t + yield_dur)
-        gap_y = yield_pos - s - half_len
-        stop_gap = np.where(red & can_stop & (gap_s > -0.5), gap_s, np.inf)
-        stop_gap = np.minimum(stop_gap, np.where(active_y, gap_y, np.inf))
-        s_star0 = 2.0 + v * headway + v * v / root
-        acc_s = np.where(np.isfinite(stop_gap), -a_max * (s_star0 / np.maximum(stop_gap + 2.0, 0.2)) ** 2, 0.0)
-        acc = acc + np.minimum(np.where(active_l, acc_l, 0.0), acc_s)
-        acc = np.clip(acc, -7.0, a_max)
-        v_new = np.maximum(v + acc * SIM_DT, 0.0)
-        s = np.minimum(s + 0.5 * (v + v_new) * SIM_DT, s_hi)
-        v = v_new
+    s_hist, v_hist = _drive(
+        t_grid, s, v, offsets, s_all, v_all, s_hi, s_stop - half_len - 1.0, half_len, leader, shared_hi,
+        a_max, b_comf, headway, group, cycle, (yield_t, yield_dur), (slow_t, slow_dur, slow_factor),
+    )
 
     # keyframes
     pos = (times + SIM_LEAD) / SIM_DT
@@ -1340,89 +1399,103 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     vyaw = np.interp(q, s_all, yaw_all)
     for vi, sp in enumerate(specs):
         if sp["kind"] == "cyclist":
-            shift = 1.0 * -side  # toward the curb: right of travel when driving right
+            shift = CYCLIST_CURB_OFFSET * -side  # toward the curb: right of travel when driving right
             vx[:, vi] += shift * np.sin(vyaw[:, vi])
             vy[:, vi] -= shift * np.cos(vyaw[:, vi])
     ego_xy = np.stack([vx[:, 0], vy[:, 0]], axis=1)
 
-    agents: list[Agent] = []
-    noise = 0.03
-
-    def finish(category: str, size: tuple[float, float, float], xy: np.ndarray, yaw: np.ndarray, speed: np.ndarray, radius: float, kind: str, valid: np.ndarray | None = None) -> None:
-        dist = np.linalg.norm(xy - ego_xy, axis=1)
-        mask = dist < radius
-        if valid is not None:
-            mask &= valid
-        start, length = _longest_run(mask)
-        if length and rng.random() < 0.15:
-            cut = int(rng.integers(1, max(2, length // 2)))
-            start, length = (start + cut, length - cut) if rng.random() < 0.5 else (start, length - cut)
-        if length <= 0:
-            return
-        sl = slice(start, start + length)
-        agents.append(
-            Agent(
-                category=category, size=size, first=start,
-                xy=xy[sl] + rng.normal(0.0, noise, (length, 2)), yaw=yaw[sl] + rng.normal(0.0, 0.005, length),
-                speed=speed[sl], distance=dist[sl], kind=kind,
-            )
+    # Every candidate: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
+    candidates: list[tuple[str, tuple[float, float, float], np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, str]] = []
+    for vi, sp in enumerate(specs):
+        inside = (s_kf[:, vi] > s_lo[vi] + 0.5) & (s_kf[:, vi] < s_hi[vi] - 0.5)
+        candidates.append(
+            (sp["category"], sp["size"], np.stack([vx[:, vi], vy[:, vi]], axis=1), vyaw[:, vi], v_kf[:, vi], inside, sp["radius"], sp["kind"])
         )
 
-    for vi, sp in enumerate(specs):
-        if sp["kind"] == "ego":
-            continue
-        inside = (s_kf[:, vi] > s_lo[vi] + 0.5) & (s_kf[:, vi] < s_hi[vi] - 0.5)
-        finish(sp["category"], sp["size"], np.stack([vx[:, vi], vy[:, vi]], axis=1), vyaw[:, vi], v_kf[:, vi], sp["radius"], sp["kind"], inside)
-
     # ---- parked vehicles on the shoulders of the intersection's streets ----------------
-    parked_count = int(rng.integers(config.parked[0], config.parked[1] + 1))
-    used: list[np.ndarray] = []
-    for _ in range(parked_count):
+    always = np.ones(n_kf, dtype=bool)
+    for _ in range(int(rng.integers(config.parked[0], config.parked[1] + 1))):
         arm = _choose(rng, sorted(x.arms))
         road = smap.roads[x.arms[arm]]
         along = float(rng.uniform(10, 90))
         if road.length < along + 10:
             continue
-        station = along if road.from_int == xi and road.from_arm == arm else road.length - along
-        direction = int(rng.choice([-1, 1]))
-        idx = min(int(round(station / road.length * (len(road.ref) - 1))), len(road.ref) - 1)
-        px, py, pyaw = road.ref[idx]
-        d = direction * side * (road.n_lanes * road.lane_width + SHOULDER / 2)
-        p = np.array([px - d * math.sin(pyaw), py + d * math.cos(pyaw)])
-        if any(np.linalg.norm(p - q_) < 7.5 for q_ in used):
-            continue
-        used.append(p)
-        heading = pyaw + (0.0 if direction == 1 else math.pi) + float(rng.normal(0, 0.03))
         category = "vehicle.car" if rng.random() < 0.92 else "vehicle.truck"
         _, wr, lr, hr, _ = VEHICLE_TYPES[category]
         size = (float(rng.uniform(*wr)), float(rng.uniform(*lr)), float(rng.uniform(*hr)))
-        finish(category, size, np.repeat(p[None], n_kf, axis=0), np.full(n_kf, heading), np.zeros(n_kf), float(rng.uniform(45, 70)), "parked")
+        sign = int(rng.choice([-1, 1]))
+        # centre 0.2 m inside the curb, so the car stays 0.4+ m off the curbside lane
+        eta = sign * (road.n_lanes * road.lane_width + SHOULDER - size[0] / 2 - 0.2)
+        px, py, outward = _road_pose(smap, xi, arm, along, eta)
+        heading = outward + (0.0 if sign == side else math.pi) + float(rng.normal(0, 0.03))
+        candidates.append(
+            (category, size, np.tile([px, py], (n_kf, 1)), np.full(n_kf, heading), np.zeros(n_kf), always, float(rng.uniform(45, 70)), "parked")
+        )
 
     # ---- pedestrians ------------------------------------------------------------------
-    n_ped = int(rng.integers(config.pedestrians[0], config.pedestrians[1] + 1))
-    for _ in range(n_ped):
-        path = _pedestrian_path(smap, x, rng)
+    for _ in range(int(rng.integers(config.pedestrians[0], config.pedestrians[1] + 1))):
+        path = _pedestrian_path(smap, xi, rng)
         category = "human.pedestrian.adult" if rng.random() < 0.9 else "human.pedestrian.child"
-        size = (float(rng.uniform(0.55, 0.75)), float(rng.uniform(0.6, 0.85)), float(rng.uniform(1.6, 1.9))) if category.endswith("adult") else (0.5, 0.5, float(rng.uniform(1.0, 1.4)))
+        if category.endswith("adult"):
+            size = (float(rng.uniform(0.55, 0.75)), float(rng.uniform(0.6, 0.85)), float(rng.uniform(1.6, 1.9)))
+        else:
+            size = (0.5, 0.5, float(rng.uniform(1.0, 1.4)))
         seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
         cum = np.concatenate([[0.0], np.cumsum(seg)])
         if rng.random() < 0.15:  # standing
-            sp_ = np.zeros(n_kf)
+            speed_p = np.zeros(n_kf)
             s_p = np.full(n_kf, float(rng.uniform(0, cum[-1])))
         else:
-            speed = float(rng.uniform(0.9, 1.7))
+            pace = float(rng.uniform(0.9, 1.7))
             wait_at = float(rng.uniform(0, cum[-1]))
             wait = float(rng.uniform(0, 8)) if rng.random() < 0.4 else 0.0
             t0 = float(rng.uniform(-8, 10))
-            walked = np.clip(times - t0, 0, None) * speed
-            walked = np.where(walked > wait_at, np.maximum(wait_at, walked - wait * speed), walked)
+            walked = np.clip(times - t0, 0, None) * pace
+            walked = np.where(walked > wait_at, np.maximum(wait_at, walked - wait * pace), walked)
             s_p = np.clip(walked, 0, cum[-1])
-            sp_ = np.gradient(s_p, times)
+            speed_p = np.gradient(s_p, times)
         px = np.interp(s_p, cum, path[:, 0])
         py = np.interp(s_p, cum, path[:, 1])
         seg_yaw = np.arctan2(np.diff(path[:, 1]), np.diff(path[:, 0]))
         which = np.clip(np.searchsorted(cum, s_p, side="right") - 1, 0, len(seg_yaw) - 1)
-        finish(category, size, np.stack([px, py], axis=1), seg_yaw[which], sp_, float(rng.uniform(35, 55)), "pedestrian")
+        candidates.append(
+            (category, size, np.stack([px, py], axis=1), seg_yaw[which], speed_p, always, float(rng.uniform(35, 55)), "pedestrian")
+        )
+
+    # ---- drop agents whose boxes would overlap an agent kept before them ---------------
+    cxy = np.stack([c[2] for c in candidates], axis=1)
+    cyaw = np.stack([c[3] for c in candidates], axis=1)
+    cvalid = np.stack([c[5] for c in candidates], axis=1)
+    width = np.array([c[1][0] for c in candidates])
+    length = np.array([c[1][1] for c in candidates])
+    conflict = _box_conflicts(cxy, cyaw, length, width, cvalid, margin=0.3)
+    is_ped = np.array([c[7] == "pedestrian" for c in candidates])
+    conflict &= ~(is_ped[:, None] & is_ped[None, :])
+    kept: list[int] = []
+    for i in range(len(candidates)):
+        if not conflict[i, kept].any():
+            kept.append(i)
+
+    agents: list[Agent] = []
+    for i in kept:
+        category, size, xy, yaw, speed, valid, radius, kind = candidates[i]
+        if kind == "ego":
+            continue
+        dist = np.linalg.norm(xy - ego_xy, axis=1)
+        start, run = _longest_run((dist < radius) & valid)
+        if run and rng.random() < 0.15:  # occlusion: seen later or lost earlier
+            cut = int(rng.integers(1, max(2, run // 2)))
+            start, run = (start + cut, run - cut) if rng.random() < 0.5 else (start, run - cut)
+        if run <= 0:
+            continue
+        sl = slice(start, start + run)
+        agents.append(
+            Agent(
+                category=category, size=size, first=start,
+                xy=xy[sl] + rng.normal(0.0, POSITION_NOISE_M, (run, 2)), yaw=yaw[sl] + rng.normal(0.0, YAW_NOISE_RAD, run),
+                speed=speed[sl], distance=dist[sl], kind=kind,
+            )
+        )
 
     kinds = {a.kind for a in agents}
     turns = {smap.lanes[leg[0]].turn for leg in ego_route.legs if smap.lanes[leg[0]].is_connector}
@@ -1442,32 +1515,84 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     return SceneResult(location=smap.location, times=times_us, agents=agents, description=description)
 
 
-def _pedestrian_path(smap: SynthMap, x: Intersection, rng: np.random.Generator) -> np.ndarray:
-    """Waypoints (global) of a walk on the sidewalks / crossings around intersection ``x``."""
-    arms = sorted(x.arms)
-    arm = _choose(rng, arms)
+def _box_conflicts(
+    xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray, valid: np.ndarray, margin: float
+) -> np.ndarray:
+    """(N, N) bool: boxes i and j (grown by ``margin``) overlap at some step where both are valid.
+
+    Separating-axis test for oriented rectangles: with d the centre offset, D = yaw_j - yaw_i,
+    half sizes (l, w), the boxes are apart iff on one of the four axes (u_i, n_i, u_j, n_j)
+    |d . axis| > r_i + r_j, e.g. on u_i: r_i = l_i, r_j = l_j |cos D| + w_j |sin D|.
+    """
+    hl = (length + margin) / 2
+    hw = (width + margin) / 2
+    d = xy[:, None, :, :] - xy[:, :, None, :]  # [k, i, j] = xy_j - xy_i
+    ci, si = np.cos(yaw)[:, :, None], np.sin(yaw)[:, :, None]
+    cj, sj = np.cos(yaw)[:, None, :], np.sin(yaw)[:, None, :]
+    cd = np.abs(ci * cj + si * sj)
+    sd = np.abs(si * cj - ci * sj)
+    dx, dy = d[..., 0], d[..., 1]
+    hli, hwi = hl[None, :, None], hw[None, :, None]
+    hlj, hwj = hl[None, None, :], hw[None, None, :]
+    apart = np.abs(dx * ci + dy * si) > hli + hlj * cd + hwj * sd
+    apart |= np.abs(-dx * si + dy * ci) > hwi + hlj * sd + hwj * cd
+    apart |= np.abs(dx * cj + dy * sj) > hlj + hli * cd + hwi * sd
+    apart |= np.abs(-dx * sj + dy * cj) > hwj + hli * sd + hwi * cd
+    both = valid[:, :, None] & valid[:, None, :]
+    out = (both & ~apart).any(axis=0)
+    np.fill_diagonal(out, False)
+    return out
+
+
+def _road_pose(smap: SynthMap, xi: int, arm: int, dist: float, eta: float) -> tuple[float, float, float]:
+    """Point ``dist`` m beyond the mouth of ``arm`` along its street, ``eta`` m to the left of
+    the outward direction, and the outward heading there."""
+    x = smap.intersections[xi]
+    road = smap.roads[x.arms[arm]]
+    outward = road.from_int == xi and road.from_arm == arm
+    station = dist if outward else road.length - dist
+    idx = min(max(int(round(station / DENSE_STEP)), 0), len(road.ref) - 1)
+    rx, ry, ryaw = road.ref[idx]
+    heading = ryaw if outward else ryaw + math.pi
+    return rx - eta * math.sin(heading), ry + eta * math.cos(heading), float(heading)
+
+
+def _pedestrian_path(smap: SynthMap, xi: int, rng: np.random.Generator) -> np.ndarray:
+    """Waypoints (global) of a walk on the sidewalks and crossings around intersection ``xi``.
+
+    Either along one street's sidewalk, or along a sidewalk to the crossing of that arm,
+    over it, round the corner and along the next street's sidewalk (the straight side of a
+    T instead, where there is no next street). Sidewalk centres are 1.5 m outside the curb.
+    """
+    x = smap.intersections[xi]
+    arm = _choose(rng, sorted(x.arms))
     hw = x.street_hw[arm]
     m = x.mouth[arm]
-    walk_eta = hw + SIDEWALK / 2
-    start_side = int(rng.choice([-1, 1]))
-    kind = rng.random()
-    if kind < 0.55:  # cross this arm, then go along the next street
+    walk = hw + SIDEWALK / 2
+    sgn = int(rng.choice([-1, 1]))
+
+    def along(arm_: int, d0: float, d1: float, eta: float) -> list[tuple[float, float]]:
+        n = max(2, int(abs(d1 - d0) / 2.0) + 1)
+        return [_road_pose(smap, xi, arm_, float(d), eta)[:2] for d in np.linspace(d0, d1, n)]
+
+    if rng.random() < 0.55:
         xc = m - CROSSING_DEPTH / 2
-        pts = [(xc + float(rng.uniform(6, 30)), start_side * walk_eta), (xc, start_side * walk_eta), (xc, -start_side * walk_eta)]
-        turn_arm = (arm - start_side) % 4
-        hw_t = x.street_hw[turn_arm]
+        pts = along(arm, float(rng.uniform(6, 30)), 0.0, sgn * walk)
+        pts += [x.to_global(arm, xc, sgn * walk), x.to_global(arm, xc, -sgn * walk)]
+        turn_arm = (arm - sgn) % 4
         if turn_arm in x.arms:
-            corner = (hw_t + SIDEWALK / 2, -start_side * (hw + CHAMFER + 1.0))
-            far = (hw_t + SIDEWALK / 2, -start_side * (x.mouth[turn_arm] + float(rng.uniform(5, 30))))
-            pts += [corner, far]
+            hw_t = x.street_hw[turn_arm]
+            pts.append(x.to_global(arm, hw_t + SIDEWALK / 2, -sgn * (hw + CHAMFER + 1.0)))
+            pts += along(turn_arm, 0.0, float(rng.uniform(5, 30)), sgn * (hw_t + SIDEWALK / 2))
         else:
-            pts.append((-float(rng.uniform(5, 30)), -start_side * walk_eta))
-    else:  # along the sidewalk of this arm's street
-        a, b = float(rng.uniform(m + 2, m + 60)), float(rng.uniform(m + 2, m + 60))
-        pts = [(a, start_side * walk_eta), (b + (5.0 if abs(a - b) < 5 else 0.0), start_side * walk_eta)]
+            pts.append(x.to_global(arm, -float(rng.uniform(3, 12)), -sgn * walk))
+    else:
+        d0 = float(rng.uniform(2, 60))
+        d1 = d0 + float(rng.choice([-1, 1])) * float(rng.uniform(5, 40))
+        pts = along(arm, d0, float(np.clip(d1, 2, 100)), sgn * walk)
     if rng.random() < 0.5:
         pts = pts[::-1]
-    return np.array([x.to_global(arm, p, q) for p, q in pts])
+    return np.array(pts)
 
 
 # --------------------------------------------------------------------------------------
@@ -1601,23 +1726,29 @@ def _scene_records(
         radar = np.where(agent.category.startswith("vehicle."), rng.poisson(np.maximum(0.2, 6.0 * np.exp(-agent.distance / 25.0))), 0)
         visibility = np.clip(4 - (agent.distance // 18).astype(int) - (rng.random(n) < 0.15), 1, 4)
         size = [round(width, 3), round(length, 3), round(height, 3)]
-        for i in range(n):
-            annotations.append(
-                {
-                    "token": ann_tokens[i],
-                    "sample_token": sample_tokens[agent.first + i],
-                    "instance_token": inst,
-                    "visibility_token": str(int(visibility[i])),
-                    "attribute_tokens": [lookups["attribute"][_attribute_name(agent, i)]],
-                    "translation": trans[i].tolist(),
-                    "size": size,
-                    "rotation": rot[i].tolist(),
-                    "prev": ann_tokens[i - 1] if i else "",
-                    "next": ann_tokens[i + 1] if i + 1 < n else "",
-                    "num_lidar_pts": int(lidar[i]),
-                    "num_radar_pts": int(radar[i]),
-                }
+        attribute = lookups["attribute"]
+        attrs = [[attribute[_attribute_name(agent, i)]] for i in range(n)]
+        prev = [""] + ann_tokens[:-1]
+        nxt = ann_tokens[1:] + [""]
+        annotations.extend(
+            {
+                "token": ann_tokens[i],
+                "sample_token": sample_tokens[agent.first + i],
+                "instance_token": inst,
+                "visibility_token": vis,
+                "attribute_tokens": attrs[i],
+                "translation": t_,
+                "size": size,
+                "rotation": r_,
+                "prev": prev[i],
+                "next": nxt[i],
+                "num_lidar_pts": li,
+                "num_radar_pts": ra,
+            }
+            for i, (vis, t_, r_, li, ra) in enumerate(
+                zip(visibility.astype(str).tolist(), trans.tolist(), rot.tolist(), lidar.tolist(), radar.astype(int).tolist())
             )
+        )
         instances.append(
             {
                 "token": inst,
