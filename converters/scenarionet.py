@@ -42,6 +42,11 @@ Surrounding agents: ``VEHICLE`` -> vehicle, ``PEDESTRIAN`` -> pedestrian, ``CYCL
 cyclist (also the ``TYPE_*`` spellings); every other type (cones, barriers, ``OTHER``,
 unknown names) is dropped and counted in the manifest.
 
+``data_source`` in the manifest: ``"real nuScenes v1.0-mini via ScenarioNet"`` (dataset
+nuscenes, version mini), ``"real nuScenes v1.0-trainval via ScenarioNet"``,
+``"synthetic nuScenes-format dataroot via ScenarioNet"`` (``metadata.synthetic``), else
+``"ScenarioNet <dataset>"``.
+
 Ids: ``sample_id = "<object_id>_<sample_token>"``. ScenarioNet keeps no nuScenes sample
 tokens, so ``sample_token = "<scenario_id>-step<s:03d>"`` and ``timestamp`` is
 ``metadata.ts[s]`` in microseconds since the scenario start; a file that carries
@@ -58,8 +63,9 @@ Map
   ScenarioNet); otherwise from geometry, as the nuScenes-mini files store no
   connectivity: lane A precedes lane B when A's end point lies within
   :data:`CONNECT_TOLERANCE` (0.5 m) of B's start point and the driving directions there
-  differ by at most :data:`CONNECT_MAX_HEADING` (45 degrees). In the real nuScenes
-  files the joints coincide exactly (both come from the same arcline poses).
+  differ by at most :data:`CONNECT_MAX_HEADING` (45 degrees); of several, the
+  straightest continuation is kept (the schema stores one predecessor). In the real
+  nuScenes files the joints coincide exactly (both come from the same arcline poses).
 - Connectors (``lane_is_connector``): the format has no such flag; a lane counts as a
   connector when its type is ``LANE_SURFACE_UNSTRUCTURE`` (how ScenarioNet's nuScenes
   converter now writes lane connectors), when it has no polygon while other lanes of
@@ -249,6 +255,7 @@ class Scenario:
     timestamps_us: np.ndarray  # [T] int64
     sample_tokens: list[str] | None  # one per keyframe, when the file carries them
     keyframe_timestamps: list[int] | None
+    synthetic: bool  # metadata.synthetic: made by a generator, not recorded
     map_features: dict[str, Any] = field(repr=False)
 
 
@@ -371,6 +378,7 @@ def parse_scenario(raw: Any, file: str, where: str) -> Scenario:
         timestamps_us=timestamps,
         sample_tokens=[_text(t) for t in tokens] if tokens is not None else None,
         keyframe_timestamps=[int(t) for t in stamps] if stamps is not None else None,
+        synthetic=bool(meta.get("synthetic", False)),
         map_features={_text(k): v for k, v in raw["map_features"].items()},
     )
 
@@ -457,7 +465,9 @@ def geometric_predecessors(
 
     Lane A precedes lane B iff ``||end(A) - start(B)|| <= tolerance`` and the heading of
     A's last piece and of B's first piece differ by at most ``max_heading`` (wrapped).
-    Several predecessors are ordered by distance, then heading difference, then token.
+    Several predecessors (a lane fed by a straight and a turning connector) are ordered
+    by heading change, straightest first, then distance, then token; the lane map keeps
+    the first.
     """
     usable = [(token, np.asarray(pts, np.float64)) for token, pts in lanes if len(pts) >= 2]
     result: dict[str, list[str]] = {token: [] for token, _ in lanes}
@@ -477,7 +487,7 @@ def geometric_predecessors(
         if turn > max_heading:
             continue
         gap = float(np.linalg.norm(pts_a[-1] - pts_b[0]))
-        found.setdefault(token_b, []).append((gap, turn, token_a))
+        found.setdefault(token_b, []).append((turn, gap, token_a))
     for token_b, candidates in found.items():
         result[token_b] = [token for _, _, token in sorted(candidates)]
     return result
@@ -822,6 +832,7 @@ class _ScenarioInfo:
     dropped_agent_types: Counter[str]
     map_feature_types: Counter[str]
     connectivity: str
+    synthetic: bool
 
 
 def _survey(key: str, path: Path, config: ConvertConfig) -> _ScenarioInfo:
@@ -841,12 +852,19 @@ def _survey(key: str, path: Path, config: ConvertConfig) -> _ScenarioInfo:
         dropped_agent_types=Counter(t.raw_type for t in scenario.tracks.values() if t.agent_type is None),
         map_feature_types=Counter(_feature_type(r) for r in scenario.map_features.values()),
         connectivity=connectivity,
+        synthetic=scenario.synthetic,
     )
 
 
-def data_source_label(datasets: Sequence[str], versions: Sequence[str]) -> str:
-    """``"real nuScenes v1.0-mini via ScenarioNet"`` or ``"ScenarioNet <dataset>"``."""
+def data_source_label(datasets: Sequence[str], versions: Sequence[str], synthetic: bool = False) -> str:
+    """``"real nuScenes v1.0-mini via ScenarioNet"`` or ``"ScenarioNet <dataset>"``.
+
+    Scenarios whose metadata says ``synthetic`` (trajbench's exporter run on a `trajbench
+    synth` dataroot) give ``"synthetic nuScenes-format dataroot via ScenarioNet"``.
+    """
     kinds = sorted(set(datasets))
+    if synthetic:
+        return "synthetic nuScenes-format dataroot via ScenarioNet"
     if kinds == ["nuscenes"] and versions and all("mini" in v for v in versions):
         return "real nuScenes v1.0-mini via ScenarioNet"
     if kinds == ["nuscenes"] and versions and all("trainval" in v for v in versions):
@@ -961,7 +979,7 @@ def convert_scenarionet(
         config=config,
         fingerprint=fingerprint,
         extra_manifest={
-            "data_source": data_source_label(datasets, versions),
+            "data_source": data_source_label(datasets, versions, any(info.synthetic for info in infos)),
             "scenarionet": {
                 "datasets": datasets,
                 "versions": versions,

@@ -51,7 +51,7 @@ def nuscenes_like(name: str, t: int = 201) -> dict:
     return {
         "id": name, "version": "nuscenesv1.0-mini", "length": t,
         "metadata": {"dataset": "nuscenes", "map": "test-town", "scenario_id": name, "id": name,
-                     "sample_rate": 0.1, "ts": np.arange(t) * 0.1, "sdc_id": "ego"},
+                     "sample_rate": 0.1, "ts": np.arange(t) * 0.1, "sdc_id": "ego", "synthetic": True},
         "tracks": {
             "car": track("VEHICLE", car_xy, car_yaw, ones),
             "parked": track("VEHICLE", parked_xy, np.zeros(t), ones),

@@ -150,6 +150,7 @@ def test_selection_rules_parked_and_ego(tmp_path: Path) -> None:
     out = tmp_path / "out"
     manifest = convert_scenarionet(folder, out, ConvertConfig(), progress=False)
     assert manifest["splits"]["mini_train"]["samples"] == 2 * PER_SCENE  # the moving car only
+    assert manifest["data_source"] == "synthetic nuScenes-format dataroot via ScenarioNet"
     samples = list(schema.iter_samples(schema.read_split(out, "mini_train")))
     assert {s["instance_token"] for s in samples} == {"car"}
     first = next(s for s in samples if s["sample_token"] == "scene-0061-step000")
