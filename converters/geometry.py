@@ -67,24 +67,30 @@ def point_to_polyline_distance(
     Returns [Q, L]: the minimum over the polyline's pieces of the point-to-line-segment
     distance; a one-point polyline uses the point distance; an empty one gives +inf.
     """
-    q = np.asarray(points, dtype=np.float64)[:, None, None, :]  # [Q,1,1,2]
-    start = polylines[:, :-1, :][None]  # [1,L,P-1,2]
-    end = polylines[:, 1:, :][None]
-    piece_valid = point_mask[:, :-1] & point_mask[:, 1:]  # [L,P-1]
-    direction = end - start
-    length2 = np.sum(direction**2, axis=-1)  # [1,L,P-1]
-    t = np.sum((q - start) * direction, axis=-1) / np.maximum(length2, 1e-12)
-    t = np.clip(t, 0.0, 1.0)
-    closest = start + t[..., None] * direction
-    piece_distance = np.linalg.norm(q - closest, axis=-1)  # [Q,L,P-1]
-    piece_distance = np.where(piece_valid[None], piece_distance, np.inf)
-    distance = piece_distance.min(axis=-1) if piece_distance.shape[-1] else np.full(
-        (q.shape[0], polylines.shape[0]), np.inf
-    )
+    # x and y kept apart: no reductions over a trailing axis of 2, few [Q, L, P-1] temporaries
+    q = np.asarray(points, dtype=np.float64)
+    lines = np.asarray(polylines, dtype=np.float64)
+    mask = np.asarray(point_mask, bool)
+    if lines.shape[0] and lines.shape[1] >= 2:
+        sx, sy = lines[:, :-1, 0], lines[:, :-1, 1]  # piece starts [L, P-1]
+        ex, ey = lines[:, 1:, 0] - sx, lines[:, 1:, 1] - sy  # piece directions
+        length2 = np.maximum(ex * ex + ey * ey, 1e-12)
+        dx = q[:, 0, None, None] - sx  # [Q, L, P-1]
+        dy = q[:, 1, None, None] - sy
+        t = (dx * ex + dy * ey) / length2
+        np.clip(t, 0.0, 1.0, out=t)
+        dx -= t * ex  # offset from the closest point of the piece
+        dy -= t * ey
+        squared = dx * dx
+        squared += dy * dy
+        squared = np.where(mask[:, :-1] & mask[:, 1:], squared, np.inf)
+        distance = np.sqrt(squared.min(axis=-1))
+    else:
+        distance = np.full((q.shape[0], lines.shape[0]), np.inf)
     # one-point polylines have no pieces: fall back to the distance to that point
-    single = point_mask.sum(axis=1) == 1
+    single = mask.sum(axis=1) == 1
     if np.any(single):
-        point_distance = np.linalg.norm(q[:, :, 0, :] - polylines[None, :, 0, :], axis=-1)
+        point_distance = np.linalg.norm(q[:, None, :] - lines[None, :, 0, :], axis=-1)
         distance = np.where(single[None], point_distance, distance)
     return distance
 

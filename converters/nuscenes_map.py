@@ -80,33 +80,45 @@ def _compose(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
     return np.stack([x, y, yaw], axis=-1)
 
 
+def discretize_arclines(arclines: Sequence[Mapping[str, Any]], resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """Poses of many arclines at once: ([sum n_a, 3] (x, y, yaw) in order, counts n_a).
+
+    See the module docstring for the rule; the arclines must be valid (see
+    :func:`check_arclines`).
+    """
+    if not arclines:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.int64)
+    lengths = np.array([a["segment_length"] for a in arclines], dtype=np.float64).reshape(-1, 3)
+    # summed left to right, as the devkit does, so the point counts agree exactly
+    total = (lengths[:, 0] + lengths[:, 1]) + lengths[:, 2]
+    counts = np.maximum(np.ceil(total / resolution).astype(np.int64) + 1, 2)
+    step = total / (counts - 1)
+    signs = np.array([ARCLINE_SIGNS[a["shape"]] for a in arclines], dtype=np.float64)
+    curvature = signs / np.array([a["radius"] for a in arclines], dtype=np.float64)[:, None]  # [A, 3]
+    # poses where the three pieces of each arcline begin [A, 3, 3]
+    begin = np.empty((len(arclines), 3, 3))
+    begin[:, 0] = np.array([a["start_pose"] for a in arclines], dtype=np.float64).reshape(-1, 3)
+    begin[:, 1] = _compose(begin[:, 0], _piece_offset(curvature[:, 0], lengths[:, 0]))
+    begin[:, 2] = _compose(begin[:, 1], _piece_offset(curvature[:, 1], lengths[:, 1]))
+    owner = np.repeat(np.arange(len(arclines)), counts)
+    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    s = (np.arange(len(owner)) - first[owner]) * step[owner]  # i * L / (n - 1)
+    l0, l1 = lengths[owner, 0], lengths[owner, 1]
+    piece = np.where(s <= l0, 0, np.where(s <= l0 + l1, 1, 2))
+    offsets = np.stack([np.zeros_like(l0), l0, l0 + l1], axis=1)
+    along = np.minimum(s, total[owner]) - offsets[np.arange(len(owner)), piece]
+    poses = _compose(begin[owner, piece], _piece_offset(curvature[owner, piece], along))
+    return poses, counts
+
+
 def discretize_arcline(arcline: Mapping[str, Any], resolution: float) -> np.ndarray:
-    """Poses [n, 3] (x, y, yaw) along one arcline; see the module docstring for the rule."""
-    lengths = [float(v) for v in arcline["segment_length"]]
-    total = sum(lengths)  # summed left to right, as the devkit does, so n agrees exactly
-    count = max(math.ceil(total / resolution) + 1, 2)
-    step = total / (count - 1)
-    s = np.arange(count, dtype=np.float64) * step
-    signs = ARCLINE_SIGNS[arcline["shape"]]
-    radius = float(arcline["radius"])
-    curvature = np.array([sign / radius for sign in signs])
-    # poses where pieces 1 and 2 begin
-    start = np.asarray(arcline["start_pose"], dtype=np.float64)[:3]
-    begin = np.empty((3, 3))
-    begin[0] = start
-    begin[1] = _compose(begin[0], _piece_offset(curvature[0], np.array(lengths[0])))
-    begin[2] = _compose(begin[1], _piece_offset(curvature[1], np.array(lengths[1])))
-    offsets = np.array([0.0, lengths[0], lengths[0] + lengths[1]])
-    piece = np.where(s <= lengths[0], 0, np.where(s <= lengths[0] + lengths[1], 1, 2))
-    along = np.minimum(s, total) - offsets[piece]
-    return _compose(begin[piece], _piece_offset(curvature[piece], along))
+    """Poses [n, 3] (x, y, yaw) along one arcline."""
+    return discretize_arclines([arcline], resolution)[0]
 
 
 def discretize_lane_poses(arclines: Sequence[Mapping[str, Any]], resolution: float) -> np.ndarray:
     """Poses [n, 3] of a lane: its arclines' poses concatenated (joints repeated)."""
-    if not arclines:
-        return np.zeros((0, 3))
-    return np.concatenate([discretize_arcline(a, resolution) for a in arclines], axis=0)
+    return discretize_arclines(arclines, resolution)[0]
 
 
 @dataclass
@@ -120,11 +132,12 @@ class LocationMap:
 
 
 def _finite(values: Any, count: int) -> bool:
-    try:
-        array = np.asarray(values, dtype=np.float64)
-    except (TypeError, ValueError):
+    """``values`` is a list of ``count`` finite numbers (not strings, not booleans)."""
+    if not isinstance(values, (list, tuple)) or len(values) != count:
         return False
-    return array.shape == (count,) and bool(np.all(np.isfinite(array)))
+    if not all(type(v) in (int, float) for v in values):
+        return False
+    return bool(np.all(np.isfinite(np.asarray(values, dtype=np.float64))))
 
 
 def _check_arcline(arcline: Any, token: str, index: int, path: Path) -> None:
@@ -145,6 +158,30 @@ def _check_arcline(arcline: Any, token: str, index: int, path: Path) -> None:
     radius = arcline["radius"]
     if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not math.isfinite(radius) or radius <= 0:
         raise DataError(f"{where}: radius must be a finite number > 0, got {radius!r}")
+
+
+def check_arclines(arclines: Sequence[tuple[str, int, Any]], path: Path) -> None:
+    """Check (lane token, index, arcline) triples; the first bad arcline is named."""
+    records = [arcline for _, _, arcline in arclines]
+    try:
+        fine = all(type(a) is dict for a in records) and all(a["shape"] in ARCLINE_SIGNS for a in records)
+        radii = [a["radius"] for a in records]
+        fine = fine and set(map(type, radii)) <= {int, float}
+        for key in ("start_pose", "segment_length"):
+            values = [a[key] for a in records]
+            fine = fine and all(type(v) is list and len(v) == 3 for v in values)
+            fine = fine and set(map(type, (x for v in values for x in v))) <= {int, float}
+            array = np.array(values, dtype=np.float64).reshape(-1, 3)
+            fine = fine and bool(np.isfinite(array).all()) and (key != "segment_length" or bool((array >= 0).all()))
+        radius = np.array(radii, dtype=np.float64)
+        fine = fine and bool(np.isfinite(radius).all() and (radius > 0).all())
+    except (KeyError, TypeError, ValueError):
+        fine = False
+    if fine:
+        return
+    for token, index, arcline in arclines:
+        _check_arcline(arcline, token, index, path)
+    raise DataError(f"{path}: malformed arcline_path_3 record")
 
 
 def load_map_json(path: Path) -> dict[str, Any]:
@@ -188,35 +225,52 @@ def build_lanes(data: Mapping[str, Any], path: Path, resolution: float) -> list[
     connectivity = data["connectivity"]
     if not isinstance(arclines_of, dict) or not isinstance(connectivity, dict):
         raise DataError(f"{path}: arcline_path_3 and connectivity must be objects keyed by lane token")
-    lanes: list[LaneInput] = []
+    wanted: list[tuple[str, bool, int]] = []  # token, is connector, number of arclines
+    arclines: list[tuple[str, int, Any]] = []
     for layer, is_connector in (("lane", False), ("lane_connector", True)):
         for record in _records(data, layer, path, ("token",)):
             token = record["token"]
-            arclines = arclines_of.get(token, [])
-            if not isinstance(arclines, list):
+            paths = arclines_of.get(token, [])
+            if not isinstance(paths, list):
                 raise DataError(f"{path}: arcline_path_3[{token!r}] must be a list of arclines")
-            for i, arcline in enumerate(arclines):
-                _check_arcline(arcline, token, i, path)
-            poses = discretize_lane_poses(arclines, resolution)
-            if len(poses) == 0:
-                continue
-            incoming = connectivity.get(token, {}).get("incoming", []) if isinstance(
-                connectivity.get(token, {}), dict) else None
-            if not isinstance(incoming, list):
-                raise DataError(f"{path}: connectivity[{token!r}].incoming must be a list of tokens")
-            lanes.append(LaneInput(token=token, points=poses[:, :2], is_connector=is_connector,
-                                   predecessors=tuple(str(t) for t in incoming)))
+            wanted.append((token, is_connector, len(paths)))
+            arclines.extend((token, i, arcline) for i, arcline in enumerate(paths))
+    check_arclines(arclines, path)
+    poses, counts = discretize_arclines([a for _, _, a in arclines], resolution)
+    ends = np.cumsum(counts)
+    lanes: list[LaneInput] = []
+    first_arcline = 0
+    for token, is_connector, count in wanted:
+        if count == 0:
+            continue
+        start = int(ends[first_arcline - 1]) if first_arcline else 0
+        stop = int(ends[first_arcline + count - 1])
+        first_arcline += count
+        links = connectivity.get(token, {})
+        incoming = links.get("incoming", []) if isinstance(links, dict) else None
+        if not isinstance(incoming, list):
+            raise DataError(f"{path}: connectivity[{token!r}].incoming must be a list of tokens")
+        lanes.append(LaneInput(token=token, points=poses[start:stop, :2], is_connector=is_connector,
+                               predecessors=tuple(str(t) for t in incoming)))
     return lanes
 
 
 def build_drivable_area(data: Mapping[str, Any], path: Path) -> shapely.Geometry:
     """Union of every drivable_area polygon (holes kept), global metres."""
-    nodes: dict[str, tuple[float, float]] = {}
-    for i, node in enumerate(_records(data, "node", path, ("token", "x", "y"))):
-        x, y = node["x"], node["y"]
-        if not _finite([x, y], 2):
-            raise DataError(f"{path}: node[{i}] (token {node['token']!r}) has a non-finite coordinate ({x!r}, {y!r})")
-        nodes[node["token"]] = (float(x), float(y))
+    records = _records(data, "node", path, ("token", "x", "y"))
+    xs, ys = [n["x"] for n in records], [n["y"] for n in records]
+    numeric = set(map(type, xs)) | set(map(type, ys)) <= {int, float}
+    coordinates = np.array([xs, ys], dtype=np.float64).T if numeric else np.zeros((len(records), 2))
+    finite = np.isfinite(coordinates).all(axis=1) if numeric else np.zeros(len(records), bool)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0]) if numeric else next(
+            i for i, n in enumerate(records) if not _finite([n["x"], n["y"]], 2))
+        node = records[i]
+        raise DataError(
+            f"{path}: node[{i}] (token {node['token']!r}) has a non-finite coordinate ({node['x']!r}, {node['y']!r})"
+        )
+    nodes: dict[str, tuple[float, float]] = dict(zip((n["token"] for n in records), map(tuple, coordinates.tolist()),
+                                                     strict=True))
     polygons = {p["token"]: p for p in _records(data, "polygon", path, ("token", "exterior_node_tokens"))}
 
     def ring(tokens: Sequence[str], polygon_token: str) -> list[tuple[float, float]]:
