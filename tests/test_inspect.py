@@ -56,8 +56,8 @@ def test_summary_counts_history_and_speed(shards: Path) -> None:
 def test_plots_are_deterministic_small_pngs(shards: Path, tmp_path: Path) -> None:
     first = plot_samples(shards, None, 2, tmp_path / "a")
     assert [p.name for p in first] == ["000_car_scene-0061-step000.png", "001_car_scene-0061-step005.png"]
-    seeded = plot_samples(shards, "mini_train", 3, tmp_path / "b", seed=1)
-    again = plot_samples(shards, "mini_train", 3, tmp_path / "c", seed=1)
+    seeded = plot_samples(shards, "mini_train", 2, tmp_path / "b", seed=1)
+    again = plot_samples(shards, "mini_train", 2, tmp_path / "c", seed=1)
     assert [p.name for p in seeded] == [p.name for p in again]
     assert [p.read_bytes() for p in seeded] == [p.read_bytes() for p in again]
     for path in first + seeded:

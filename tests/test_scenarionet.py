@@ -89,7 +89,9 @@ def test_real_lanes_connectors_and_drivable_area(real_out: Path) -> None:
         loc: shapely.from_wkb((real_out / "maps" / f"{loc}.drivable.wkb").read_bytes())
         for loc in {s["location"] for s in samples}
     }
-    inside = [drivable[s["location"]].contains(shapely.Point(s["origin_x"], s["origin_y"])) for s in samples]
+    for area in drivable.values():
+        shapely.prepare(area)
+    inside = [shapely.contains_xy(drivable[s["location"]], s["origin_x"], s["origin_y"]) for s in samples]
     assert np.mean(inside) > 0.95
 
 
@@ -189,6 +191,12 @@ def test_seeded_split_and_split_filter(tmp_path: Path) -> None:
                                   "val": {"samples": PER_SCENE, "shards": 1}}
     expected, _ = assign_splits(names, ["nuscenesv1.0-mini"], "seeded", 0.25, 3)
     assert manifest["split"]["scenes"] == expected
+    parallel = convert_scenarionet(folder, tmp_path / "parallel", ConvertConfig(scenes_per_shard=1, workers=2),
+                                   split_mode="seeded", val_fraction=0.25, split_seed=3, progress=False)
+    assert {k: v["samples"] for k, v in parallel["splits"].items()} == {"train": 3 * PER_SCENE, "val": PER_SCENE}
+    one = schema.read_split(tmp_path / "out", "train").sort_by("sample_id")
+    two = schema.read_split(tmp_path / "parallel", "train").sort_by("sample_id")
+    assert one.equals(two)
     only_val = convert_scenarionet(folder, tmp_path / "val", ConvertConfig(), split_mode="seeded",
                                    val_fraction=0.25, split_seed=3, progress=False, splits=["val"])
     assert set(only_val["splits"]) == {"val"}
