@@ -301,7 +301,11 @@ def parse_scenario(raw: Any, file: str, where: str) -> Scenario:
     ts = meta.get("ts")
     rate = meta.get("sample_rate")
     if rate is not None:
-        if abs(float(rate) - STEP_SECONDS) > 1e-6:
+        try:
+            step = float(rate)
+        except (TypeError, ValueError):
+            raise DataError(f"{where}: metadata.sample_rate must be a number of seconds, got {rate!r}") from None
+        if abs(step - STEP_SECONDS) > 1e-6:
             raise DataError(f"{where}: sample_rate {rate} s; this converter reads 10 Hz (0.1 s) scenarios")
     if ts is not None:
         ts_arr = _array(ts, f"{where}: metadata.ts", 1)
@@ -924,15 +928,6 @@ def convert_scenarionet(
     files_by_split: dict[str, list[str]] = {}
     for info in infos:
         files_by_split.setdefault(split_of_scene[info.scene_name], []).append(info.key)
-    if "all" not in splits:
-        unknown = [s for s in splits if s not in files_by_split]
-        if unknown:
-            raise ConfigError(
-                f"split(s) {unknown} not produced by this conversion: its scenes fall in "
-                f"{sorted(files_by_split)} ({split_info['mode']}); choose among those, 'all', "
-                "or another split mode"
-            )
-        files_by_split = {s: keys for s, keys in files_by_split.items() if s in splits}
     counts = {split: len(keys) for split, keys in sorted(files_by_split.items())}
     console.print(
         f"scenarionet: {len(infos)} scenes -> "
@@ -944,6 +939,16 @@ def convert_scenarionet(
             f"[yellow]note:[/] every scene falls in '{next(iter(counts))}'. For a train/val split "
             "of these scenes use split mode 'seeded' (--split-mode seeded --val-fraction F --split-seed S)."
         )
+    if "all" not in splits:
+        unknown = [s for s in splits if s not in files_by_split]
+        if unknown:
+            raise ConfigError(
+                f"split(s) {unknown} not produced by this conversion: its scenes fall in "
+                f"{sorted(files_by_split)} ({split_info['mode']}); choose among those, 'all', "
+                "or another split mode"
+            )
+        files_by_split = {s: keys for s, keys in files_by_split.items() if s in splits}
+        console.print(f"scenarionet: writing only {sorted(files_by_split)}")
 
     source_label = f"ScenarioNet {'+'.join(datasets)} ({source_dir})"
 
@@ -984,7 +989,7 @@ def convert_scenarionet(
                 "datasets": datasets,
                 "versions": versions,
                 "scenarios": len(infos),
-                "scenes_per_split": counts,
+                "scenes_per_split": {split: len(keys) for split, keys in sorted(files_by_split.items())},
                 "dropped_agent_types": dict(sorted(dropped.items())),
                 "map_feature_types": dict(sorted(feature_types.items())),
                 "lane_predecessors": connectivity,
