@@ -180,7 +180,7 @@ def summary_table(summary: Summary) -> Any:
         return f"{s.mean:.1f} ({s.min}..{s.max})"
 
     row("samples", [str(s.samples) for s in summary.splits])
-    row("agents / sample, mean (min..max)", [stats(s.agents) for s in summary.splits])
+    row("surrounding agents / sample, mean (min..max)", [stats(s.agents) for s in summary.splits])
     row("lane segments / sample", [stats(s.lanes) for s in summary.splits])
     for k in range(schema.HISTORY_STEPS, 0, -1):
         row(f"history: {k} of {schema.HISTORY_STEPS} points",
