@@ -96,6 +96,15 @@ def pad_batch(batch: Batch, extra_agents: int, extra_lanes: int, seed: int = 1) 
     )
 
 
+@pytest.fixture(scope="module", autouse=True)
+def one_thread():
+    """Tiny tensors: one thread is ~15x faster than two on a shared, busy machine."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="module")
 def batch() -> Batch:
     return make_batch()
@@ -123,6 +132,21 @@ def test_shapes_and_probabilities(variant: str, k: int, batch: Batch) -> None:
     assert set(losses) == {"total", "reg", "cls", "lane"}
     assert all(bool(torch.isfinite(v)) for v in losses.values())
     assert (float(losses["lane"]) == 0.0) == (variant == "no_lane")
+
+
+@pytest.mark.parametrize("checkpointed", [True, False])
+def test_per_step_lane_scan_trains(checkpointed: bool, batch: Batch) -> None:
+    config = preset("tiny", lane_scan="per_step", lane_checkpoint=checkpointed, num_modes=10)
+    model = build_model(config)
+    out = model(batch)
+    assert out.lane_logits is not None and out.lane_logits.shape == (3, 12, 6)
+    assert out.candidate_index is not None and out.candidate_index.shape == (3, 12, 4)
+    model.loss(batch, out)["total"].backward()
+    assert model.lane is not None
+    grads = [p.grad for p in model.lane.parameters()]
+    assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads)
+    # the step embedding conditions the scores: steps differ
+    assert float((out.lane_logits[:, 0] - out.lane_logits[:, -1]).abs().max()) > 0
 
 
 def test_names_and_labels() -> None:
@@ -265,8 +289,8 @@ def test_missing_gpt2_weights_raise_helpful_error(tmp_path) -> None:
 
 
 def test_padding_and_masked_values_do_not_change_output(batch: Batch) -> None:
-    for variant in ("full", "no_llm"):
-        model = build_model(preset("tiny", variant=variant)).eval()
+    for variant, scan in (("full", "shared"), ("no_llm", "per_step")):
+        model = build_model(preset("tiny", variant=variant, lane_scan=scan)).eval()
         with torch.no_grad():
             a = model(batch)
             b = model(pad_batch(batch, extra_agents=3, extra_lanes=4))

@@ -34,7 +34,12 @@ class TrajLLMConfig:
     - ``per_step`` (paper-faithful, default): for every step t one Mamba sequence
       ``[s_target + step_embedding[t], lane_1, ..., lane_L]``; cost grows with F.
     - ``shared``: one sequence ``[s_target, lane_1, ..., lane_L]`` per sample and the
-      step embedding enters only the scoring MLP; about F times less memory.
+      step embedding enters only the scoring MLP; about F times less compute and memory.
+
+    The pure-PyTorch scan (mambapy) materialises [sequences, npo2(L+1), E*D, N] tensors:
+    ``per_step`` at batch 132 with 128 lanes needs tens of GB per Mamba layer, hence
+    ``lane_checkpoint`` (recompute each Mamba layer in backward; on by default) and the
+    ``shared`` scan in the CPU presets ``tiny`` and ``small``.
     """
 
     # encoder
@@ -57,6 +62,7 @@ class TrajLLMConfig:
     mamba_state: int = 16
     mamba_conv: int = 4
     lane_scan: str = "per_step"
+    lane_checkpoint: bool = True
     top_c: int = 2
     # decoder
     num_modes: int = 5
@@ -145,19 +151,20 @@ _PRESETS: dict[str, dict[str, Any]] = {
     # seconds on CPU; real pretrained MiniLM weights (first 2 layers), shipped offline
     "tiny": dict(
         hidden=32, num_heads=4, backbone="minilm", backbone_layers=2, lora_rank=4,
-        lora_alpha=4.0, mamba_layers=1, mamba_state=8, latent_dim=8, dropout=0.0,
-        batch_size=8, epochs=2,
+        lora_alpha=4.0, mamba_layers=1, mamba_state=8, lane_scan="shared", latent_dim=8,
+        dropout=0.0, batch_size=8, epochs=2,
     ),
     # minutes on a laptop: all 6 MiniLM layers
     "small": dict(
         hidden=64, num_heads=4, backbone="minilm", backbone_layers=None, lora_rank=16,
-        lora_alpha=16.0, mamba_layers=2, mamba_state=16, latent_dim=16, dropout=0.1,
-        batch_size=32, epochs=10,
+        lora_alpha=16.0, mamba_layers=2, mamba_state=16, lane_scan="shared", latent_dim=16,
+        dropout=0.1, batch_size=32, epochs=10,
     ),
     # the published setting
     "paper": dict(
         hidden=128, num_heads=8, encoder_layers=1, backbone="gpt2", backbone_layers=None,
-        lora_rank=64, lora_alpha=64.0, mamba_layers=3, mamba_state=16, latent_dim=16,
+        lora_rank=64, lora_alpha=64.0, mamba_layers=3, mamba_state=16, lane_scan="per_step",
+        latent_dim=16,
         dropout=0.1, lr=1e-3, weight_decay=0.01, batch_size=132, epochs=50,
     ),
 }  # fmt: skip

@@ -33,6 +33,7 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 from torch import nn
+from torch.utils.checkpoint import checkpoint
 
 from trajllm.config import TrajLLMConfig
 from trajllm.encoder import MLP
@@ -98,6 +99,7 @@ class LaneAwareModule(nn.Module):
         self.future_steps = config.future_steps
         self.top_c = config.top_c
         self.scan = config.lane_scan
+        self.checkpoint = config.lane_checkpoint
         self.step_embedding = nn.Parameter(torch.randn(config.future_steps, d) * 0.02)
         self.layers = nn.ModuleList(
             MambaLayer(
@@ -106,6 +108,15 @@ class LaneAwareModule(nn.Module):
             for _ in range(config.mamba_layers)
         )
         self.score = MLP(d, 1)
+
+    def _scan(self, seq: torch.Tensor) -> torch.Tensor:
+        """The Mamba layers; recomputed in backward when ``lane_checkpoint`` is set."""
+        for layer in self.layers:
+            if self.checkpoint and self.training and torch.is_grad_enabled():
+                seq = checkpoint(layer, seq, use_reentrant=False)
+            else:
+                seq = layer(seq)
+        return seq
 
     def forward(
         self, target: torch.Tensor, lanes: torch.Tensor, lane_mask: torch.Tensor
@@ -119,13 +130,10 @@ class LaneAwareModule(nn.Module):
             first = target[:, None, :] + self.step_embedding[None]  # [B, F, D]
             seq = torch.cat([first[:, :, None], packed[:, None].expand(-1, steps, -1, -1)], 2)
             seq = seq.reshape(b * steps, num_lanes + 1, d)
-            for layer in self.layers:
-                seq = layer(seq)
+            seq = self._scan(seq)
             lane_states = seq[:, 1:].reshape(b, steps, num_lanes, d)
         else:
-            seq = torch.cat([target[:, None], packed], 1)
-            for layer in self.layers:
-                seq = layer(seq)
+            seq = self._scan(torch.cat([target[:, None], packed], 1))
             lane_states = seq[:, None, 1:] + self.step_embedding[None, :, None]  # [B, F, L, D]
         packed_logits = self.score(lane_states).squeeze(-1).float()  # [B, F, L]
         logits = torch.empty_like(packed_logits)

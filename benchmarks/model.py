@@ -1,0 +1,252 @@
+"""Traj-LLM speed and memory: inference latency and training throughput on synthetic batches.
+
+    python benchmarks/model.py            # all cases, table + benchmarks/results/model.json
+    python benchmarks/model.py --quick    # fewer repetitions
+
+Cases (each runs in its own subprocess so that its peak RSS is its own):
+
+- ``infer-paper-<device>``: the ``paper`` preset (hidden 128, 12-layer GPT-2 small
+  architecture, LoRA 64, 3 Mamba layers), eval mode, a batch of 12 samples, median
+  latency of one forward pass. GPT-2 weights are not on this machine, so the backbone
+  is ``random-gpt2`` (the GPT-2 small architecture with random weights: latency does not
+  depend on weight values). Both lane-scan modes are timed. Paper reference: 98 ms per
+  batch of 12 on one RTX 4090 (PGP 215 ms, LAformer 115 ms).
+- ``train-<preset>-cpu``: forward + backward + AdamW step for ``tiny`` and ``small`` at
+  their preset batch size; training samples per second and the process' peak RSS
+  (``resource.getrusage``: torch's allocator is invisible to tracemalloc).
+
+Synthetic batches are built directly as :class:`trajbench.data.Batch` tensors with a
+realistic fill (N agents, L lane segments of P points, a few padded).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from trajbench.data import Batch
+
+RESULTS = Path(__file__).resolve().parent / "results" / "model.json"
+PAPER_MS_PER_BATCH_OF_12 = 98.0
+
+
+def synthetic_batch(
+    b: int, agents: int, lanes: int, points: int = 10, seed: int = 0, device: str = "cpu"
+) -> Batch:
+    """Random scenes in the target frame; about 1/4 of agent and lane slots padded."""
+    g = torch.Generator().manual_seed(seed)
+    history = torch.randn(b, agents, 5, 2, generator=g).cumsum(2) * 2
+    history_mask = torch.ones(b, agents, 5, dtype=torch.bool)
+    pad_agents = torch.rand(b, agents, generator=g) < 0.25
+    pad_agents[:, 0] = False
+    history_mask &= ~pad_agents[..., None]
+    lane_points = torch.randn(b, lanes, points, 2, generator=g).cumsum(2) * 3
+    lane_point_mask = torch.ones(b, lanes, points, dtype=torch.bool)
+    lane_point_mask[:, (3 * lanes) // 4 :] = False
+    lane_label = torch.randint(0, max(1, (3 * lanes) // 4), (b, 12), generator=g)
+    batch = Batch(
+        agent_history=history * history_mask[..., None],
+        agent_history_mask=history_mask,
+        agent_mask=history_mask.any(-1),
+        agent_type=torch.zeros(b, agents, dtype=torch.long),
+        lane_points=lane_points * lane_point_mask[..., None],
+        lane_point_mask=lane_point_mask,
+        lane_mask=lane_point_mask.any(-1),
+        lane_is_connector=(torch.rand(b, lanes, generator=g) < 0.2).float(),
+        lane_has_predecessor=(torch.rand(b, lanes, generator=g) < 0.7).float(),
+        future=torch.randn(b, 12, 2, generator=g).cumsum(1) * 2,
+        future_mask=torch.ones(b, 12, dtype=torch.bool),
+        lane_label=lane_label,
+        origin=torch.zeros(b, 2, dtype=torch.float64),
+        rotation=torch.zeros(b, dtype=torch.float64),
+        sample_id=[f"synthetic-{i}" for i in range(b)],
+        location=["synthetic"] * b,
+    )
+    return batch.to(device)
+
+
+def _sync(device: str) -> None:
+    if device == "cuda":
+        torch.cuda.synchronize()
+
+
+def run_inference(preset_name: str, device: str, lane_scan: str, repeats: int) -> dict[str, Any]:
+    from trajllm import backbone_label, build_model, count_trainable_parameters, preset
+
+    config = preset(preset_name, backbone="random-gpt2", lane_scan=lane_scan)
+    model = build_model(config).to(device).eval()
+    batch = synthetic_batch(12, agents=16, lanes=128, device=device)
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    times = []
+    with torch.no_grad():
+        for i in range(repeats + 2):
+            _sync(device)
+            start = time.perf_counter()
+            model(batch)
+            _sync(device)
+            if i >= 2:  # two warm-up passes
+                times.append(time.perf_counter() - start)
+    result: dict[str, Any] = {
+        "kind": "inference",
+        "preset": preset_name,
+        "device": device,
+        "lane_scan": lane_scan,
+        "batch": 12,
+        "agents": 16,
+        "lanes": 128,
+        "backbone": backbone_label(config),
+        "trainable_params": count_trainable_parameters(model),
+        "ms_per_batch_median": 1000 * statistics.median(times),
+        "ms_per_batch_min": 1000 * min(times),
+        "repeats": len(times),
+        "ratio_to_paper_98ms": statistics.median(times) * 1000 / PAPER_MS_PER_BATCH_OF_12,
+    }
+    if device == "cuda":
+        result["cuda_peak_mb"] = torch.cuda.max_memory_allocated() / 2**20
+        result["gpu"] = torch.cuda.get_device_name()
+    return result
+
+
+def run_training(preset_name: str, steps: int) -> dict[str, Any]:
+    from trajllm import backbone_label, build_model, count_trainable_parameters, preset
+
+    config = preset(preset_name)
+    model = build_model(config).train()
+    lanes = 32 if preset_name == "tiny" else 64
+    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    optimiser = torch.optim.AdamW(trainable, lr=config.lr, weight_decay=config.weight_decay)
+    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    times = []
+    for i in range(steps + 1):
+        start = time.perf_counter()
+        optimiser.zero_grad(set_to_none=True)
+        model.loss(batch)["total"].backward()
+        optimiser.step()
+        if i >= 1:  # one warm-up step
+            times.append(time.perf_counter() - start)
+    step_s = statistics.median(times)
+    return {
+        "kind": "training",
+        "preset": preset_name,
+        "device": "cpu",
+        "lane_scan": config.lane_scan,
+        "batch": config.batch_size,
+        "agents": 12,
+        "lanes": lanes,
+        "backbone": backbone_label(config),
+        "trainable_params": count_trainable_parameters(model),
+        "s_per_step_median": step_s,
+        "samples_per_s": config.batch_size / step_s,
+        "steps": len(times),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "rss_after_build_mb": rss_before,
+    }
+
+
+def run_case(case: str, quick: bool) -> dict[str, Any]:
+    kind, preset_name, device, *rest = case.split(":")
+    if kind == "infer":
+        return run_inference(
+            preset_name, device, rest[0] if rest else "per_step", 3 if quick else 10
+        )
+    return run_training(preset_name, 3 if quick else 8)
+
+
+def cases() -> list[str]:
+    out = ["infer:paper:cpu:per_step", "infer:paper:cpu:shared"]
+    if torch.cuda.is_available():
+        out += ["infer:paper:cuda:per_step", "infer:paper:cuda:shared"]
+    out += ["train:tiny:cpu", "train:small:cpu"]
+    return out
+
+
+def write_atomic(path: Path, payload: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".model-", suffix=".json")
+    with os.fdopen(fd, "w") as handle:
+        json.dump(payload, handle, indent=2)
+        handle.write("\n")
+    os.replace(tmp, path)
+
+
+def print_table(results: list[dict[str, Any]]) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    table = Table(title="Traj-LLM model benchmark")
+    for column in ("case", "device", "batch", "trainable", "result", "vs paper", "memory"):
+        table.add_column(column)
+    for r in results:
+        name = f"{r['kind']} {r['preset']} ({r['lane_scan']})"
+        if r["kind"] == "inference":
+            value = f"{r['ms_per_batch_median']:.1f} ms/batch"
+            ratio = f"{r['ratio_to_paper_98ms']:.2f}x of 98 ms (RTX 4090)"
+            memory = f"{r['cuda_peak_mb']:.0f} MB GPU" if "cuda_peak_mb" in r else "-"
+        else:
+            value = f"{r['samples_per_s']:.1f} samples/s"
+            ratio = "-"
+            memory = f"{r['peak_rss_mb']:.0f} MB peak RSS"
+        table.add_row(
+            name,
+            r["device"],
+            str(r["batch"]),
+            f"{r['trainable_params'] / 1e6:.2f}M",
+            value,
+            ratio,
+            memory,
+        )
+    Console().print(table)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions")
+    parser.add_argument("--case", help="run one case in this process and print its JSON")
+    parser.add_argument("--output", type=Path, default=RESULTS)
+    args = parser.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args.case, args.quick)))
+        return
+    results = []
+    for case in cases():
+        command = [sys.executable, __file__, "--case", case] + (["--quick"] if args.quick else [])
+        print(f"running {case} ...", file=sys.stderr, flush=True)
+        done = subprocess.run(command, capture_output=True, text=True, check=False)
+        if done.returncode != 0:
+            raise SystemExit(f"case {case} failed:\n{done.stderr[-4000:]}")
+        results.append(json.loads(done.stdout.strip().splitlines()[-1]))
+    payload = {
+        "machine": {
+            "platform": platform.platform(),
+            "processor": platform.processor(),
+            "cpu_count": os.cpu_count(),
+            "torch_threads": torch.get_num_threads(),
+            "torch": torch.__version__,
+            "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+            "load_average_at_start": os.getloadavg(),
+        },
+        "quick": args.quick,
+        "paper_reference": "98 ms per batch of 12 on one RTX 4090 (Traj-LLM); PGP 215 ms, LAformer 115 ms",
+        "results": results,
+    }
+    write_atomic(args.output, payload)
+    print_table(results)
+    print(f"wrote {args.output}")
+
+
+if __name__ == "__main__":
+    main()
