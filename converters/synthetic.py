@@ -59,6 +59,7 @@ place in that list.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -157,7 +158,10 @@ CATEGORIES = (
 ATTRIBUTES = (
     ("vehicle.moving", "Vehicle is moving."),
     ("vehicle.stopped", "Vehicle, with a driver/rider in/on it, is currently stationary."),
-    ("vehicle.parked", "Vehicle is stationary (usually for longer duration) with no immediate intent to move."),
+    (
+        "vehicle.parked",
+        "Vehicle is stationary (usually for longer duration) with no immediate intent to move.",
+    ),
     ("cycle.with_rider", "There is someone riding a bicycle or motorcycle."),
     ("cycle.without_rider", "There is NO rider on a bicycle or motorcycle."),
     ("pedestrian.sitting_lying_down", "The human is sitting or lying down."),
@@ -187,7 +191,12 @@ SENSORS = (
 
 # category -> (share among moving road vehicles, width range, length range, height range,
 #              cruise speed range m/s)
-VEHICLE_TYPES: dict[str, tuple[float, tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]]] = {
+VEHICLE_TYPES: dict[
+    str,
+    tuple[
+        float, tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]
+    ],
+] = {
     "vehicle.car": (0.80, (1.75, 2.05), (4.2, 5.0), (1.45, 1.9), (7.0, 14.0)),
     "vehicle.truck": (0.08, (2.3, 2.6), (6.5, 10.0), (2.8, 3.6), (6.0, 11.0)),
     "vehicle.bus.rigid": (0.05, (2.8, 3.0), (10.5, 12.5), (3.2, 3.6), (6.0, 10.0)),
@@ -241,8 +250,8 @@ class SynthConfig:
             raise ConfigError(
                 f"jitter_ms must be in [0, 24] so 12 steps stay within 6.15 s (got {self.jitter_ms})"
             )
-        if self.grid < 2:
-            raise ConfigError(f"grid must be at least 2 intersections a side (got {self.grid})")
+        if not 2 <= self.grid <= 5:  # 5 x 5 is what fits the smallest canvas (singapore-onenorth)
+            raise ConfigError(f"grid must be 2 to 5 intersections a side (got {self.grid})")
 
 
 @dataclass
@@ -360,7 +369,9 @@ def path_end(start: Pose, pieces: Iterable[Piece]) -> Pose:
     return pose
 
 
-def sample_path(start: Pose, pieces: list[Piece], stations: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample_path(
+    start: Pose, pieces: list[Piece], stations: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """x, y, yaw at the given (sorted, non-negative) arc lengths along the path."""
     stations = np.asarray(stations, dtype=float)
     xs, ys, yaws = np.empty_like(stations), np.empty_like(stations), np.empty_like(stations)
@@ -383,7 +394,13 @@ def outline_stations(pieces: list[Piece]) -> np.ndarray:
     """Stations for polygon outlines: piece ends, arcs every <= 4 degrees and <= 6 m."""
     out, base = [0.0], 0.0
     for p in pieces:
-        n = 1 if p.turn == 0 else max(1, math.ceil(math.degrees(p.length / p.radius) / 4.0), math.ceil(p.length / 6.0))
+        n = (
+            1
+            if p.turn == 0
+            else max(
+                1, math.ceil(math.degrees(p.length / p.radius) / 4.0), math.ceil(p.length / 6.0)
+            )
+        )
         out.extend(np.linspace(base, base + p.length, n + 1)[1:].tolist())
         base += p.length
     return np.array(out)
@@ -434,10 +451,18 @@ def arclines(start: Pose, pieces: list[Piece]) -> list[dict[str, Any]]:
         if i < n and pieces[i].turn == 0:
             straight = pieces[i].length
             i += 1
-        if i < n and pieces[i].turn != 0 and (first is None or math.isclose(pieces[i].radius, first.radius, rel_tol=1e-9)):
+        if (
+            i < n
+            and pieces[i].turn != 0
+            and (first is None or math.isclose(pieces[i].radius, first.radius, rel_tol=1e-9))
+        ):
             last = pieces[i]
             i += 1
-        group = [p for p in (first, Piece(0, 0.0, straight) if straight > 0 else None, last) if p is not None]
+        group = [
+            p
+            for p in (first, Piece(0, 0.0, straight) if straight > 0 else None, last)
+            if p is not None
+        ]
         end = path_end(pose, group)
         arc = first or last
         letter_first = "L" if (first or last or Piece(1, 1.0, 0.0)).turn > 0 else "R"
@@ -577,16 +602,30 @@ class _MapWriter:
         self.layers: dict[str, list[dict[str, Any]]] = {
             name: []
             for name in (
-                "polygon", "line", "node", "drivable_area", "road_segment", "road_block", "lane",
-                "ped_crossing", "walkway", "stop_line", "carpark_area", "road_divider",
-                "lane_divider", "traffic_light", "lane_connector",
+                "polygon",
+                "line",
+                "node",
+                "drivable_area",
+                "road_segment",
+                "road_block",
+                "lane",
+                "ped_crossing",
+                "walkway",
+                "stop_line",
+                "carpark_area",
+                "road_divider",
+                "lane_divider",
+                "traffic_light",
+                "lane_connector",
             )
         }
 
     def nodes(self, xy: np.ndarray) -> list[str]:
         pts = np.round(np.asarray(xy, dtype=float).reshape(-1, 2), 4).tolist()
         out = [self.token() for _ in pts]
-        self.layers["node"].extend({"token": t, "x": x, "y": y} for t, (x, y) in zip(out, pts))
+        self.layers["node"].extend(
+            {"token": t, "x": x, "y": y} for t, (x, y) in zip(out, pts, strict=True)
+        )
         return out
 
     def line(self, node_tokens: list[str]) -> str:
@@ -596,7 +635,9 @@ class _MapWriter:
 
     def polygon(self, exterior: list[str]) -> str:
         t = self.token()
-        self.layers["polygon"].append({"token": t, "exterior_node_tokens": list(exterior), "holes": []})
+        self.layers["polygon"].append(
+            {"token": t, "exterior_node_tokens": list(exterior), "holes": []}
+        )
         return t
 
     def add(self, layer: str, **fields: Any) -> str:
@@ -614,9 +655,9 @@ def _s_bend(distance: float, lateral: float, rng: np.random.Generator) -> list[P
     if abs(lateral) < 1e-6:
         return [Piece(0, 0.0, distance)]
     lo, hi = max(40.0, 3.0 * abs(lateral)), distance - 50.0
-    if hi < lo:
+    if hi < 2.2 * abs(lateral):  # would need a bend sharper than 2 atan(1 / 2.2) = 49 deg
         raise ValueError(f"S-bend of {lateral:.1f} m does not fit in {distance:.1f} m")
-    bend = float(rng.uniform(lo, hi))
+    bend = float(rng.uniform(lo, hi)) if hi > lo else hi
     lead = float(rng.uniform(0.25, 0.75)) * (distance - bend)
     angle = 2.0 * math.atan(abs(lateral) / bend)
     radius = bend / (2.0 * math.sin(angle))
@@ -645,18 +686,28 @@ def build_map(location: str, seed: int, grid: int = 5) -> SynthMap:
     row_hw = [row_lanes[j] * row_w[j] + SHOULDER for j in range(ny)]
     col_hw = [col_lanes[i] * col_w[i] + SHOULDER for i in range(nx)]
     u_grid, n_grid = _rot(grid_yaw)
-    origin = np.array([width / 2, height / 2]) - ((nx - 1) * spacing[0] / 2) * u_grid - ((ny - 1) * spacing[1] / 2) * n_grid
+    origin = (
+        np.array([width / 2, height / 2])
+        - ((nx - 1) * spacing[0] / 2) * u_grid
+        - ((ny - 1) * spacing[1] / 2) * n_grid
+    )
 
     inters: list[Intersection] = []
     index: dict[tuple[int, int], int] = {}
     for j in range(ny):
         for i in range(nx):
             jitter = rng.uniform(-15, 15, size=2) if rng.random() < 0.7 else np.zeros(2)
-            center = origin + (i * spacing[0] + jitter[0]) * u_grid + (j * spacing[1] + jitter[1]) * n_grid
-            hw = [row_hw[j], col_hw[i], row_hw[j], col_hw[i]]
+            center = (
+                origin
+                + (i * spacing[0] + jitter[0]) * u_grid
+                + (j * spacing[1] + jitter[1]) * n_grid
+            )
+            street_hw = [row_hw[j], col_hw[i], row_hw[j], col_hw[i]]
             mouth = [col_hw[i] + MOUTH_MARGIN, row_hw[j] + MOUTH_MARGIN] * 2
             index[(i, j)] = len(inters)
-            inters.append(Intersection(center=center, yaw=grid_yaw, street_hw=hw, mouth=mouth))
+            inters.append(
+                Intersection(center=center, yaw=grid_yaw, street_hw=street_hw, mouth=mouth)
+            )
 
     # Edges: (from (i, j), arm, to (i, j) or None); drop some inner ones (T-junctions).
     edges: list[tuple[tuple[int, int], int, tuple[int, int] | None]] = []
@@ -715,14 +766,24 @@ def build_map(location: str, seed: int, grid: int = 5) -> SynthMap:
             pieces = [Piece(0, 0.0, float(rng.uniform(25, 40)))]
             if rng.random() < 0.6:
                 radius = float(rng.uniform(50, 80))
-                pieces.append(Piece(stub_turn, radius, radius * math.radians(float(rng.uniform(35, 70)))))
+                pieces.append(
+                    Piece(stub_turn, radius, radius * math.radians(float(rng.uniform(35, 70))))
+                )
             pieces.append(Piece(0, 0.0, float(rng.uniform(30, 60))))
         length = path_length(pieces)
         st = dense_stations(length, DENSE_STEP)
         rx, ry, ryaw = sample_path(start, pieces, st)
         road = Road(
-            start=start, pieces=pieces, length=length, n_lanes=n_lanes, lane_width=lane_w,
-            half_width=hw, from_int=ia, from_arm=arm, to_int=ib, to_arm=to_arm,
+            start=start,
+            pieces=pieces,
+            length=length,
+            n_lanes=n_lanes,
+            lane_width=lane_w,
+            half_width=hw,
+            from_int=ia,
+            from_arm=arm,
+            to_int=ib,
+            to_arm=to_arm,
             ref=np.stack([rx, ry, ryaw], axis=1),
         )
         rid = len(roads)
@@ -745,8 +806,17 @@ def build_map(location: str, seed: int, grid: int = 5) -> SynthMap:
                     lstart = (float(xy[0, 0]), float(xy[0, 1]), float(ryaw[-1]) + math.pi)
                     end_int, end_arm = ia, arm
                 lane = Lane(
-                    token=token(), is_connector=False, start=lstart, pieces=lp, xy=xy, road=rid,
-                    direction=direction, index=kk, offset=d, intersection=end_int, arm=end_arm,
+                    token=token(),
+                    is_connector=False,
+                    start=lstart,
+                    pieces=lp,
+                    xy=xy,
+                    road=rid,
+                    direction=direction,
+                    index=kk,
+                    offset=d,
+                    intersection=end_int,
+                    arm=end_arm,
                 ).finish(ryaw if direction == 1 else ryaw[::-1] + math.pi)
                 lid = len(lanes)
                 lanes.append(lane)
@@ -788,7 +858,14 @@ def build_map(location: str, seed: int, grid: int = 5) -> SynthMap:
                     lanes[cid].incoming.append(lid)
                     lanes[cid].outgoing.append(target)
 
-    smap = SynthMap(location=location, left_hand=left_hand, roads=roads, lanes=lanes, intersections=inters, json_obj={})
+    smap = SynthMap(
+        location=location,
+        left_hand=left_hand,
+        roads=roads,
+        lanes=lanes,
+        intersections=inters,
+        json_obj={},
+    )
     smap.json_obj = _map_json(smap, token, width, height)
     return smap
 
@@ -803,7 +880,9 @@ def _connector(src: Lane, dst: Lane, turn: str, where: int, token: _Tokens) -> L
     dyaw = _principal(yaw1 - yaw0)
     if turn == "straight":
         if abs(dy) > 1e-6 or abs(dyaw) > 1e-9:
-            raise ValueError(f"straight connector with lateral offset {dy} m, heading change {dyaw}")
+            raise ValueError(
+                f"straight connector with lateral offset {dy} m, heading change {dyaw}"
+            )
         pieces = [Piece(0, 0.0, dx)]
     else:
         sign = 1 if dy > 0 else -1
@@ -814,11 +893,25 @@ def _connector(src: Lane, dst: Lane, turn: str, where: int, token: _Tokens) -> L
         if radius < 2.0:
             raise ValueError(f"turn connector radius {radius:.2f} m is too tight")
         arc = Piece(sign, radius, radius * math.pi / 2)
-        pieces = [p for p in ([Piece(0, 0.0, dx - lat), arc] if dx >= lat else [arc, Piece(0, 0.0, lat - dx)]) if p.length > 1e-9]
+        pieces = [
+            p
+            for p in (
+                [Piece(0, 0.0, dx - lat), arc] if dx >= lat else [arc, Piece(0, 0.0, lat - dx)]
+            )
+            if p.length > 1e-9
+        ]
     start: Pose = (x0, y0, yaw0)
     length = path_length(pieces)
     cx, cy, cyaw = sample_path(start, pieces, dense_stations(length, DENSE_STEP))
-    lane = Lane(token=token(), is_connector=True, start=start, pieces=pieces, xy=np.stack([cx, cy], axis=1), turn=turn, intersection=where)
+    lane = Lane(
+        token=token(),
+        is_connector=True,
+        start=start,
+        pieces=pieces,
+        xy=np.stack([cx, cy], axis=1),
+        turn=turn,
+        intersection=where,
+    )
     return lane.finish(cyaw)
 
 
@@ -843,10 +936,18 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
         for j in range(-n, n + 1):
             lines[float(j)] = w.nodes(_offset_line(ref, j * lw))
         edge_l, edge_r = w.nodes(_offset_line(ref, hw)), w.nodes(_offset_line(ref, -hw))
-        walk_l, walk_r = w.nodes(_offset_line(ref, hw + SIDEWALK)), w.nodes(_offset_line(ref, -hw - SIDEWALK))
+        walk_l, walk_r = (
+            w.nodes(_offset_line(ref, hw + SIDEWALK)),
+            w.nodes(_offset_line(ref, -hw - SIDEWALK)),
+        )
         seg_poly = w.polygon(edge_l + edge_r[::-1])
         drivable = w.add("drivable_area", polygon_tokens=[seg_poly])
-        segment = w.add("road_segment", polygon_token=seg_poly, is_intersection=False, drivable_area_token=drivable)
+        segment = w.add(
+            "road_segment",
+            polygon_token=seg_poly,
+            is_intersection=False,
+            drivable_area_token=drivable,
+        )
         w.add("walkway", polygon_token=w.polygon(walk_l + edge_l[::-1]))
         w.add("walkway", polygon_token=w.polygon(edge_r + walk_r[::-1]))
         w.add("road_divider", line_token=w.line(lines[0.0]), road_segment_token=segment)
@@ -854,8 +955,11 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
             for sgn in (1.0, -1.0):
                 nodes = lines[sgn * j]
                 w.add(
-                    "lane_divider", line_token=w.line(nodes),
-                    lane_divider_segments=[{"node_token": t, "segment_type": "DOUBLE_DASHED_WHITE"} for t in nodes],
+                    "lane_divider",
+                    line_token=w.line(nodes),
+                    lane_divider_segments=[
+                        {"node_token": t, "segment_type": "DOUBLE_DASHED_WHITE"} for t in nodes
+                    ],
                 )
         for direction in (1, -1):
             near_side = direction * side  # sign of the offsets of this direction's lanes
@@ -865,14 +969,20 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
                 block_nodes = block_nodes[::-1]
             ends = (block_nodes[0], block_nodes[-1])
             block = w.add(
-                "road_block", polygon_token=w.polygon(block_nodes), from_edge_line_token=w.line([lines[0.0][0], outer[0]]),
-                to_edge_line_token=w.line([lines[0.0][-1], outer[-1]]), road_segment_token=segment,
+                "road_block",
+                polygon_token=w.polygon(block_nodes),
+                from_edge_line_token=w.line([lines[0.0][0], outer[0]]),
+                to_edge_line_token=w.line([lines[0.0][-1], outer[-1]]),
+                road_segment_token=segment,
             )
             del ends
             road_block_of[(rid, direction)] = block
             lane_ids = road.fwd if direction == 1 else road.bwd
             for k, lid in enumerate(lane_ids):
-                inner_nodes, outer_nodes = lines[float(near_side * k)], lines[float(near_side * (k + 1))]
+                inner_nodes, outer_nodes = (
+                    lines[float(near_side * k)],
+                    lines[float(near_side * (k + 1))],
+                )
                 # Polygon: boundary with the larger offset first (counter-clockwise seen along +ref).
                 hi, lo = (outer_nodes, inner_nodes) if near_side > 0 else (inner_nodes, outer_nodes)
                 exterior = lo + hi[::-1]
@@ -883,10 +993,14 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
                     left, right = lo, hi
                     from_edge, to_edge = [hi[-1], lo[-1]], [hi[0], lo[0]]
 
-                def seg_type(nodes: list[str]) -> str:
-                    if nodes is lines[0.0]:
+                def seg_type(
+                    nodes: list[str],
+                    centre: list[str] = lines[0.0],
+                    curb: list[str] = lines[float(near_side * n)],
+                ) -> str:
+                    if nodes is centre:
                         return "DOUBLE_SOLID_YELLOW" if not smap.left_hand else "SINGLE_SOLID_WHITE"
-                    if nodes is lines[float(near_side * n)]:
+                    if nodes is curb:
                         return "NIL"
                     return "DOUBLE_DASHED_WHITE"
 
@@ -900,12 +1014,19 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
                         "lane_type": "CAR",
                         "from_edge_line_token": w.line(from_edge),
                         "to_edge_line_token": w.line(to_edge),
-                        "left_lane_divider_segments": [{"node_token": t, "segment_type": seg_type(left)} for t in (left if direction == 1 else left[::-1])],
-                        "right_lane_divider_segments": [{"node_token": t, "segment_type": seg_type(right)} for t in (right if direction == 1 else right[::-1])],
+                        "left_lane_divider_segments": [
+                            {"node_token": t, "segment_type": seg_type(left)}
+                            for t in (left if direction == 1 else left[::-1])
+                        ],
+                        "right_lane_divider_segments": [
+                            {"node_token": t, "segment_type": seg_type(right)}
+                            for t in (right if direction == 1 else right[::-1])
+                        ],
                     }
                 )
 
     for xi, x in enumerate(smap.intersections):
+
         def g(arm: int, xi_: float, eta: float, x: Intersection = x) -> tuple[float, float]:
             return x.to_global(arm, xi_, eta)
 
@@ -919,26 +1040,48 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
                 outline += [g(arm, hw_next + CHAMFER, hw), g(arm, hw_next, hw + CHAMFER)]
         poly = w.polygon(w.nodes(np.array(outline)))
         drivable = w.add("drivable_area", polygon_tokens=[poly])
-        segment = w.add("road_segment", polygon_token=poly, is_intersection=True, drivable_area_token=drivable)
+        segment = w.add(
+            "road_segment", polygon_token=poly, is_intersection=True, drivable_area_token=drivable
+        )
         for arm in range(4):
             nxt = (arm + 1) % 4
             hw, hw_next = x.street_hw[arm], x.street_hw[nxt]
             if arm in x.arms and nxt in x.arms:
                 corner = [
-                    g(arm, hw_next, hw + CHAMFER), g(arm, hw_next + CHAMFER, hw), g(arm, x.mouth[arm], hw),
-                    g(arm, x.mouth[arm], x.mouth[nxt]), g(arm, hw_next, x.mouth[nxt]),
+                    g(arm, hw_next, hw + CHAMFER),
+                    g(arm, hw_next + CHAMFER, hw),
+                    g(arm, x.mouth[arm], hw),
+                    g(arm, x.mouth[arm], x.mouth[nxt]),
+                    g(arm, hw_next, x.mouth[nxt]),
                 ]
                 w.add("walkway", polygon_token=w.polygon(w.nodes(np.array(corner))))
             if arm not in x.arms:  # the straight side of a T: one strip of walkway
                 prv = (arm + 3) % 4
                 hw_t = x.street_hw[nxt]
-                strip = [g(arm, hw_t, -x.mouth[prv]), g(arm, x.mouth[arm], -x.mouth[prv]), g(arm, x.mouth[arm], x.mouth[nxt]), g(arm, hw_t, x.mouth[nxt])]
+                strip = [
+                    g(arm, hw_t, -x.mouth[prv]),
+                    g(arm, x.mouth[arm], -x.mouth[prv]),
+                    g(arm, x.mouth[arm], x.mouth[nxt]),
+                    g(arm, hw_t, x.mouth[nxt]),
+                ]
                 w.add("walkway", polygon_token=w.polygon(w.nodes(np.array(strip))))
                 continue
             m = x.mouth[arm]
             crossing = w.add(
-                "ped_crossing", road_segment_token=segment,
-                polygon_token=w.polygon(w.nodes(np.array([g(arm, m - CROSSING_DEPTH, -hw), g(arm, m, -hw), g(arm, m, hw), g(arm, m - CROSSING_DEPTH, hw)]))),
+                "ped_crossing",
+                road_segment_token=segment,
+                polygon_token=w.polygon(
+                    w.nodes(
+                        np.array(
+                            [
+                                g(arm, m - CROSSING_DEPTH, -hw),
+                                g(arm, m, -hw),
+                                g(arm, m, hw),
+                                g(arm, m - CROSSING_DEPTH, hw),
+                            ]
+                        )
+                    )
+                ),
             )
             incoming = x.incoming.get(arm, [])
             if not incoming:
@@ -948,20 +1091,69 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
             half = max(smap.roads[smap.lanes[lid].road].lane_width for lid in incoming) / 2
             lo_eta, hi_eta = min(etas) - half, max(etas) + half
             curb_eta = hi_eta if abs(hi_eta) > abs(lo_eta) else lo_eta
-            light_nodes = w.nodes(np.array([g(arm, m + 1.0, curb_eta), g(arm, m + 1.0, curb_eta + math.copysign(0.6, curb_eta))]))
+            light_nodes = w.nodes(
+                np.array(
+                    [
+                        g(arm, m + 1.0, curb_eta),
+                        g(arm, m + 1.0, curb_eta + math.copysign(0.6, curb_eta)),
+                    ]
+                )
+            )
             rid = x.arms[arm]
-            from_block = road_block_of[(rid, -1 if smap.roads[rid].from_int == xi and smap.roads[rid].from_arm == arm else 1)]
+            from_block = road_block_of[
+                (
+                    rid,
+                    -1 if smap.roads[rid].from_int == xi and smap.roads[rid].from_arm == arm else 1,
+                )
+            ]
             light = w.add(
-                "traffic_light", line_token=w.line(light_nodes), traffic_light_type="VERTICAL", from_road_block_token=from_block,
+                "traffic_light",
+                line_token=w.line(light_nodes),
+                traffic_light_type="VERTICAL",
+                from_road_block_token=from_block,
                 items=[
-                    {"color": color, "shape": "CIRCLE", "rel_pos": {"tx": 0.0, "ty": 0.0, "tz": 0.5 + 0.3 * i, "rx": 0.0, "ry": 0.0, "rz": 0.0}, "to_road_block_tokens": []}
+                    {
+                        "color": color,
+                        "shape": "CIRCLE",
+                        "rel_pos": {
+                            "tx": 0.0,
+                            "ty": 0.0,
+                            "tz": 0.5 + 0.3 * i,
+                            "rx": 0.0,
+                            "ry": 0.0,
+                            "rz": 0.0,
+                        },
+                        "to_road_block_tokens": [],
+                    }
                     for i, color in enumerate(("GREEN", "YELLOW", "RED"))
                 ],
-                pose={"tx": g(arm, m + 1.0, curb_eta)[0], "ty": g(arm, m + 1.0, curb_eta)[1], "tz": 3.0, "rx": 0.0, "ry": 0.0, "rz": round(x.yaw + arm * math.pi / 2 + math.pi, 6)},
+                pose={
+                    "tx": g(arm, m + 1.0, curb_eta)[0],
+                    "ty": g(arm, m + 1.0, curb_eta)[1],
+                    "tz": 3.0,
+                    "rx": 0.0,
+                    "ry": 0.0,
+                    "rz": round(x.yaw + arm * math.pi / 2 + math.pi, 6),
+                },
             )
             w.add(
-                "stop_line", stop_line_type="TRAFFIC_LIGHT", ped_crossing_tokens=[crossing], traffic_light_tokens=[light], road_block_token=from_block,
-                polygon_token=w.polygon(w.nodes(np.array([g(arm, m, lo_eta), g(arm, m + 1.5, lo_eta), g(arm, m + 1.5, hi_eta), g(arm, m, hi_eta)]))),
+                "stop_line",
+                stop_line_type="TRAFFIC_LIGHT",
+                ped_crossing_tokens=[crossing],
+                traffic_light_tokens=[light],
+                road_block_token=from_block,
+                polygon_token=w.polygon(
+                    w.nodes(
+                        np.array(
+                            [
+                                g(arm, m, lo_eta),
+                                g(arm, m + 1.5, lo_eta),
+                                g(arm, m + 1.5, hi_eta),
+                                g(arm, m, hi_eta),
+                            ]
+                        )
+                    )
+                ),
             )
             del u
 
@@ -992,7 +1184,9 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
     xs = np.array([nd["x"] for nd in out["node"]])
     ys = np.array([nd["y"] for nd in out["node"]])
     if xs.min() < 0 or ys.min() < 0 or xs.max() > width or ys.max() > height:
-        raise ValueError(f"{smap.location}: road network leaves the map canvas {width} x {height} m")
+        raise ValueError(
+            f"{smap.location}: road network leaves the map canvas {width} x {height} m"
+        )
     return out
 
 
@@ -1046,7 +1240,12 @@ def _smoothstep(t: np.ndarray) -> np.ndarray:
     return t * t * (3.0 - 2.0 * t)
 
 
-def _build_route(smap: SynthMap, legs: list[tuple[int, int]], approach_leg: int, change_at: tuple[float, float] | None) -> _Route:
+def _build_route(
+    smap: SynthMap,
+    legs: list[tuple[int, int]],
+    approach_leg: int,
+    change_at: tuple[float, float] | None,
+) -> _Route:
     """Polyline of a chain of lanes/connectors; ``legs[i] = (a, b)`` changes lane a -> b.
 
     A lane change blends the two parallel lanes point by point (same reference stations):
@@ -1090,8 +1289,14 @@ def _build_route(smap: SynthMap, legs: list[tuple[int, int]], approach_leg: int,
     leg_end_s = s[np.array(leg_last)]
     approach_lane = smap.lanes[legs[approach_leg][1]]
     return _Route(
-        legs=legs, xy=pts, yaw=np.concatenate(yaws), s=s, kappa=np.concatenate(kappas),
-        s_stop=float(leg_end_s[approach_leg]), group=approach_lane.arm % 2, leg_end_s=leg_end_s,
+        legs=legs,
+        xy=pts,
+        yaw=np.concatenate(yaws),
+        s=s,
+        kappa=np.concatenate(kappas),
+        s_stop=float(leg_end_s[approach_leg]),
+        group=approach_lane.arm % 2,
+        leg_end_s=leg_end_s,
     )
 
 
@@ -1111,7 +1316,9 @@ def _choose(rng: np.random.Generator, items: list[int]) -> int:
     return items[int(rng.integers(len(items)))]
 
 
-def _signal_green(t: np.ndarray | float, cycle: tuple[float, float, float, float]) -> tuple[Any, Any]:
+def _signal_green(
+    t: np.ndarray | float, cycle: tuple[float, float, float, float]
+) -> tuple[Any, Any]:
     """Whether signal groups 0 (arms 0/2) and 1 (arms 1/3) are green at time t.
 
     cycle = (green_0, green_1, all_red, offset): group 0 green, all red, group 1 green, all red.
@@ -1194,7 +1401,9 @@ def _drive(
         acc = 1.0 - (v / vdes) ** 4
         s_lead = s[lead]
         s_star = 2.0 + np.maximum(0.0, v * headway + v * (v - v[lead]) / root)
-        inter = np.where(s_lead <= lead_limit, (s_star / np.maximum(s_lead - s - lead_gap, 0.2)) ** 2, 0.0)
+        inter = np.where(
+            s_lead <= lead_limit, (s_star / np.maximum(s_lead - s - lead_gap, 0.2)) ** 2, 0.0
+        )
         gap = stop_at - s
         gap = np.where(red[step] & (gap > v * v / 8.0), gap, np.inf)
         gap = np.where(yield_on[step], np.minimum(gap, yield_pos - s - half_len), gap)
@@ -1210,7 +1419,9 @@ def _drive(
 def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> SceneResult:
     """One scene around a randomly chosen intersection of ``smap`` (see module doc)."""
     n_kf = int(rng.integers(config.keyframes_min, config.keyframes_max + 1))
-    jitter = np.clip(rng.normal(0.0, config.jitter_ms / 2.5, n_kf), -config.jitter_ms, config.jitter_ms)
+    jitter = np.clip(
+        rng.normal(0.0, config.jitter_ms / 2.5, n_kf), -config.jitter_ms, config.jitter_ms
+    )
     times_us = np.round(np.arange(n_kf) * 500_000 + jitter * 1000).astype(np.int64)
     times_us -= times_us[0]
     times = times_us / 1e6
@@ -1224,7 +1435,10 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     specs: list[dict[str, Any]] = []  # per simulated vehicle
 
     def route_from(
-        approach: int, change: str, force_turn: str | None = None, upstream: list[tuple[int, int]] | None = None
+        approach: int,
+        change: str,
+        force_turn: str | None = None,
+        upstream: list[tuple[int, int]] | None = None,
     ) -> tuple[_Route, tuple[float, float] | None]:
         lane = smap.lanes[approach]
         legs: list[tuple[int, int]] = []
@@ -1239,7 +1453,13 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         lanes_same_dir = road.fwd if lane.direction == 1 else road.bwd
         current = approach
         if change == "approach" and road.n_lanes > 1:
-            k2 = lane.index + (1 if lane.index == 0 else -1 if lane.index == road.n_lanes - 1 else int(rng.choice([-1, 1])))
+            k2 = lane.index + (
+                1
+                if lane.index == 0
+                else -1
+                if lane.index == road.n_lanes - 1
+                else int(rng.choice([-1, 1]))
+            )
             start = float(rng.uniform(0.2, 0.5)) * road.length
             change_at = (start, start + float(rng.uniform(30, 45)))
             current = lanes_same_dir[k2]
@@ -1258,7 +1478,13 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             if change == "exit" and out_road.n_lanes > 1 and change_at is None:
                 ol = smap.lanes[out_lane]
                 same = out_road.fwd if ol.direction == 1 else out_road.bwd
-                k2 = ol.index + (1 if ol.index == 0 else -1 if ol.index == out_road.n_lanes - 1 else int(rng.choice([-1, 1])))
+                k2 = ol.index + (
+                    1
+                    if ol.index == 0
+                    else -1
+                    if ol.index == out_road.n_lanes - 1
+                    else int(rng.choice([-1, 1]))
+                )
                 start = float(rng.uniform(15, 50))
                 change_at = (start, start + float(rng.uniform(30, 45)))
                 legs.append((out_lane, same[k2]))
@@ -1275,17 +1501,29 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     type_cdf = np.cumsum([VEHICLE_TYPES[n][0] for n in type_names])
 
     def vehicle_type() -> str:
-        return type_names[min(int(np.searchsorted(type_cdf, rng.random() * type_cdf[-1])), len(type_names) - 1)]
+        return type_names[
+            min(int(np.searchsorted(type_cdf, rng.random() * type_cdf[-1])), len(type_names) - 1)
+        ]
 
     def add_vehicle(route: _Route, category: str, s0: float, kind: str, platoon: int) -> None:
-        _, wr, lr, hr, vr = VEHICLE_TYPES.get(category, (0, (0.55, 0.7), (1.6, 1.9), (1.2, 1.4), (3.0, 6.0)))
+        _, wr, lr, hr, vr = VEHICLE_TYPES.get(
+            category, (0, (0.55, 0.7), (1.6, 1.9), (1.2, 1.4), (3.0, 6.0))
+        )
         size = (float(rng.uniform(*wr)), float(rng.uniform(*lr)), float(rng.uniform(*hr)))
         cruise = float(rng.uniform(*vr))
         specs.append(
             {
-                "route": route, "category": category, "s0": s0, "size": size, "cruise": cruise, "kind": kind,
-                "platoon": platoon, "a_max": float(rng.uniform(1.2, 2.5)), "b": float(rng.uniform(1.8, 3.0)),
-                "headway": float(rng.uniform(1.0, 1.8)), "lat_acc": float(rng.uniform(1.8, 3.0)),
+                "route": route,
+                "category": category,
+                "s0": s0,
+                "size": size,
+                "cruise": cruise,
+                "kind": kind,
+                "platoon": platoon,
+                "a_max": float(rng.uniform(1.2, 2.5)),
+                "b": float(rng.uniform(1.8, 3.0)),
+                "headway": float(rng.uniform(1.0, 1.8)),
+                "lat_acc": float(rng.uniform(1.8, 3.0)),
                 "radius": float(rng.uniform(45, 75)),
             }
         )
@@ -1330,10 +1568,16 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             s0 = float(rng.uniform(r.s_stop - 120, r.s_stop - 10))
         add_vehicle(r, vehicle_type(), max(s0, float(r.s[0]) + 5), "vehicle", -1)
     for _ in range(int(rng.integers(config.cyclists[0], config.cyclists[1] + 1))):
-        curb = [(arm, lid) for arm, lid in approaches if smap.lanes[lid].index == smap.roads[smap.lanes[lid].road].n_lanes - 1]
+        curb = [
+            (arm, lid)
+            for arm, lid in approaches
+            if smap.lanes[lid].index == smap.roads[smap.lanes[lid].road].n_lanes - 1
+        ]
         arm, lid = curb[int(rng.integers(len(curb)))]
         r, _ = route_from(lid, "none", force_turn="straight")
-        add_vehicle(r, "vehicle.bicycle", float(rng.uniform(r.s_stop - 120, r.s_stop + 10)), "cyclist", -1)
+        add_vehicle(
+            r, "vehicle.bicycle", float(rng.uniform(r.s_stop - 120, r.s_stop + 10)), "cyclist", -1
+        )
 
     n_veh = len(specs)
     # Leader: the member ahead in the same platoon, while both are on their shared lanes.
@@ -1341,10 +1585,10 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     shared_hi = np.full(n_veh, -np.inf)
     for members in platoon_members.values():
         ordered = sorted(members, key=lambda i: -specs[i]["s0"])
-        for ahead, behind in zip(ordered[:-1], ordered[1:]):
+        for ahead, behind in zip(ordered[:-1], ordered[1:], strict=True):
             ra, rb = specs[ahead]["route"], specs[behind]["route"]
             common = 0
-            for la, lb in zip(ra.legs, rb.legs):
+            for la, lb in zip(ra.legs, rb.legs, strict=False):
                 if la != lb:
                     break
                 common += 1
@@ -1355,11 +1599,16 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
 
     routes = [sp["route"] for sp in specs]
     offsets = np.arange(n_veh) * 1e5
-    s_all = np.concatenate([r.s + off for r, off in zip(routes, offsets)])
+    s_all = np.concatenate([r.s + off for r, off in zip(routes, offsets, strict=True)])
     x_all = np.concatenate([r.xy[:, 0] for r in routes])
     y_all = np.concatenate([r.xy[:, 1] for r in routes])
     yaw_all = np.concatenate([r.yaw for r in routes])
-    v_all = np.concatenate([_allowed_speed(r, sp["cruise"], sp["lat_acc"], 1.5) for r, sp in zip(routes, specs)])
+    v_all = np.concatenate(
+        [
+            _allowed_speed(r, sp["cruise"], sp["lat_acc"], 1.5)
+            for r, sp in zip(routes, specs, strict=True)
+        ]
+    )
     s_lo = np.array([r.s[0] for r in routes])
     s_hi = np.array([r.s[-1] for r in routes])
     s_stop = np.array([r.s_stop for r in routes])
@@ -1374,7 +1623,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     g0, g1 = _signal_green(-SIM_LEAD, cycle)
     red0 = np.where(group == 0, ~g0, ~g1)
     gap0 = s_stop - s - half_len - 1.0
-    v = np.where(red0 & (gap0 > 0), np.minimum(v, np.sqrt(2 * 2.0 * np.maximum(gap0 - 3.0, 0.0))), v)
+    v = np.where(
+        red0 & (gap0 > 0), np.minimum(v, np.sqrt(2 * 2.0 * np.maximum(gap0 - 3.0, 0.0))), v
+    )
     # Yield events: brake to a stop for a while (a pedestrian, a car pulling out);
     # slow-downs: cruise at a fraction of the allowed speed for a while.
     yield_t = np.where(rng.random(n_veh) < 0.12, rng.uniform(-3, 16, n_veh), np.inf)
@@ -1383,14 +1634,30 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     slow_dur = rng.uniform(2, 5, n_veh)
     slow_factor = rng.uniform(0.35, 0.7, n_veh)
     s_hist, v_hist = _drive(
-        t_grid, s, v, offsets, s_all, v_all, s_hi, s_stop - half_len - 1.0, half_len, leader, shared_hi,
-        a_max, b_comf, headway, group, cycle, (yield_t, yield_dur), (slow_t, slow_dur, slow_factor),
+        t_grid,
+        s,
+        v,
+        offsets,
+        s_all,
+        v_all,
+        s_hi,
+        s_stop - half_len - 1.0,
+        half_len,
+        leader,
+        shared_hi,
+        a_max,
+        b_comf,
+        headway,
+        group,
+        cycle,
+        (yield_t, yield_dur),
+        (slow_t, slow_dur, slow_factor),
     )
 
     # keyframes
-    pos = (times + SIM_LEAD) / SIM_DT
-    i0 = np.minimum(np.floor(pos).astype(int), len(t_grid) - 2)
-    frac = (pos - i0)[:, None]
+    grid_pos = (times + SIM_LEAD) / SIM_DT
+    i0 = np.minimum(np.floor(grid_pos).astype(int), len(t_grid) - 2)
+    frac = (grid_pos - i0)[:, None]
     s_kf = s_hist[i0] * (1 - frac) + s_hist[i0 + 1] * frac
     v_kf = v_hist[i0] * (1 - frac) + v_hist[i0 + 1] * frac
     q = s_kf + offsets[None, :]
@@ -1399,17 +1666,39 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     vyaw = np.interp(q, s_all, yaw_all)
     for vi, sp in enumerate(specs):
         if sp["kind"] == "cyclist":
-            shift = CYCLIST_CURB_OFFSET * -side  # toward the curb: right of travel when driving right
+            shift = (
+                CYCLIST_CURB_OFFSET * -side
+            )  # toward the curb: right of travel when driving right
             vx[:, vi] += shift * np.sin(vyaw[:, vi])
             vy[:, vi] -= shift * np.cos(vyaw[:, vi])
     ego_xy = np.stack([vx[:, 0], vy[:, 0]], axis=1)
 
     # Every candidate: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
-    candidates: list[tuple[str, tuple[float, float, float], np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, str]] = []
+    candidates: list[
+        tuple[
+            str,
+            tuple[float, float, float],
+            np.ndarray,
+            np.ndarray,
+            np.ndarray,
+            np.ndarray,
+            float,
+            str,
+        ]
+    ] = []
     for vi, sp in enumerate(specs):
         inside = (s_kf[:, vi] > s_lo[vi] + 0.5) & (s_kf[:, vi] < s_hi[vi] - 0.5)
         candidates.append(
-            (sp["category"], sp["size"], np.stack([vx[:, vi], vy[:, vi]], axis=1), vyaw[:, vi], v_kf[:, vi], inside, sp["radius"], sp["kind"])
+            (
+                sp["category"],
+                sp["size"],
+                np.stack([vx[:, vi], vy[:, vi]], axis=1),
+                vyaw[:, vi],
+                v_kf[:, vi],
+                inside,
+                sp["radius"],
+                sp["kind"],
+            )
         )
 
     # ---- parked vehicles on the shoulders of the intersection's streets ----------------
@@ -1429,7 +1718,16 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         px, py, outward = _road_pose(smap, xi, arm, along, eta)
         heading = outward + (0.0 if sign == side else math.pi) + float(rng.normal(0, 0.03))
         candidates.append(
-            (category, size, np.tile([px, py], (n_kf, 1)), np.full(n_kf, heading), np.zeros(n_kf), always, float(rng.uniform(45, 70)), "parked")
+            (
+                category,
+                size,
+                np.tile([px, py], (n_kf, 1)),
+                np.full(n_kf, heading),
+                np.zeros(n_kf),
+                always,
+                float(rng.uniform(45, 70)),
+                "parked",
+            )
         )
 
     # ---- pedestrians ------------------------------------------------------------------
@@ -1437,7 +1735,11 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         path = _pedestrian_path(smap, xi, rng)
         category = "human.pedestrian.adult" if rng.random() < 0.9 else "human.pedestrian.child"
         if category.endswith("adult"):
-            size = (float(rng.uniform(0.55, 0.75)), float(rng.uniform(0.6, 0.85)), float(rng.uniform(1.6, 1.9)))
+            size = (
+                float(rng.uniform(0.55, 0.75)),
+                float(rng.uniform(0.6, 0.85)),
+                float(rng.uniform(1.6, 1.9)),
+            )
         else:
             size = (0.5, 0.5, float(rng.uniform(1.0, 1.4)))
         seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
@@ -1454,12 +1756,21 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             walked = np.where(walked > wait_at, np.maximum(wait_at, walked - wait * pace), walked)
             s_p = np.clip(walked, 0, cum[-1])
             speed_p = np.gradient(s_p, times)
-        px = np.interp(s_p, cum, path[:, 0])
-        py = np.interp(s_p, cum, path[:, 1])
+        ped_x = np.interp(s_p, cum, path[:, 0])
+        ped_y = np.interp(s_p, cum, path[:, 1])
         seg_yaw = np.arctan2(np.diff(path[:, 1]), np.diff(path[:, 0]))
         which = np.clip(np.searchsorted(cum, s_p, side="right") - 1, 0, len(seg_yaw) - 1)
         candidates.append(
-            (category, size, np.stack([px, py], axis=1), seg_yaw[which], speed_p, always, float(rng.uniform(35, 55)), "pedestrian")
+            (
+                category,
+                size,
+                np.stack([ped_x, ped_y], axis=1),
+                seg_yaw[which],
+                speed_p,
+                always,
+                float(rng.uniform(35, 55)),
+                "pedestrian",
+            )
         )
 
     # ---- drop agents whose boxes would overlap an agent kept before them ---------------
@@ -1491,9 +1802,14 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         sl = slice(start, start + run)
         agents.append(
             Agent(
-                category=category, size=size, first=start,
-                xy=xy[sl] + rng.normal(0.0, POSITION_NOISE_M, (run, 2)), yaw=yaw[sl] + rng.normal(0.0, YAW_NOISE_RAD, run),
-                speed=speed[sl], distance=dist[sl], kind=kind,
+                category=category,
+                size=size,
+                first=start,
+                xy=xy[sl] + rng.normal(0.0, POSITION_NOISE_M, (run, 2)),
+                yaw=yaw[sl] + rng.normal(0.0, YAW_NOISE_RAD, run),
+                speed=speed[sl],
+                distance=dist[sl],
+                kind=kind,
             )
         )
 
@@ -1512,11 +1828,18 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         )
         if part
     )
-    return SceneResult(location=smap.location, times=times_us, agents=agents, description=description)
+    return SceneResult(
+        location=smap.location, times=times_us, agents=agents, description=description
+    )
 
 
 def _box_conflicts(
-    xy: np.ndarray, yaw: np.ndarray, length: np.ndarray, width: np.ndarray, valid: np.ndarray, margin: float
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    length: np.ndarray,
+    width: np.ndarray,
+    valid: np.ndarray,
+    margin: float,
 ) -> np.ndarray:
     """(N, N) bool: boxes i and j (grown by ``margin``) overlap at some step where both are valid.
 
@@ -1544,7 +1867,9 @@ def _box_conflicts(
     return out
 
 
-def _road_pose(smap: SynthMap, xi: int, arm: int, dist: float, eta: float) -> tuple[float, float, float]:
+def _road_pose(
+    smap: SynthMap, xi: int, arm: int, dist: float, eta: float
+) -> tuple[float, float, float]:
     """Point ``dist`` m beyond the mouth of ``arm`` along its street, ``eta`` m to the left of
     the outward direction, and the outward heading there."""
     x = smap.intersections[xi]
@@ -1697,7 +2022,9 @@ def _scene_records(
     lookups: dict[str, dict[str, str]],
     rng: np.random.Generator,
     threshold_m: float,
-) -> tuple[dict[str, Any], list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]], list[str]]:
+) -> tuple[
+    dict[str, Any], list[dict[str, Any]], list[dict[str, Any]], list[dict[str, Any]], list[str]
+]:
     """scene record, sample / instance / sample_annotation records, prediction entries."""
     scene_token = token()
     sample_tokens = [token() for _ in result.times]
@@ -1722,8 +2049,18 @@ def _scene_records(
         z = height / 2 + 0.05
         trans = np.round(np.column_stack([agent.xy, np.full(n, z)]), 3)
         rot = np.round(_quaternion(agent.yaw), 6)
-        lidar = np.maximum(0, np.round(6000.0 * np.exp(-agent.distance / 10.0) * (width * height / 3.0) + rng.normal(0, 3, n))).astype(int)
-        radar = np.where(agent.category.startswith("vehicle."), rng.poisson(np.maximum(0.2, 6.0 * np.exp(-agent.distance / 25.0))), 0)
+        lidar = np.maximum(
+            0,
+            np.round(
+                6000.0 * np.exp(-agent.distance / 10.0) * (width * height / 3.0)
+                + rng.normal(0, 3, n)
+            ),
+        ).astype(int)
+        radar = np.where(
+            agent.category.startswith("vehicle."),
+            rng.poisson(np.maximum(0.2, 6.0 * np.exp(-agent.distance / 25.0))),
+            0,
+        )
         visibility = np.clip(4 - (agent.distance // 18).astype(int) - (rng.random(n) < 0.15), 1, 4)
         size = [round(width, 3), round(length, 3), round(height, 3)]
         attribute = lookups["attribute"]
@@ -1746,7 +2083,14 @@ def _scene_records(
                 "num_radar_pts": ra,
             }
             for i, (vis, t_, r_, li, ra) in enumerate(
-                zip(visibility.astype(str).tolist(), trans.tolist(), rot.tolist(), lidar.tolist(), radar.astype(int).tolist())
+                zip(
+                    visibility.astype(str).tolist(),
+                    trans.tolist(),
+                    rot.tolist(),
+                    lidar.tolist(),
+                    radar.astype(int).tolist(),
+                    strict=True,
+                )
             )
         )
         instances.append(
@@ -1759,7 +2103,13 @@ def _scene_records(
             }
         )
         for i in prediction_entries_of(trans, agent.category.startswith("vehicle."), threshold_m):
-            entries.append((agent.first + int(i), len(instances) - 1, f"{inst}_{sample_tokens[agent.first + int(i)]}"))
+            entries.append(
+                (
+                    agent.first + int(i),
+                    len(instances) - 1,
+                    f"{inst}_{sample_tokens[agent.first + int(i)]}",
+                )
+            )
     entries.sort()
     scene = {
         "token": scene_token,
@@ -1798,13 +2148,17 @@ class _Written:
     dataroot_path: Path
 
 
-def write_dataroot_summary(out: Path, config: SynthConfig, progress: Callable[[int, int], None] | None = None) -> _Written:
+def write_dataroot_summary(
+    out: Path, config: SynthConfig, progress: Callable[[int, int], None] | None = None
+) -> _Written:
     """:func:`write_dataroot` that also returns the summary (``SYNTHETIC.json``)."""
     config.validate()
     out = Path(out)
     table_dir = out / config.version
     if (table_dir / "scene.json").exists() and not config.overwrite:
-        raise ConfigError(f"{table_dir} already holds a dataroot; pass overwrite (--overwrite) to replace it")
+        raise ConfigError(
+            f"{table_dir} already holds a dataroot; pass overwrite (--overwrite) to replace it"
+        )
     names = scene_priority(config.version)[: config.scenes]
     locations = [LOCATION_CYCLE[p % len(LOCATION_CYCLE)] for p in range(len(names))]
     used_locations = [loc for loc in LOCATIONS if loc in set(locations)]
@@ -1824,7 +2178,11 @@ def write_dataroot_summary(out: Path, config: SynthConfig, progress: Callable[[i
         places = [p for p in range(len(names)) if locations[p] == loc]
         for chunk_start in range(0, len(places), SCENES_PER_LOG):
             idx = len(logs)
-            epoch = _LOG_EPOCH["boston-seaport" if loc == "boston-seaport" else "singapore"] + 86400.0 * 3 * idx + 3600.0 * (idx % 7)
+            epoch = (
+                _LOG_EPOCH["boston-seaport" if loc == "boston-seaport" else "singapore"]
+                + 86400.0 * 3 * idx
+                + 3600.0 * (idx % 7)
+            )
             stamp = np.datetime64(int(epoch), "s").astype(object)
             tz = "-0400" if loc == "boston-seaport" else "+0800"
             vehicle = "n008" if loc == "boston-seaport" else "n015"
@@ -1840,14 +2198,23 @@ def write_dataroot_summary(out: Path, config: SynthConfig, progress: Callable[[i
             log_start.append(epoch)
             for p in places[chunk_start : chunk_start + SCENES_PER_LOG]:
                 log_of_scene[p] = idx
-    map_records = []
+    map_records: list[dict[str, Any]] = []
     for loc in used_locations:
-        t = token()
+        # fixed per location (as the real semantic-prior files are), whatever the seed
+        t = hashlib.md5(f"trajbench-synthetic-map/{loc}".encode()).hexdigest()
         map_records.append(
-            {"category": "semantic_prior", "token": t, "filename": f"maps/{t}.png", "log_tokens": [lg["token"] for lg in logs if lg["location"] == loc]}
+            {
+                "category": "semantic_prior",
+                "token": t,
+                "filename": f"maps/{t}.png",
+                "log_tokens": [lg["token"] for lg in logs if lg["location"] == loc],
+            }
         )
 
-    streams = {name: _TableStream(table_dir / f"{name}.json") for name in ("scene", "sample", "instance", "sample_annotation")}
+    streams = {
+        name: _TableStream(table_dir / f"{name}.json")
+        for name in ("scene", "sample", "instance", "sample_annotation")
+    }
     prediction: dict[str, list[str]] = {}
     n_samples = n_annotations = n_instances = 0
     scene_in_log: dict[int, int] = {}
@@ -1860,9 +2227,18 @@ def write_dataroot_summary(out: Path, config: SynthConfig, progress: Callable[[i
             li = log_of_scene[p]
             k = scene_in_log.get(li, 0)
             scene_in_log[li] = k + 1
-            start_us = int(round((log_start[li] + 45.0 * k) * 1e6)) + int(rng.integers(0, 1_000_000))
+            start_us = int(round((log_start[li] + 45.0 * k) * 1e6)) + int(
+                rng.integers(0, 1_000_000)
+            )
             scene, samples, instances, annotations, entries = _scene_records(
-                names[p], result, start_us, logs[li]["token"], scene_token, lookups, rng, config.stationary_threshold_m
+                names[p],
+                result,
+                start_us,
+                logs[li]["token"],
+                scene_token,
+                lookups,
+                rng,
+                config.stationary_threshold_m,
             )
             streams["scene"].extend([scene])
             streams["sample"].extend(samples)
@@ -1894,15 +2270,29 @@ def write_dataroot_summary(out: Path, config: SynthConfig, progress: Callable[[i
         _atomic_write_text(out / rec["filename"], [])
     for loc, smap in maps.items():
         _atomic_write_text(out / "maps" / "expansion" / f"{loc}.json", [json.dumps(smap.json_obj)])
-    _atomic_write_text(out / PREDICTION_FILE, [json.dumps(dict(sorted(prediction.items())), indent=1), "\n"])
+    _atomic_write_text(
+        out / PREDICTION_FILE, [json.dumps(dict(sorted(prediction.items())), indent=1), "\n"]
+    )
 
     split_scenes = prediction_split_scenes()
-    per_split = {split: sum(len(prediction.get(s, [])) for s in members) for split, members in split_scenes.items()}
+    per_split = {
+        split: sum(len(prediction.get(s, [])) for s in members)
+        for split, members in split_scenes.items()
+    }
     summary = SynthSummary(
-        dataroot=str(out), version=config.version, seed=config.seed, scenes=len(names), samples=n_samples,
-        annotations=n_annotations, instances=n_instances, locations=used_locations, prediction_entries=per_split,
+        dataroot=str(out),
+        version=config.version,
+        seed=config.seed,
+        scenes=len(names),
+        samples=n_samples,
+        annotations=n_annotations,
+        instances=n_instances,
+        locations=used_locations,
+        prediction_entries=per_split,
         config={k: v for k, v in asdict(config).items() if k not in ("overwrite", "show_progress")},
     )
-    marker = {k: v for k, v in asdict(summary).items() if k != "dataroot"}  # no paths: byte-identical per seed
+    marker = {
+        k: v for k, v in asdict(summary).items() if k != "dataroot"
+    }  # no paths: byte-identical per seed
     _atomic_write_text(out / MARKER_FILE, [json.dumps(marker, indent=1), "\n"])
     return _Written(summary=summary, dataroot_path=out)

@@ -18,10 +18,18 @@ def register(app: typer.Typer) -> None:
     @app.command("synth")
     def synth(
         out: Path = typer.Argument(..., help="Dataroot folder to write (created if missing)."),
-        scenes: int = typer.Option(6, "--scenes", help="Number of scenes (official nuScenes names)."),
-        seed: int = typer.Option(0, "--seed", help="Random seed; same seed -> byte-identical files."),
-        version: str = typer.Option("v1.0-trainval", "--version", help="v1.0-trainval or v1.0-mini."),
-        overwrite: bool = typer.Option(False, "--overwrite", help="Replace a dataroot already in OUT."),
+        scenes: int = typer.Option(
+            6, "--scenes", help="Number of scenes (official nuScenes names)."
+        ),
+        seed: int = typer.Option(
+            0, "--seed", help="Random seed; same seed -> byte-identical files."
+        ),
+        version: str = typer.Option(
+            "v1.0-trainval", "--version", help="v1.0-trainval or v1.0-mini."
+        ),
+        overwrite: bool = typer.Option(
+            False, "--overwrite", help="Replace a dataroot already in OUT."
+        ),
     ) -> None:
         """Write a synthetic nuScenes dataroot (tables, map expansion, prediction split) that the devkit loads."""
         config = SynthConfig(scenes=scenes, seed=seed, version=version, overwrite=overwrite)
@@ -29,10 +37,17 @@ def register(app: typer.Typer) -> None:
         console = Console()
         start = time.perf_counter()
         with Progress(
-            TextColumn("synth"), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(), console=console, transient=True
+            TextColumn("synth"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TimeElapsedColumn(),
+            console=console,
+            transient=True,
         ) as bar:
             task = bar.add_task("scenes", total=scenes)
-            written = write_dataroot_summary(out, config, progress=lambda done, _total: bar.update(task, completed=done))
+            written = write_dataroot_summary(
+                out, config, progress=lambda done, _total: bar.update(task, completed=done)
+            )
         s = written.summary
         console.print(
             f"wrote {s.version} synthetic dataroot to {out} in {time.perf_counter() - start:.1f} s: "
@@ -41,6 +56,7 @@ def register(app: typer.Typer) -> None:
             highlight=False,
         )
         console.print(
-            "prediction entries: " + ", ".join(f"{split} {n}" for split, n in s.prediction_entries.items()),
+            "prediction entries: "
+            + ", ".join(f"{split} {n}" for split, n in s.prediction_entries.items()),
             highlight=False,
         )
