@@ -1,0 +1,278 @@
+"""The metric regression check: a fixed tiny run on fixed synthetic data, compared with
+the committed baseline (``leaderboards/regression.json``).
+
+What is measured (everything fixed by :class:`RegressConfig`, stored in the baseline):
+
+1. a synthetic nuScenes-format dataroot (:mod:`converters.synthetic`, ``scenes`` scenes,
+   ``synth_seed``) converted by the nuScenes converter into a temporary shard folder;
+2. Traj-LLM (``preset``, ``variant``, K = ``k``, ``seed``) trained ``epochs`` epochs on a
+   nested ``fraction`` of ``train_split``, then evaluated on ``val_split``;
+3. the non-learned ``baselines`` evaluated on the same ``val_split``.
+
+Every metric is named ``<what>/<metric>``, e.g. ``trajllm_full/minADE_5`` or
+``baseline_constant_velocity/MR_endpoint_5``. Lower is better for all of them.
+
+Tolerance. With ``b`` the baseline and ``m`` the measured value, and the baseline's
+``tolerance`` = {``abs``, ``rel``} for that metric's kind (``distance`` in metres for
+minADE / minFDE / Brier-minFDE, ``rate`` for miss rates)::
+
+    allowed = abs + rel * |b|
+    worse   iff m > b + allowed      -> exit status 1, a table of what got worse
+    better  iff m < b - allowed      -> exit status 0, and a hint to run --update
+
+The tolerance absorbs floating-point differences between machines and thread
+counts (training runs with ``threads`` torch threads for that reason); a real change of
+the model, the losses, the metrics, the converter or the data generator moves the
+numbers by more. When the data itself changed (the converted manifest's fingerprint
+differs from the baseline's) the report says so.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+import tempfile
+import time
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+from trajbench import provenance
+from trajbench.errors import ConfigError, DataError
+from trajbench.schema import atomic_write_json
+
+BASELINE_FORMAT = 1
+DEFAULT_BASELINE = provenance.REPO_ROOT / "leaderboards" / "regression.json"
+DEFAULT_TOLERANCE: dict[str, dict[str, float]] = {
+    "distance": {"abs": 0.02, "rel": 0.01},  # metres
+    "rate": {"abs": 0.03, "rel": 0.0},  # fraction of samples: one flip of 35 is 0.029
+}
+UPDATE_COMMAND = "trajbench regress --baseline {path} --update"
+
+
+@dataclass(frozen=True)
+class RegressConfig:
+    """The fixed configuration of the regression run (kept small: < 2 min on 2 cores)."""
+
+    scenes: int = 3
+    synth_seed: int = 0
+    synth_version: str = "v1.0-trainval"
+    train_split: str = "train"
+    val_split: str = "val"
+    preset: str = "tiny"
+    variant: str = "full"
+    k: int = 5
+    seed: int = 0
+    epochs: int = 2
+    fraction: float = 0.25
+    batch_size: int = 8
+    max_agents: int = 8
+    max_lanes: int = 32
+    threads: int = 2
+    baselines: tuple[str, ...] = ("constant_velocity", "lane_following")
+
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> RegressConfig:
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ConfigError(f"regression config: unknown keys {unknown}")
+        data = dict(values)
+        if "baselines" in data:
+            data["baselines"] = tuple(data["baselines"])
+        return cls(**data)
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["baselines"] = list(self.baselines)
+        return data
+
+
+def metric_kind(name: str) -> str:
+    """``rate`` for miss rates, ``distance`` for the rest (ADE, FDE, Brier-minFDE)."""
+    return "rate" if name.split("/")[-1].startswith("MR") else "distance"
+
+
+@dataclass
+class Measurement:
+    metrics: dict[str, float]
+    data_fingerprint: str
+    seconds: float
+    details: dict[str, Any] = field(default_factory=dict)
+
+
+def make_data(config: RegressConfig, folder: Path) -> Path:
+    """Synthesize the dataroot and convert the two splits; returns the shard folder."""
+    from converters.common import ConvertConfig
+    from converters.nuscenes import convert_nuscenes
+    from converters.synthetic import SynthConfig, write_dataroot
+
+    dataroot = folder / "dataroot"
+    shards = folder / "shards"
+    write_dataroot(dataroot, SynthConfig(scenes=config.scenes, seed=config.synth_seed, version=config.synth_version))
+    convert_nuscenes(dataroot, shards, version=config.synth_version,
+                     splits=(config.train_split, config.val_split), config=ConvertConfig(), progress=False)
+    return shards
+
+
+def measure(config: RegressConfig, workdir: Path | None = None, progress: bool = False) -> Measurement:
+    """Run the fixed configuration (in ``workdir``, else a temporary folder) and return
+    every metric by name."""
+    import torch
+
+    from trajbench import experiment
+    from trajbench.sweep import evaluate_predictor
+
+    start = time.perf_counter()
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(config.threads)
+    try:
+        with tempfile.TemporaryDirectory(prefix="trajbench-regress-") as temporary:
+            folder = Path(workdir) if workdir is not None else Path(temporary)
+            folder.mkdir(parents=True, exist_ok=True)
+            shards = make_data(config, folder)
+            manifest = json.loads((shards / "manifest.json").read_text())
+            run = experiment.RunConfig(
+                shards=str(shards), out=str(folder / "run"), preset=config.preset, variant=config.variant,
+                k=config.k, fraction=config.fraction, seed=config.seed, train_split=config.train_split,
+                val_split=config.val_split, epochs=config.epochs, batch_size=config.batch_size,
+                max_agents=config.max_agents, max_lanes=config.max_lanes,
+            )
+            run_dir = experiment.train(run, resume=True, progress=progress)
+            result = experiment.evaluate(run_dir, split=config.val_split)
+            metrics: dict[str, float] = {}
+            prefix = f"trajllm_{config.variant}"
+            for name, value in result["metrics"].items():
+                metrics[f"{prefix}/{name}"] = float(value)
+            from baselines import get_baseline
+
+            for name in config.baselines:
+                values = evaluate_predictor(get_baseline(name), shards, config.val_split, config.k)
+                for metric, value in values.items():
+                    metrics[f"baseline_{name}/{_metric_name(metric, config.k)}"] = float(value)
+            details = {"val_samples": int(result["num_samples"]),
+                       "train_samples": json.loads((Path(run_dir) / "config.json").read_text())
+                       ["data"]["train_samples_used"]}
+    finally:
+        torch.set_num_threads(previous_threads)
+    return Measurement(metrics, str(manifest.get("fingerprint", "")), time.perf_counter() - start, details)
+
+
+_SWEEP_TO_METRIC = {"minADE": "minADE", "minFDE": "minFDE", "MR": "MR_endpoint",
+                    "MR_nuscenes": "MR_nuscenes", "brier_minFDE": "brier_minFDE"}
+
+
+def _metric_name(sweep_name: str, k: int) -> str:
+    return f"{_SWEEP_TO_METRIC[sweep_name]}_{k}"
+
+
+@dataclass
+class Comparison:
+    name: str
+    baseline: float | None
+    measured: float | None
+    allowed: float
+    status: str  # ok | worse | better | missing | new
+
+    @property
+    def change(self) -> float | None:
+        if self.baseline is None or self.measured is None:
+            return None
+        return self.measured - self.baseline
+
+
+def compare(measured: Mapping[str, float], baseline: Mapping[str, Any]) -> list[Comparison]:
+    """Every metric of the baseline against the measurement (see the module docstring)."""
+    tolerance = {**DEFAULT_TOLERANCE, **baseline.get("tolerance", {})}
+    expected: Mapping[str, float] = baseline["metrics"]
+    out: list[Comparison] = []
+    for name in sorted(set(expected) | set(measured)):
+        limits = tolerance[metric_kind(name)]
+        b = expected.get(name)
+        m = measured.get(name)
+        allowed = float(limits["abs"]) + float(limits["rel"]) * abs(b if b is not None else 0.0)
+        if b is None:
+            status = "new"
+        elif m is None or not math.isfinite(m):
+            status = "missing"
+        elif m > b + allowed:
+            status = "worse"
+        elif m < b - allowed:
+            status = "better"
+        else:
+            status = "ok"
+        out.append(Comparison(name, b, m, allowed, status))
+    return out
+
+
+def failed(comparisons: list[Comparison]) -> bool:
+    return any(c.status in ("worse", "missing") for c in comparisons)
+
+
+def load_baseline(path: Path) -> dict[str, Any]:
+    if not path.is_file():
+        raise ConfigError(f"regression baseline {path} not found; create it with "
+                          f"{UPDATE_COMMAND.format(path=path)}")
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+    except ValueError as error:
+        raise DataError(f"{path}: not valid JSON ({error})") from None
+    if data.get("format") != BASELINE_FORMAT or not isinstance(data.get("metrics"), dict):
+        raise DataError(f"{path}: not a trajbench regression baseline (format {BASELINE_FORMAT} with 'metrics')")
+    return data
+
+
+def baseline_payload(config: RegressConfig, measurement: Measurement, previous: Mapping[str, Any] | None) -> dict[str, Any]:
+    """The JSON written by ``--update``: config, tolerance (kept from the previous file),
+    metrics and where they came from."""
+    import torch
+
+    tolerance = dict(previous.get("tolerance", DEFAULT_TOLERANCE)) if previous else dict(DEFAULT_TOLERANCE)
+    return {
+        "format": BASELINE_FORMAT,
+        "description": "Metric regression baseline of `trajbench regress`: a fixed tiny Traj-LLM run and "
+                       "baselines on fixed seeded synthetic data. Lower is better for every metric; a "
+                       "metric regresses when measured > baseline + abs + rel * |baseline| (tolerance by "
+                       "kind: distance in metres, rate as a fraction).",
+        "config": config.to_dict(),
+        "tolerance": tolerance,
+        "data_fingerprint": measurement.data_fingerprint,
+        "metrics": dict(sorted(measurement.metrics.items())),
+        "produced_by": {
+            "command": UPDATE_COMMAND.format(path="leaderboards/regression.json"),
+            "commit": provenance.git_commit(),
+            "date": provenance.utc_now(),
+            "seconds": round(measurement.seconds, 1),
+            "torch": torch.__version__,
+            "python": platform.python_version(),
+            "platform": platform.platform(),
+            "threads": config.threads,
+            **measurement.details,
+        },
+    }
+
+
+def write_baseline(path: Path, payload: Mapping[str, Any]) -> None:
+    atomic_write_json(path, payload)
+
+
+def render(comparisons: list[Comparison], only: tuple[str, ...] | None = None) -> str:
+    """A plain-text table: metric, baseline, measured, change, allowed, status."""
+    rows = [c for c in comparisons if only is None or c.status in only]
+    header = ("metric", "baseline", "measured", "change", "allowed", "status")
+
+    def number(value: float | None, sign: bool = False) -> str:
+        if value is None:
+            return "-"
+        return f"{value:+.4f}" if sign else f"{value:.4f}"
+
+    cells = [header] + [(c.name, number(c.baseline), number(c.measured), number(c.change, True),
+                         f"±{c.allowed:.4f}", c.status.upper() if c.status in ("worse", "missing") else c.status)
+                        for c in rows]
+    widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
+    lines = ["  ".join(v.ljust(w) if i == 0 else v.rjust(w) for i, (v, w) in enumerate(zip(r, widths, strict=True)))
+             for r in cells]
+    lines.insert(1, "  ".join("-" * w for w in widths))
+    return "\n".join(lines)
