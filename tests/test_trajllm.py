@@ -146,7 +146,7 @@ def test_per_step_lane_scan_trains(checkpointed: bool, batch: Batch) -> None:
     grads = [p.grad for p in model.lane.parameters()]
     assert all(g is not None and bool(torch.isfinite(g).all()) for g in grads)
     # the step embedding conditions the scores: steps differ
-    assert float((out.lane_logits[:, 0] - out.lane_logits[:, -1]).abs().max()) > 0
+    assert float((out.lane_logits[:, 0] - out.lane_logits[:, -1]).detach().abs().max()) > 0
 
 
 def test_names_and_labels() -> None:

@@ -6,7 +6,7 @@ candidate lanes M' (top-c segments per future step with their scores). Then
     c_{t,j} = MLP([f~_{l(t,j)}, p_{t,j}]) + e_t          candidate tokens (score-embedded)
     s~      = LN(s_0 + MultiCrossAtt(s_0, M'))            lane-aware guided state
     m_k     = MLP([g_0, s~, q_k, o_k]),  o_k ~ N(0, I)  K mode features, q_k learned
-    pi      = softmax_k(MLP(m_k)),  mu_k = MLP(m_k) in R^{F x 2},
+    pi      = softmax_k(MLP(m_k)),  mu_{k,t} = sum_{u<=t} d_{k,u},  d_k = MLP(m_k) in R^{F x 2}
     b_k     = ELU(MLP(m_k)) + 1 + 1e-3 > 0
 
 The latent o_k is sampled in training mode and is zero (the prior mean) in eval mode,
@@ -84,6 +84,7 @@ class LaplaceDecoder(nn.Module):
         queries = self.mode_queries[None].expand(b, -1, -1)
         modes = self.mode_mlp(torch.cat([context, queries, latent], -1))
         mode_logits = self.prob_head(modes).squeeze(-1)
-        loc = self.loc_head(modes).view(b, k, self.future_steps, 2)
+        steps = self.loc_head(modes).view(b, k, self.future_steps, 2)
+        loc = steps.cumsum(2)  # per-step displacements: a constant output is a straight line
         scale = F.elu(self.scale_head(modes).view(b, k, self.future_steps, 2)) + 1.0 + 1e-3
         return loc, scale, mode_logits

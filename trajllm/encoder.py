@@ -12,7 +12,7 @@ Every residual is followed by a LayerNorm. Padded agents / lanes are excluded as
 everywhere; a query with no valid key (a sample without lanes) gets a zero update
 instead of the NaN that a fully masked softmax would give.
 
-Per-vector features (all in the target's frame, metres):
+Per-vector features (all in the target's frame, in units of ``POSITION_SCALE`` = 10 m):
 
 - agent step t (t = 1..H-1): start p_{t-1}, end p_t, displacement p_t - p_{t-1}, valid
   flag, time t / (H-1), agent-type one-hot, is-target flag.
@@ -29,6 +29,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+POSITION_SCALE = 10.0  # metres per feature unit: keeps GRU inputs of scenes +-100 m near 1
 AGENT_STEP_FEATURES = 8  # start(2), end(2), displacement(2), valid, time
 LANE_VECTOR_FEATURES = 9  # start(2), end(2), displacement(2), valid, connector, predecessor
 
@@ -91,6 +92,7 @@ def agent_vectors(
     history: torch.Tensor, history_mask: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """[B, N, H, 2] positions -> ([B, N, H-1, 8] vector features, [B, N, H-1] valid)."""
+    history = history / POSITION_SCALE
     start, end = history[..., :-1, :], history[..., 1:, :]
     valid = history_mask[..., :-1] & history_mask[..., 1:]
     steps = history.shape[-2] - 1
@@ -109,6 +111,7 @@ def lane_vectors(
     predecessor: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """[B, L, P, 2] centreline points -> ([B, L, P-1, 9] vector features, [B, L, P-1] valid)."""
+    points = points / POSITION_SCALE
     start, end = points[..., :-1, :], points[..., 1:, :]
     valid = point_mask[..., :-1] & point_mask[..., 1:]
     count = valid.shape[-1]
