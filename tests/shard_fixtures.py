@@ -8,8 +8,8 @@ The motion is simple but learnable. Every target drives at a constant speed ``v`
 agent frame (heading along +y, left = -x). Three kinds, in turn:
 
 - ``straight``: kappa = 0 everywhere;
-- ``curve``: a constant kappa (|kappa| in [0.015, 0.05] 1/m), already visible in the
-  history;
+- ``curve``: a constant kappa, already visible in the history; |kappa| is
+  0.4-1.0 times min(0.05, 2.5 / v^2) 1/m (lateral acceleration <= 2.5 m/s^2);
 - ``turn``: straight up to ``s_turn`` (0-10 m ahead), then a constant kappa; the
   history is straight, so only the lanes say that a turn comes (a straight branch is
   drawn too, and the target takes the turn).
@@ -90,7 +90,8 @@ def make_sample(split: str, index: int, seed: int, lane_segment_points: int) -> 
     rng = np.random.default_rng([seed, sum(map(ord, split)), index])
     kind = ("straight", "curve", "turn")[index % 3]
     speed = float(rng.uniform(3.0, 14.0))
-    kappa = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.015, 0.05))
+    # lateral acceleration v^2 * kappa of at most 2.5 m/s^2, radius at least 20 m
+    kappa = float(rng.choice([-1.0, 1.0]) * rng.uniform(0.4, 1.0) * min(0.05, 2.5 / speed**2))
     s_turn = float(rng.uniform(0.0, 10.0))
     h, f, p = schema.HISTORY_STEPS, schema.FUTURE_STEPS, lane_segment_points
 

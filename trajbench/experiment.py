@@ -80,6 +80,9 @@ class RunConfig:
       (:func:`trajbench.data.nested_subset` with ``seed``).
     - ``model`` = ``trajllm`` (``variant`` picks the ablation) or ``lstm`` (the learned
       baseline, trained with the preset's hidden size and training hyper-parameters).
+    - ``threads``: torch intra-op threads during the run (None: leave torch's setting).
+      On a shared or small CPU, 1 is often much faster; bit-identical results need the
+      same count.
     """
 
     shards: str
@@ -104,6 +107,7 @@ class RunConfig:
     max_lanes: int = 128
     lr_schedule: str = "constant"
     grad_clip: float | None = None
+    threads: int | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -270,6 +274,8 @@ def validate_config(config: RunConfig) -> None:
         raise ConfigError(
             f"unknown lr_schedule {config.lr_schedule!r}; choose one of {LR_SCHEDULES}"
         )
+    if config.threads is not None and config.threads < 1:
+        raise ConfigError(f"threads must be >= 1 or None, got {config.threads}")
     if config.max_agents < 1 or config.max_lanes < 1:
         raise ConfigError("max_agents and max_lanes must be >= 1")
     _check_device(config.device)
@@ -678,7 +684,7 @@ def _resolve(config: RunConfig, built: BuiltModel, train_split: str, val_split: 
     )
 
 
-_RESUME_FREE = ("device", "out")  # may differ between a run and its resumption
+_RESUME_FREE = ("device", "out", "threads")  # may differ between a run and its resumption
 
 
 def _check_out_dir(out: Path, resume: bool) -> str:
@@ -718,6 +724,7 @@ def train(
     resume: bool = False,
     progress: bool = True,
     stop_after_epoch: int | None = None,
+    on_epoch_end: Callable[[int, nn.Module], None] | None = None,
 ) -> Path:
     """Train ``config`` into its run directory and return the directory.
 
@@ -727,6 +734,8 @@ def train(
     val ``minADE_k`` is the lowest so far (first epoch on ties), ``checkpoints/best.pt``.
     ``DONE`` is written after the last epoch. ``stop_after_epoch`` (1-based) ends the
     call after that epoch, without ``DONE``, as a kill would (used to test ``resume``).
+    ``on_epoch_end(epoch, model)`` is called on every rank after each epoch's files are
+    written (``epoch`` 1-based, ``model`` unwrapped from DDP).
     With ``resume``, training continues from ``last.pt`` of the same configuration.
     """
     validate_config(config)
@@ -749,6 +758,9 @@ def train(
     if dist.active and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
         torch.cuda.set_device(device)
+    threads = torch.get_num_threads()
+    if config.threads is not None:
+        torch.set_num_threads(config.threads)
     try:
         with _deterministic():
             _train(
@@ -762,8 +774,10 @@ def train(
                 dist,
                 progress,
                 stop_after_epoch,
+                on_epoch_end,
             )
     finally:
+        torch.set_num_threads(threads)
         if dist.owns_group:
             torch.distributed.destroy_process_group()
     return out
@@ -780,6 +794,7 @@ def _train(
     dist: _Dist,
     progress: bool,
     stop_after_epoch: int | None,
+    on_epoch_end: Callable[[int, nn.Module], None] | None,
 ) -> None:
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
@@ -975,6 +990,8 @@ def _train(
                     )
             bar.remove_task(task)
             dist.barrier()
+            if on_epoch_end is not None:
+                on_epoch_end(epoch + 1, model)
             if (
                 stop_after_epoch is not None
                 and epoch + 1 >= stop_after_epoch
@@ -1147,6 +1164,7 @@ def evaluate(
     checkpoint: str = "best",
     device: str = "cpu",
     batch_size: int | None = None,
+    threads: int | None = None,
 ) -> dict[str, Any]:
     """Predict a split with a trained run and write its predictions and metrics.
 
@@ -1155,6 +1173,7 @@ def evaluate(
     frame, ``trajectory_global`` [F*2] = R(-rotation) @ local + origin) and
     ``metrics_<split>.json`` (minADE/minFDE/MR/Brier at k = 1 and K, the off-road rate
     when ``maps/<location>.drivable.wkb`` exists, and provenance). Returns the JSON.
+    ``threads`` defaults to the run's ``threads`` setting.
     """
     from trajbench.metrics import compute_metrics
 
@@ -1172,10 +1191,17 @@ def evaluate(
     dataset = ShardDataset(root, split, run.max_agents, run.max_lanes)
     model = model.to(parsed_device)
     torch.manual_seed(run.seed)
-    with _deterministic():
-        traj, prob = predict_dataset(
-            model, dataset, run.k, batch_size or run.batch_size or 32, parsed_device
-        )
+    previous_threads = torch.get_num_threads()
+    wanted_threads = threads if threads is not None else run.threads
+    if wanted_threads is not None:
+        torch.set_num_threads(wanted_threads)
+    try:
+        with _deterministic():
+            traj, prob = predict_dataset(
+                model, dataset, run.k, batch_size or run.batch_size or 32, parsed_device
+            )
+    finally:
+        torch.set_num_threads(previous_threads)
     future, mask = _targets(dataset)
     ks = tuple(sorted({1, run.k}))
     metrics = {n: float(v) for n, v in compute_metrics(traj, prob, future, mask, ks=ks).items()}

@@ -24,8 +24,13 @@ def register(app: typer.Typer) -> None:
             "best", "--checkpoint", help="best | last | a checkpoint path."
         ),
         device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+        threads: int | None = typer.Option(
+            None, "--threads", help="torch CPU threads (default: the run's)."
+        ),
     ) -> None:
         """Write RUN/predictions_<split>.parquet and RUN/metrics_<split>.json; print the metrics."""
-        result = evaluate(run, split=split, shards=shards, checkpoint=checkpoint, device=device)
+        result = evaluate(
+            run, split=split, shards=shards, checkpoint=checkpoint, device=device, threads=threads
+        )
         summary = {key: result[key] for key in ("split", "num_samples", "metrics", "offroad_rate")}
         typer.echo(json.dumps(summary, indent=2, sort_keys=True))

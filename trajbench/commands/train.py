@@ -55,6 +55,15 @@ def register(app: typer.Typer) -> None:
             None, "--val-split", help="Default: val, else mini_val."
         ),
         device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+        max_agents: int = typer.Option(
+            32, "--max-agents", help="Agents per sample kept (target + nearest)."
+        ),
+        max_lanes: int = typer.Option(
+            128, "--max-lanes", help="Lane segments per sample kept (nearest)."
+        ),
+        threads: int | None = typer.Option(
+            None, "--threads", help="torch CPU threads (default: torch's)."
+        ),
         resume: bool = typer.Option(
             False, "--resume", help="Continue an unfinished run from checkpoints/last.pt."
         ),
@@ -78,6 +87,9 @@ def register(app: typer.Typer) -> None:
             backbone_path=backbone_path,
             model=model,
             device=device,
+            max_agents=max_agents,
+            max_lanes=max_lanes,
+            threads=threads,
         )
         run_dir = train(config, resume=resume, progress=not quiet)
         typer.echo(str(run_dir))
