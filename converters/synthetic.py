@@ -229,7 +229,6 @@ class SynthConfig:
     stationary_threshold_m: float = 1.0
     grid: int = 5
     overwrite: bool = False
-    show_progress: bool = False
 
     def validate(self) -> None:
         """Raise ConfigError for an option the generator cannot honour."""
@@ -924,14 +923,14 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
     """Map expansion v1.3 layers of a road network."""
     w = _MapWriter(token)
     side = smap.traffic_side
-    lane_polygon: dict[int, str] = {}
     road_block_of: dict[tuple[int, int], str] = {}
     for rid, road in enumerate(smap.roads):
         st = outline_stations(road.pieces)
         rx, ry, ryaw = sample_path(road.start, road.pieces, st)
         ref = np.stack([rx, ry, ryaw], axis=1)
         n, lw, hw = road.n_lanes, road.lane_width, road.half_width
-        # Boundary lines, keyed by their offset in units of lanes (curbs at +-(n + shoulder)).
+        # Lane boundary lines keyed by their offset in lane widths (0 = centre line);
+        # the curbs are at +-hw (outside the parking shoulders), the walkways beyond them.
         lines: dict[float, list[str]] = {}
         for j in range(-n, n + 1):
             lines[float(j)] = w.nodes(_offset_line(ref, j * lw))
@@ -965,17 +964,15 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
             near_side = direction * side  # sign of the offsets of this direction's lanes
             outer = edge_l if near_side > 0 else edge_r
             block_nodes = lines[0.0] + outer[::-1] if near_side > 0 else outer + lines[0.0][::-1]
-            if direction == -1:
-                block_nodes = block_nodes[::-1]
-            ends = (block_nodes[0], block_nodes[-1])
+            # indices of the reference stations where this direction starts and ends
+            first, last = (0, -1) if direction == 1 else (-1, 0)
             block = w.add(
                 "road_block",
                 polygon_token=w.polygon(block_nodes),
-                from_edge_line_token=w.line([lines[0.0][0], outer[0]]),
-                to_edge_line_token=w.line([lines[0.0][-1], outer[-1]]),
+                from_edge_line_token=w.line([lines[0.0][first], outer[first]]),
+                to_edge_line_token=w.line([lines[0.0][last], outer[last]]),
                 road_segment_token=segment,
             )
-            del ends
             road_block_of[(rid, direction)] = block
             lane_ids = road.fwd if direction == 1 else road.bwd
             for k, lid in enumerate(lane_ids):
@@ -1006,7 +1003,6 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
 
                 lane = smap.lanes[lid]
                 poly = w.polygon(exterior)
-                lane_polygon[lid] = poly
                 w.layers["lane"].append(
                     {
                         "token": lane.token,
@@ -1086,7 +1082,7 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
             incoming = x.incoming.get(arm, [])
             if not incoming:
                 continue
-            u, nrm = _rot(x.yaw + arm * math.pi / 2)
+            nrm = _rot(x.yaw + arm * math.pi / 2)[1]
             etas = [float((smap.lanes[lid].xy[-1] - x.center) @ nrm) for lid in incoming]
             half = max(smap.roads[smap.lanes[lid].road].lane_width for lid in incoming) / 2
             lo_eta, hi_eta = min(etas) - half, max(etas) + half
@@ -1155,21 +1151,17 @@ def _map_json(smap: SynthMap, token: _Tokens, width: float, height: float) -> di
                     )
                 ),
             )
-            del u
 
-    for lid, lane in enumerate(smap.lanes):
+    for lane in smap.lanes:
         if not lane.is_connector:
             continue
-        length = path_length(lane.pieces)
         st = outline_stations(lane.pieces)
         cx, cy, cyaw = sample_path(lane.start, lane.pieces, st)
         ref = np.stack([cx, cy, cyaw], axis=1)
         half = smap.roads[smap.lanes[lane.incoming[0]].road].lane_width / 2
         left, right = w.nodes(_offset_line(ref, half)), w.nodes(_offset_line(ref, -half))
         poly = w.polygon(right + left[::-1])
-        lane_polygon[lid] = poly
         w.layers["lane_connector"].append({"token": lane.token, "polygon_token": poly})
-        del length
 
     out: dict[str, Any] = {"version": "1.3", "canvas_edge": [width, height]}
     out.update(w.layers)
@@ -2289,7 +2281,7 @@ def write_dataroot_summary(
         instances=n_instances,
         locations=used_locations,
         prediction_entries=per_split,
-        config={k: v for k, v in asdict(config).items() if k not in ("overwrite", "show_progress")},
+        config={k: v for k, v in asdict(config).items() if k != "overwrite"},
     )
     marker = {
         k: v for k, v in asdict(summary).items() if k != "dataroot"
