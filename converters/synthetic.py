@@ -28,9 +28,12 @@ exit lane -> ...): cruise speeds vary per vehicle, they slow for curves and turn
 behind a leader, stop for red lights at the stop line and for random yield events, and
 some change lanes. Parked vehicles sit on the road shoulders, pedestrians
 (``human.pedestrian.adult`` / ``child``) walk along sidewalks and over crossings, a few
-cyclists (``vehicle.bicycle``) ride near the curb. An agent is annotated at the
-keyframes where it is within its sensing radius of the ego (its longest such run), so
-agents enter and leave mid-scene and some histories are shorter than 2 s. Keyframes are
+cyclists (``vehicle.bicycle``) ride near the curb. Agents are taken in priority order
+(ego, queued vehicles, lane changers, cyclists, parked cars, pedestrians) and one whose
+box would overlap an agent already kept, at any keyframe, is dropped: no two annotated
+boxes overlap. An agent is annotated at the keyframes where it is within its sensing
+radius of the ego (its longest such run), so agents enter and leave mid-scene and some
+histories are shorter than 2 s. Keyframes are
 2 Hz with jitter: timestamp_k = start + k * 0.5 s + e_k, |e_k| <= 20 ms, so 12 steps
 span at most 6.04 s (< 6 s + 0.15 s) and 4 steps at most 2.04 s (< 2 s + 0.15 s).
 
@@ -44,6 +47,11 @@ instance, the entry is left out iff max_j ||p_j - p_i|| < 1.0 m (parked vehicles
 vehicles that wait through the whole 8 s window). Entries may have fewer than 4 past
 annotations.
 
+Files beside the devkit's
+-------------------------
+``SYNTHETIC.json`` at the dataroot root records the generator, options and counts (no
+paths); ``converters.nuscenes`` reads it to label a dataroot as synthetic.
+
 Scene names
 -----------
 Official nuScenes names (``nuscenes_scene_splits.json``, from the devkit), taken in a
@@ -53,8 +61,8 @@ scene-0103 (mini_val, val), scene-0655 (mini_train, train after the first 200), 
 the rest of official train[:200], train[200:] and val interleaved in proportion
 200 : 500 : 150, each in official order. So N >= 3 already puts scenes in all five
 prediction splits, and N = 850 uses every train and val scene. v1.0-mini uses the ten
-mini scenes (0061, 0103, 0655 first). A scene's contents depend only on the seed and its
-place in that list.
+mini scenes (0061, 0103, 0655 first). A scene's agents and tokens depend only on the seed
+and its place in that list (its log and start time also on N).
 """
 
 from __future__ import annotations
