@@ -26,7 +26,9 @@ def measured(committed: dict[str, Any]) -> regress.Measurement:
     return regress.measure(regress.RegressConfig.from_dict(committed["config"]))
 
 
-def test_the_committed_baseline_passes(measured: regress.Measurement, committed: dict[str, Any]) -> None:
+def test_the_committed_baseline_passes(
+    measured: regress.Measurement, committed: dict[str, Any]
+) -> None:
     comparisons = regress.compare(measured.metrics, committed)
     assert not regress.failed(comparisons), regress.render(comparisons)
     assert {c.name for c in comparisons} == set(committed["metrics"])
@@ -34,19 +36,31 @@ def test_the_committed_baseline_passes(measured: regress.Measurement, committed:
     assert any(c.name.startswith("baseline_constant_velocity/") for c in comparisons)
 
 
-def _with_metrics(baseline: dict[str, Any], factor: float, prefix: str = "trajllm_") -> dict[str, Any]:
+def _with_metrics(
+    baseline: dict[str, Any], factor: float, prefix: str = "trajllm_"
+) -> dict[str, Any]:
     planted = json.loads(json.dumps(baseline))
-    planted["metrics"] = {n: v * factor if n.startswith(prefix) else v for n, v in baseline["metrics"].items()}
+    planted["metrics"] = {
+        n: v * factor if n.startswith(prefix) else v for n, v in baseline["metrics"].items()
+    }
     return planted
 
 
-def _invoke(args: list[str], measurement: regress.Measurement, monkeypatch: pytest.MonkeyPatch) -> Any:
-    monkeypatch.setattr(regress, "measure", lambda config, workdir=None, progress=False: measurement)
+def _invoke(
+    args: list[str], measurement: regress.Measurement, monkeypatch: pytest.MonkeyPatch
+) -> Any:
+    monkeypatch.setattr(
+        regress, "measure", lambda config, workdir=None, progress=False: measurement
+    )
     return CliRunner().invoke(_app, ["regress", *args])
 
 
-def test_a_planted_regression_fails_with_a_table(measured: regress.Measurement, committed: dict[str, Any],
-                                                  tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_planted_regression_fails_with_a_table(
+    measured: regress.Measurement,
+    committed: dict[str, Any],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     # a baseline 20 % better than the model can do
     path = tmp_path / "better.json"
     path.write_text(json.dumps(_with_metrics(committed, 0.8)))
@@ -57,7 +71,9 @@ def test_a_planted_regression_fails_with_a_table(measured: regress.Measurement, 
     assert "--update" in result.output
 
 
-def test_a_degraded_model_is_caught(measured: regress.Measurement, committed: dict[str, Any]) -> None:
+def test_a_degraded_model_is_caught(
+    measured: regress.Measurement, committed: dict[str, Any]
+) -> None:
     degraded = dict(measured.metrics)
     name = next(n for n in degraded if n.startswith("trajllm_full/minFDE_"))
     degraded[name] += 0.5
@@ -66,20 +82,33 @@ def test_a_degraded_model_is_caught(measured: regress.Measurement, committed: di
     assert regress.failed(regress.compare(degraded, committed))
 
 
-def test_improvement_passes_and_says_how_to_update(measured: regress.Measurement, committed: dict[str, Any],
-                                                   tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_improvement_passes_and_says_how_to_update(
+    measured: regress.Measurement,
+    committed: dict[str, Any],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     path = tmp_path / "worse.json"
     path.write_text(json.dumps(_with_metrics(committed, 1.2, prefix="baseline_")))
     result = _invoke(["--baseline", str(path)], measured, monkeypatch)
     assert result.exit_code == 0, result.output
-    assert "improved" in result.output and f"trajbench regress --baseline {path} --update" in result.output
+    assert (
+        "improved" in result.output
+        and f"trajbench regress --baseline {path} --update" in result.output
+    )
 
 
-def test_update_writes_the_measurement_and_keeps_the_tolerance(measured: regress.Measurement,
-                                                               committed: dict[str, Any], tmp_path: Path,
-                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+def test_update_writes_the_measurement_and_keeps_the_tolerance(
+    measured: regress.Measurement,
+    committed: dict[str, Any],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     path = tmp_path / "baseline.json"
-    custom = dict(committed, tolerance={"distance": {"abs": 0.1, "rel": 0.0}, "rate": {"abs": 0.2, "rel": 0.0}})
+    custom = dict(
+        committed,
+        tolerance={"distance": {"abs": 0.1, "rel": 0.0}, "rate": {"abs": 0.2, "rel": 0.0}},
+    )
     path.write_text(json.dumps(custom))
     result = _invoke(["--baseline", str(path), "--update"], measured, monkeypatch)
     assert result.exit_code == 0, result.output
@@ -90,7 +119,8 @@ def test_update_writes_the_measurement_and_keeps_the_tolerance(measured: regress
 
 
 def test_missing_metric_fails_and_missing_baseline_file_is_a_clear_error(
-        committed: dict[str, Any], tmp_path: Path) -> None:
+    committed: dict[str, Any], tmp_path: Path
+) -> None:
     some = dict(list(committed["metrics"].items())[1:])
     status = regress.compare(some, committed)
     assert [c.status for c in status if c.name == next(iter(committed["metrics"]))] == ["missing"]
@@ -100,14 +130,23 @@ def test_missing_metric_fails_and_missing_baseline_file_is_a_clear_error(
 
 
 def test_tolerance_is_absolute_plus_relative() -> None:
-    baseline = {"metrics": {"m/minADE_5": 2.0, "m/MR_endpoint_5": 0.5},
-                "tolerance": {"distance": {"abs": 0.1, "rel": 0.05}, "rate": {"abs": 0.02, "rel": 0.0}}}
+    baseline = {
+        "metrics": {"m/minADE_5": 2.0, "m/MR_endpoint_5": 0.5},
+        "tolerance": {"distance": {"abs": 0.1, "rel": 0.05}, "rate": {"abs": 0.02, "rel": 0.0}},
+    }
 
     def status(ade: float, mr: float) -> dict[str, str]:
-        return {c.name: c.status for c in regress.compare({"m/minADE_5": ade, "m/MR_endpoint_5": mr}, baseline)}
+        return {
+            c.name: c.status
+            for c in regress.compare({"m/minADE_5": ade, "m/MR_endpoint_5": mr}, baseline)
+        }
 
     assert status(2.2, 0.52) == {"m/minADE_5": "ok", "m/MR_endpoint_5": "ok"}  # allowed 0.2 / 0.02
     assert status(2.21, 0.53) == {"m/minADE_5": "worse", "m/MR_endpoint_5": "worse"}
     assert status(1.79, 0.47) == {"m/minADE_5": "better", "m/MR_endpoint_5": "better"}
-    assert {c.status for c in regress.compare({"m/minADE_5": 2.0, "m/MR_endpoint_5": 0.5, "x/minFDE_5": 1.0},
-                                              baseline)} == {"ok", "new"}
+    assert {
+        c.status
+        for c in regress.compare(
+            {"m/minADE_5": 2.0, "m/MR_endpoint_5": 0.5, "x/minFDE_5": 1.0}, baseline
+        )
+    } == {"ok", "new"}

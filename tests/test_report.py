@@ -15,9 +15,16 @@ from trajbench.provenance import Provenance
 from trajbench.report import Column, Row, Stat, Table
 from trajbench.schema import SCHEMA_VERSION, atomic_write_json
 
-PROV = Provenance(data_source="synthetic", backbone="minilm-l6 (pretrained)", preset="tiny",
-                  seeds=[0, 1], commit="abc123", date="2025-01-01T00:00:00Z",
-                  command="trajbench ablate --k 5", extra={"val split": "val (8 samples)"})
+PROV = Provenance(
+    data_source="synthetic",
+    backbone="minilm-l6 (pretrained)",
+    preset="tiny",
+    seeds=[0, 1],
+    commit="abc123",
+    date="2025-01-01T00:00:00Z",
+    command="trajbench ablate --k 5",
+    extra={"val split": "val (8 samples)"},
+)
 
 
 def _table() -> Table:
@@ -30,17 +37,58 @@ def _table() -> Table:
         Column("paper_minADE", "minADE", group="published", decimals=2),
     ]
     rows = [
-        Row({"model": "Traj-LLM", "llm": True, "params": 7_720_000, "minADE": Stat.of([1.0, 1.2]),
-             "MR": 0.30, "paper_minADE": 1.24}),
-        Row({"model": "w/o LLM", "llm": False, "params": 1_690_000, "minADE": Stat.of([1.3]),
-             "MR": 0.20, "paper_minADE": 1.30}),
-        Row({"model": "w/o Lane", "llm": True, "params": 5_010_000, "minADE": Stat.of([1.5]),
-             "MR": 0.2000004, "paper_minADE": 1.32}),
-        Row({"model": "oracle_x & co", "llm": False, "params": 0, "minADE": 0.01, "MR": 0.0,
-             "paper_minADE": None}, rank=False),
+        Row(
+            {
+                "model": "Traj-LLM",
+                "llm": True,
+                "params": 7_720_000,
+                "minADE": Stat.of([1.0, 1.2]),
+                "MR": 0.30,
+                "paper_minADE": 1.24,
+            }
+        ),
+        Row(
+            {
+                "model": "w/o LLM",
+                "llm": False,
+                "params": 1_690_000,
+                "minADE": Stat.of([1.3]),
+                "MR": 0.20,
+                "paper_minADE": 1.30,
+            }
+        ),
+        Row(
+            {
+                "model": "w/o Lane",
+                "llm": True,
+                "params": 5_010_000,
+                "minADE": Stat.of([1.5]),
+                "MR": 0.2000004,
+                "paper_minADE": 1.32,
+            }
+        ),
+        Row(
+            {
+                "model": "oracle_x & co",
+                "llm": False,
+                "params": 0,
+                "minADE": 0.01,
+                "MR": 0.0,
+                "paper_minADE": None,
+            },
+            rank=False,
+        ),
     ]
-    return Table("t", "Ablation, K=5", columns, rows, PROV, notes=["50% of data"], label="tab:t",
-                 groups={"published": "paper"})
+    return Table(
+        "t",
+        "Ablation, K=5",
+        columns,
+        rows,
+        PROV,
+        notes=["50% of data"],
+        label="tab:t",
+        groups={"published": "paper"},
+    )
 
 
 def test_stat_mean_and_sample_std() -> None:
@@ -98,14 +146,27 @@ def test_csv_reads_back_with_pandas_and_carries_provenance(tmp_path: Path) -> No
     assert list(frame["ranked"]) == [True, True, True, False]
     data = json.loads(paths["json"].read_text())
     assert data["status"] == "measured" and data["provenance"]["commit"] == "abc123"
-    assert data["rows"][0]["minADE"] == {"mean": pytest.approx(1.1), "std": pytest.approx(0.1414, abs=1e-4), "n": 2}
+    assert data["rows"][0]["minADE"] == {
+        "mean": pytest.approx(1.1),
+        "std": pytest.approx(0.1414, abs=1e-4),
+        "n": 2,
+    }
     assert data["highlights"]["MR"] == {"1": "best", "2": "best", "0": "second"}
     assert not list(tmp_path.glob(".*tmp"))  # atomic writes leave no temporaries
 
 
-@pytest.mark.parametrize("name", ["table1_comparison_k5", "table2_comparison_k10", "table3_compute",
-                                  "table5_ablation_k5", "table6_ablation_k10", "table7_fewshot_k5",
-                                  "table8_fewshot_k10"])
+@pytest.mark.parametrize(
+    "name",
+    [
+        "table1_comparison_k5",
+        "table2_comparison_k10",
+        "table3_compute",
+        "table5_ablation_k5",
+        "table6_ablation_k10",
+        "table7_fewshot_k5",
+        "table8_fewshot_k10",
+    ],
+)
 def test_published_tables_are_labelled_published(name: str) -> None:
     data = report.load_published(name)
     assert data["status"] == "published" and data["rows"] and "source" in data
@@ -113,13 +174,33 @@ def test_published_tables_are_labelled_published(name: str) -> None:
 
 def test_published_numbers_match_the_reference() -> None:
     assert report.published_ablation(5)["no_lane"] == {
-        "model": "w/o Lane", "variant": "no_lane", "llm": True, "lane": False,
-        "minADE": 1.32, "minFDE": 2.64, "MR": 0.49}
+        "model": "w/o Lane",
+        "variant": "no_lane",
+        "llm": True,
+        "lane": False,
+        "minADE": 1.32,
+        "minFDE": 2.64,
+        "MR": 0.49,
+    }
     assert report.published_ablation(10)["full"]["MR"] == 0.23
-    assert report.published_fewshot(5)[0.1] == {"ratio": 0.1, "minADE": 3.26, "minFDE": 10.07, "MR": 0.72}
+    assert report.published_fewshot(5)[0.1] == {
+        "ratio": 0.1,
+        "minADE": 3.26,
+        "minFDE": 10.07,
+        "MR": 0.72,
+    }
     assert report.published_fewshot(10)[0.4]["minFDE"] == 1.99
-    assert report.published_full_result(10) == {"model": "Traj-LLM", "minADE": 0.99, "minFDE": 1.73, "MR": 0.23}
-    assert report.published_parameters() == {"no_lane": 5_010_000, "no_llm": 1_690_000, "full": 7_720_000}
+    assert report.published_full_result(10) == {
+        "model": "Traj-LLM",
+        "minADE": 0.99,
+        "minFDE": 1.73,
+        "MR": 0.23,
+    }
+    assert report.published_parameters() == {
+        "no_lane": 5_010_000,
+        "no_llm": 1_690_000,
+        "full": 7_720_000,
+    }
     k5 = {r["model"]: r for r in report.load_published("table1_comparison_k5")["rows"]}
     assert k5["LAformer"] == {"model": "LAformer", "minADE": 1.19, "minFDE": None, "MR": 0.48}
     assert k5["PGP"]["MR"] == 0.52
@@ -127,26 +208,50 @@ def test_published_numbers_match_the_reference() -> None:
 
 
 def test_format_params() -> None:
-    assert [report.format_params(n) for n in (7_720_000, 12_345, 512, None)] == ["7.72M", "12.3K", "512", "-"]
+    assert [report.format_params(n) for n in (7_720_000, 12_345, 512, None)] == [
+        "7.72M",
+        "12.3K",
+        "512",
+        "-",
+    ]
 
 
 def _manifest(root: Path, source: str, splits: dict[str, int], **extra: object) -> Path:
-    atomic_write_json(root / "manifest.json", {"schema_version": SCHEMA_VERSION, "source": source,
-                                               "splits": {s: {"samples": n} for s, n in splits.items()},
-                                               **extra})
+    atomic_write_json(
+        root / "manifest.json",
+        {
+            "schema_version": SCHEMA_VERSION,
+            "source": source,
+            "splits": {s: {"samples": n} for s, n in splits.items()},
+            **extra,
+        },
+    )
     return root
 
 
-@pytest.mark.parametrize("source, splits, extra, label", [
-    ("synthetic", {"train": 10, "val": 5}, {}, provenance.DATA_SOURCE_SYNTHETIC),
-    ("scenarionet", {"mini_train": 10}, {}, provenance.DATA_SOURCE_SCENARIONET_MINI),
-    ("nuscenes", {"mini_train": 10, "mini_val": 4}, {}, provenance.DATA_SOURCE_NUSCENES_MINI),
-    ("nuscenes", {"train": 10, "val": 4}, {"version": "v1.0-mini"}, provenance.DATA_SOURCE_NUSCENES_MINI),
-    ("nuscenes", {"train": 10, "train_val": 3, "val": 4}, {"version": "v1.0-trainval"},
-     provenance.DATA_SOURCE_NUSCENES_FULL),
-])
-def test_data_source_labels(tmp_path: Path, source: str, splits: dict[str, int], extra: dict[str, object],
-                            label: str) -> None:
+@pytest.mark.parametrize(
+    "source, splits, extra, label",
+    [
+        ("synthetic", {"train": 10, "val": 5}, {}, provenance.DATA_SOURCE_SYNTHETIC),
+        ("scenarionet", {"mini_train": 10}, {}, provenance.DATA_SOURCE_SCENARIONET_MINI),
+        ("nuscenes", {"mini_train": 10, "mini_val": 4}, {}, provenance.DATA_SOURCE_NUSCENES_MINI),
+        (
+            "nuscenes",
+            {"train": 10, "val": 4},
+            {"version": "v1.0-mini"},
+            provenance.DATA_SOURCE_NUSCENES_MINI,
+        ),
+        (
+            "nuscenes",
+            {"train": 10, "train_val": 3, "val": 4},
+            {"version": "v1.0-trainval"},
+            provenance.DATA_SOURCE_NUSCENES_FULL,
+        ),
+    ],
+)
+def test_data_source_labels(
+    tmp_path: Path, source: str, splits: dict[str, int], extra: dict[str, object], label: str
+) -> None:
     found = provenance.data_source(_manifest(tmp_path, source, splits, **extra))
     assert found.label == label and found.kind == source
     assert found.splits == splits
@@ -165,11 +270,16 @@ def test_git_commit_outside_a_checkout(tmp_path: Path) -> None:
 
 def test_sample_figure_writes_a_png(tmp_path: Path) -> None:
     scene = report.SampleScene(
-        sample_id="a/b", lanes=[np.array([[0.0, -5.0], [0.0, 40.0]])],
+        sample_id="a/b",
+        lanes=[np.array([[0.0, -5.0], [0.0, 40.0]])],
         history=np.array([[0.0, -4.0], [0.0, -2.0], [0.0, 0.0]]),
         future=np.stack([np.zeros(12), np.arange(1, 13) * 2.0], axis=1),
-        predictions=np.stack([np.stack([np.zeros(12) + dx, np.arange(1, 13) * 2.0], axis=1) for dx in (0, 1, 2)]),
-        probabilities=np.array([0.6, 0.3, 0.1]), neighbors=[np.array([[3.5, 0.0], [3.5, 2.0]])])
+        predictions=np.stack(
+            [np.stack([np.zeros(12) + dx, np.arange(1, 13) * 2.0], axis=1) for dx in (0, 1, 2)]
+        ),
+        probabilities=np.array([0.6, 0.3, 0.1]),
+        neighbors=[np.array([[3.5, 0.0], [3.5, 2.0]])],
+    )
     paths = report.sample_figure(scene, tmp_path / report.safe_file_name(scene.sample_id))
     assert [p.name for p in paths] == ["a_b.png"] and paths[0].read_bytes()[:4] == b"\x89PNG"
 
@@ -188,13 +298,29 @@ def _fake_run(tmp_path: Path, k: int = 3) -> Path:
     from trajbench.data import ShardDataset
     from trajbench.schema import to_global
 
-    shards = write_shard_folder(tmp_path / "shards", {"mini_train": 4, "mini_val": 5}, with_maps=False)
+    shards = write_shard_folder(
+        tmp_path / "shards", {"mini_train": 4, "mini_val": 5}, with_maps=False
+    )
     run = tmp_path / "run"
-    atomic_write_json(run / "config.json", {"run": {"shards": str(shards), "model": "trajllm", "variant": "full",
-                                                    "val_split": "mini_val"},
-                                            "data": {"val_split": "mini_val"}})
-    rows: dict[str, list[object]] = {"sample_id": [], "mode": [], "probability": [], "trajectory": [],
-                                     "trajectory_global": []}
+    atomic_write_json(
+        run / "config.json",
+        {
+            "run": {
+                "shards": str(shards),
+                "model": "trajllm",
+                "variant": "full",
+                "val_split": "mini_val",
+            },
+            "data": {"val_split": "mini_val"},
+        },
+    )
+    rows: dict[str, list[object]] = {
+        "sample_id": [],
+        "mode": [],
+        "probability": [],
+        "trajectory": [],
+        "trajectory_global": [],
+    }
     for s in ShardDataset(shards, "mini_val").samples:
         for mode in range(k):
             local = s["target_future"] + np.array([mode * 0.5, 0.0], np.float32)
@@ -203,7 +329,8 @@ def _fake_run(tmp_path: Path, k: int = 3) -> Path:
             rows["probability"].append([0.5, 0.3, 0.2][mode])
             rows["trajectory"].append(local.reshape(-1).tolist())
             rows["trajectory_global"].append(
-                to_global(local, (s["origin_x"], s["origin_y"]), s["rotation"]).reshape(-1).tolist())
+                to_global(local, (s["origin_x"], s["origin_y"]), s["rotation"]).reshape(-1).tolist()
+            )
     pq.write_table(pa.table(rows), run / "predictions_mini_val.parquet")
     return run
 
@@ -217,11 +344,19 @@ def test_qualitative_scenes_in_both_frames_agree(tmp_path: Path) -> None:
     assert [s.sample_id for s in local] == [s.sample_id for s in world] and len(local) == 2
     from trajbench.data import ShardDataset
 
-    sample = {s["sample_id"]: s for s in ShardDataset(tmp_path / "shards", "mini_val").samples}[local[0].sample_id]
+    sample = {s["sample_id"]: s for s in ShardDataset(tmp_path / "shards", "mini_val").samples}[
+        local[0].sample_id
+    ]
     origin, rotation = (sample["origin_x"], sample["origin_y"]), sample["rotation"]
-    np.testing.assert_allclose(to_global(local[0].predictions, origin, rotation), world[0].predictions, atol=1e-3)
-    np.testing.assert_allclose(to_global(local[0].future, origin, rotation), world[0].future, atol=1e-3)
-    np.testing.assert_allclose(local[0].predictions[0], local[0].future, atol=1e-5)  # mode 0 = ground truth
+    np.testing.assert_allclose(
+        to_global(local[0].predictions, origin, rotation), world[0].predictions, atol=1e-3
+    )
+    np.testing.assert_allclose(
+        to_global(local[0].future, origin, rotation), world[0].future, atol=1e-3
+    )
+    np.testing.assert_allclose(
+        local[0].predictions[0], local[0].future, atol=1e-5
+    )  # mode 0 = ground truth
     assert local[0].probabilities.tolist() == pytest.approx([0.5, 0.3, 0.2])
     assert len(local[0].neighbors) == 2 and local[0].lanes
 
@@ -232,16 +367,25 @@ def test_plot_command_writes_one_png_per_sample(tmp_path: Path) -> None:
     from trajbench.cli import _app
 
     run = _fake_run(tmp_path)
-    result = CliRunner().invoke(_app, ["plot", "--run", str(run), "--samples", "3", "--out", str(tmp_path / "fig")])
+    result = CliRunner().invoke(
+        _app, ["plot", "--run", str(run), "--samples", "3", "--out", str(tmp_path / "fig")]
+    )
     assert result.exit_code == 0, result.output
     pngs = sorted((tmp_path / "fig").glob("*.png"))
     assert len(pngs) == 3 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
-    bad = CliRunner().invoke(_app, ["plot", "--run", str(run), "--samples", "0", "--out", str(tmp_path / "x")])
+    bad = CliRunner().invoke(
+        _app, ["plot", "--run", str(run), "--samples", "0", "--out", str(tmp_path / "x")]
+    )
     assert bad.exit_code != 0 and "--samples must be >= 1" in str(bad.exception)
 
 
 def test_a_synthetic_dataroot_converted_as_nuscenes_is_labelled_synthetic(tmp_path: Path) -> None:
-    root = _manifest(tmp_path, "nuscenes", {"train": 5, "val": 2}, nuscenes_version="v1.0-trainval",
-                     data_source="synthetic nuScenes-format dataroot")
+    root = _manifest(
+        tmp_path,
+        "nuscenes",
+        {"train": 5, "val": 2},
+        nuscenes_version="v1.0-trainval",
+        data_source="synthetic nuScenes-format dataroot",
+    )
     found = provenance.data_source(root)
     assert (found.kind, found.label) == ("synthetic", provenance.DATA_SOURCE_SYNTHETIC)

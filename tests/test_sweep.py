@@ -34,10 +34,17 @@ class FakeRunner:
     def train(self, spec: sweep.RunSpec, settings: sweep.SweepSettings, run_dir: Path) -> Path:
         FakeRunner.calls.append(spec.name)
         run_dir.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(run_dir / "config.json", {
-            "run": {"fraction": spec.fraction, "seed": spec.seed, "train_split": settings.train_split},
-            "model": {"trainable_parameters": 1000 + 10 * len(spec.variant)},
-        })
+        atomic_write_json(
+            run_dir / "config.json",
+            {
+                "run": {
+                    "fraction": spec.fraction,
+                    "seed": spec.seed,
+                    "train_split": settings.train_split,
+                },
+                "model": {"trainable_parameters": 1000 + 10 * len(spec.variant)},
+            },
+        )
         (run_dir / "DONE").write_text("{}")
         return run_dir
 
@@ -46,8 +53,13 @@ class FakeRunner:
         base = VARIANT_SCORE.get(spec.variant, 2.0) * (5.0 / spec.k) * (1.0 + 1.0 - spec.fraction)
         base *= 1.0 + 0.01 * spec.seed
         k = spec.k
-        metrics = {f"minADE_{k}": base, f"minFDE_{k}": 2 * base, f"MR_endpoint_{k}": min(1.0, base / 4),
-                   f"MR_nuscenes_{k}": min(1.0, base / 3), f"brier_minFDE_{k}": 2 * base + 0.5}
+        metrics = {
+            f"minADE_{k}": base,
+            f"minFDE_{k}": 2 * base,
+            f"MR_endpoint_{k}": min(1.0, base / 4),
+            f"MR_nuscenes_{k}": min(1.0, base / 3),
+            f"brier_minFDE_{k}": 2 * base + 0.5,
+        }
         result = {"split": split, "metrics": metrics}
         atomic_write_json(run_dir / f"metrics_{split}.json", result)
         return result
@@ -74,15 +86,19 @@ class FakeBaseline:
 
 @pytest.fixture(scope="module")
 def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_shard_folder(tmp_path_factory.mktemp("data") / "shards", {"mini_train": 20, "mini_val": 8})
+    return write_shard_folder(
+        tmp_path_factory.mktemp("data") / "shards", {"mini_train": 20, "mini_val": 8}
+    )
 
 
 @pytest.fixture
 def fake_baselines(monkeypatch: pytest.MonkeyPatch) -> None:
     import baselines
 
-    registry = {"cv": FakeBaseline("constant velocity", False, 3.0),
-                "oracle": FakeBaseline("physics oracle", True, 0.0)}
+    registry = {
+        "cv": FakeBaseline("constant velocity", False, 3.0),
+        "oracle": FakeBaseline("physics oracle", True, 0.0),
+    }
     monkeypatch.setattr(baselines, "get_baseline", registry.__getitem__, raising=False)
 
 
@@ -92,10 +108,13 @@ def _settings(shards: Path, out: Path, **kw: Any) -> sweep.SweepSettings:
     return sweep.SweepSettings(**values)
 
 
-def test_ablation_writes_every_format_and_reuses_finished_runs(shards: Path, tmp_path: Path, fake_baselines: None) -> None:
+def test_ablation_writes_every_format_and_reuses_finished_runs(
+    shards: Path, tmp_path: Path, fake_baselines: None
+) -> None:
     FakeRunner.calls = []
-    config = sweep.AblationConfig(_settings(shards, tmp_path, seeds=(0, 1)), baselines=("cv", "oracle"),
-                                  learned_baselines=())
+    config = sweep.AblationConfig(
+        _settings(shards, tmp_path, seeds=(0, 1)), baselines=("cv", "oracle"), learned_baselines=()
+    )
     outcome = sweep.run_ablation(config, runner=FakeRunner())
     assert len(FakeRunner.calls) == 8  # 4 variants x 2 seeds
     paths = outcome.tables["ablation_k5"]
@@ -113,7 +132,9 @@ def test_ablation_writes_every_format_and_reuses_finished_runs(shards: Path, tmp
     assert full["paper_params"] == 7_720_000
     assert full["params"] == 1040  # as the run recorded it
     # the oracle is shown, not ranked; the full model is best among the rest
-    oracle_index = [i for i, r in enumerate(data["rows"]) if r["model"].startswith("physics oracle")][0]
+    oracle_index = [
+        i for i, r in enumerate(data["rows"]) if r["model"].startswith("physics oracle")
+    ][0]
     assert data["rows"][oracle_index]["ranked"] is False
     best = [i for i, m in data["highlights"]["minADE"].items() if m == "best"]
     assert [data["rows"][int(i)]["model"] for i in best] == ["Traj-LLM"]
@@ -124,7 +145,9 @@ def test_ablation_writes_every_format_and_reuses_finished_runs(shards: Path, tmp
     assert r"\textbf{1.005}" in tex and r"\toprule" in tex and r"\bottomrule" in tex
     md = paths["md"].read_text()
     assert "data source: fixture" in md and "commit:" in md and "date:" in md
-    assert (tmp_path / "ablation_runs.json").is_file() and (tmp_path / "ablation_runs.csv").is_file()
+    assert (tmp_path / "ablation_runs.json").is_file() and (
+        tmp_path / "ablation_runs.csv"
+    ).is_file()
 
     # A second sweep reuses every finished run (DONE present) and trains nothing.
     FakeRunner.calls = []
@@ -139,8 +162,12 @@ def test_ablation_writes_every_format_and_reuses_finished_runs(shards: Path, tmp
 def test_changed_settings_do_not_reuse_runs(shards: Path, tmp_path: Path) -> None:
     FakeRunner.calls = []
     for epochs in (1, 2):
-        config = sweep.AblationConfig(_settings(shards, tmp_path, epochs=epochs), variants=("full",),
-                                      baselines=(), learned_baselines=())
+        config = sweep.AblationConfig(
+            _settings(shards, tmp_path, epochs=epochs),
+            variants=("full",),
+            baselines=(),
+            learned_baselines=(),
+        )
         sweep.run_ablation(config, runner=FakeRunner())
     assert len(FakeRunner.calls) == 2
 
@@ -148,8 +175,12 @@ def test_changed_settings_do_not_reuse_runs(shards: Path, tmp_path: Path) -> Non
 def test_parallel_jobs_give_the_same_table(shards: Path, tmp_path: Path) -> None:
     tables = []
     for jobs in (1, 2):
-        config = sweep.AblationConfig(_settings(shards, tmp_path / f"j{jobs}", jobs=jobs),
-                                      variants=("full", "no_llm"), baselines=(), learned_baselines=())
+        config = sweep.AblationConfig(
+            _settings(shards, tmp_path / f"j{jobs}", jobs=jobs),
+            variants=("full", "no_llm"),
+            baselines=(),
+            learned_baselines=(),
+        )
         outcome = sweep.run_ablation(config, runner=FakeRunner())
         tables.append(json.loads(outcome.tables["ablation_k5"]["json"].read_text())["rows"])
     assert tables[0] == tables[1]
@@ -176,7 +207,8 @@ def test_fewshot_tables_curves_and_nested_subsets(shards: Path, tmp_path: Path) 
     outcome = sweep.run_fewshot(config, runner=FakeRunner())
     # 2 ratios + the 100 % reference, for each K
     assert sorted(FakeRunner.calls) == sorted(
-        f"trajllm-full-k{k}-f{f:g}-s0" for k in (5, 10) for f in (0.25, 0.5, 1.0))
+        f"trajllm-full-k{k}-f{f:g}-s0" for k in (5, 10) for f in (0.25, 0.5, 1.0)
+    )
     for k in (5, 10):
         data = json.loads(outcome.tables[f"fewshot_k{k}"]["json"].read_text())
         labels = [r["ratio"] for r in data["rows"]]
@@ -192,30 +224,36 @@ def test_fewshot_tables_curves_and_nested_subsets(shards: Path, tmp_path: Path) 
     assert set(small) < set(large) and len(small) == 5
 
 
-@pytest.mark.parametrize("text, step, expected", [
-    ("0.1..0.5", None, (0.1, 0.2, 0.3, 0.4, 0.5)),
-    ("0.1..0.5", 0.2, (0.1, 0.3, 0.5)),
-    ("0.2..0.2", None, (0.2,)),
-    ("0.1,0.25,0.5", None, (0.1, 0.25, 0.5)),
-    ("1", None, (1.0,)),
-])
+@pytest.mark.parametrize(
+    "text, step, expected",
+    [
+        ("0.1..0.5", None, (0.1, 0.2, 0.3, 0.4, 0.5)),
+        ("0.1..0.5", 0.2, (0.1, 0.3, 0.5)),
+        ("0.2..0.2", None, (0.2,)),
+        ("0.1,0.25,0.5", None, (0.1, 0.25, 0.5)),
+        ("1", None, (1.0,)),
+    ],
+)
 def test_parse_ratios(text: str, step: float | None, expected: tuple[float, ...]) -> None:
     assert sweep.parse_ratios(text, step) == pytest.approx(expected)
 
 
-@pytest.mark.parametrize("text, step, message", [
-    ("0..0.5", None, "outside"),
-    ("0.1..1.5", None, "outside"),
-    ("-0.1,0.2", None, "outside"),
-    ("0.5..0.1", None, "empty range"),
-    ("0.1..0.5", 0.0, "step must be > 0"),
-    ("0.1..", None, "malformed"),
-    ("a,b", None, "not a number"),
-    ("0.1,,0.2", None, "empty item"),
-    ("0.1,0.1", None, "duplicate"),
-    ("", None, "empty"),
-    ("0.1,0.2", 0.1, "only applies to a range"),
-])
+@pytest.mark.parametrize(
+    "text, step, message",
+    [
+        ("0..0.5", None, "outside"),
+        ("0.1..1.5", None, "outside"),
+        ("-0.1,0.2", None, "outside"),
+        ("0.5..0.1", None, "empty range"),
+        ("0.1..0.5", 0.0, "step must be > 0"),
+        ("0.1..", None, "malformed"),
+        ("a,b", None, "not a number"),
+        ("0.1,,0.2", None, "empty item"),
+        ("0.1,0.1", None, "duplicate"),
+        ("", None, "empty"),
+        ("0.1,0.2", 0.1, "only applies to a range"),
+    ],
+)
 def test_bad_ratios_are_config_errors(text: str, step: float | None, message: str) -> None:
     with pytest.raises(ConfigError, match=message):
         sweep.parse_ratios(text, step)
@@ -224,18 +262,46 @@ def test_bad_ratios_are_config_errors(text: str, step: float | None, message: st
 def test_cli_rejects_bad_ratios_with_a_nonzero_exit(shards: Path, tmp_path: Path) -> None:
     from trajbench.cli import _app
 
-    result = CliRunner().invoke(_app, ["fewshot", "--shards", str(shards), "--out", str(tmp_path),
-                                       "--ratios", "0.5..0.1", "--k", "5"])
+    result = CliRunner().invoke(
+        _app,
+        [
+            "fewshot",
+            "--shards",
+            str(shards),
+            "--out",
+            str(tmp_path),
+            "--ratios",
+            "0.5..0.1",
+            "--k",
+            "5",
+        ],
+    )
     assert result.exit_code != 0
     assert isinstance(result.exception, ConfigError) and "empty range" in str(result.exception)
 
 
-def test_cli_exit_code_2_for_bad_ratios(shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                        capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_exit_code_2_for_bad_ratios(
+    shards: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
     from trajbench import cli
 
-    monkeypatch.setattr(sys, "argv", ["trajbench", "fewshot", "--shards", str(shards), "--out",
-                                      str(tmp_path), "--ratios", "0,0.5"])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        [
+            "trajbench",
+            "fewshot",
+            "--shards",
+            str(shards),
+            "--out",
+            str(tmp_path),
+            "--ratios",
+            "0,0.5",
+        ],
+    )
     with pytest.raises(SystemExit) as exit_info:
         cli.app()
     assert exit_info.value.code == 2
@@ -245,10 +311,26 @@ def test_cli_exit_code_2_for_bad_ratios(shards: Path, tmp_path: Path, monkeypatc
 def test_multi_value_flags_expand() -> None:
     args = ["--k", "5", "10", "--seeds", "0", "1", "2", "--out", "x", "--lr", "-1e-3"]
     assert expand_multi_values(args, ("--k", "--seeds")) == [
-        "--k", "5", "--k", "10", "--seeds", "0", "--seeds", "1", "--seeds", "2", "--out", "x", "--lr", "-1e-3"]
+        "--k",
+        "5",
+        "--k",
+        "10",
+        "--seeds",
+        "0",
+        "--seeds",
+        "1",
+        "--seeds",
+        "2",
+        "--out",
+        "x",
+        "--lr",
+        "-1e-3",
+    ]
 
 
-def test_cli_ablate_passes_ks_and_seeds(shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_cli_ablate_passes_ks_and_seeds(
+    shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     from trajbench.cli import _app
 
     seen: dict[str, Any] = {}
@@ -258,9 +340,30 @@ def test_cli_ablate_passes_ks_and_seeds(shards: Path, tmp_path: Path, monkeypatc
         return sweep.SweepOutcome()
 
     monkeypatch.setattr(sweep, "run_ablation", fake_run)
-    result = CliRunner().invoke(_app, ["ablate", "--shards", str(shards), "--out", str(tmp_path),
-                                       "--k", "5", "10", "--seeds", "0", "1", "2", "--jobs", "2",
-                                       "--epochs", "1", "--backbone", "minilm", "--no-lstm"])
+    result = CliRunner().invoke(
+        _app,
+        [
+            "ablate",
+            "--shards",
+            str(shards),
+            "--out",
+            str(tmp_path),
+            "--k",
+            "5",
+            "10",
+            "--seeds",
+            "0",
+            "1",
+            "2",
+            "--jobs",
+            "2",
+            "--epochs",
+            "1",
+            "--backbone",
+            "minilm",
+            "--no-lstm",
+        ],
+    )
     assert result.exit_code == 0, result.output
     settings = seen["config"].settings
     assert settings.ks == (5, 10) and settings.seeds == (0, 1, 2) and settings.jobs == 2

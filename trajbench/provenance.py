@@ -43,11 +43,17 @@ def git_commit(repo: Path | None = None) -> str:
     try:
         head = subprocess.run(
             ["git", "-C", where, "rev-parse", "--short=12", "HEAD"],
-            capture_output=True, text=True, check=True, timeout=10,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
         ).stdout.strip()
         dirty = subprocess.run(
             ["git", "-C", where, "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True, text=True, check=True, timeout=10,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown (no git checkout)"
@@ -56,7 +62,9 @@ def git_commit(repo: Path | None = None) -> str:
 
 def utc_now() -> str:
     """The current time, UTC, ISO 8601 to the second (e.g. ``2025-01-31T12:00:00Z``)."""
-    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+    return (
+        _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat().replace("+00:00", "Z")
+    )
 
 
 def command_line(argv: Sequence[str] | None = None) -> str:

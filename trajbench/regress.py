@@ -111,13 +111,24 @@ def make_data(config: RegressConfig, folder: Path) -> Path:
 
     dataroot = folder / "dataroot"
     shards = folder / "shards"
-    write_dataroot(dataroot, SynthConfig(scenes=config.scenes, seed=config.synth_seed, version=config.synth_version))
-    convert_nuscenes(dataroot, shards, version=config.synth_version,
-                     splits=(config.train_split, config.val_split), config=ConvertConfig(), progress=False)
+    write_dataroot(
+        dataroot,
+        SynthConfig(scenes=config.scenes, seed=config.synth_seed, version=config.synth_version),
+    )
+    convert_nuscenes(
+        dataroot,
+        shards,
+        version=config.synth_version,
+        splits=(config.train_split, config.val_split),
+        config=ConvertConfig(),
+        progress=False,
+    )
     return shards
 
 
-def measure(config: RegressConfig, workdir: Path | None = None, progress: bool = False) -> Measurement:
+def measure(
+    config: RegressConfig, workdir: Path | None = None, progress: bool = False
+) -> Measurement:
     """Run the fixed configuration (in ``workdir``, else a temporary folder) and return
     every metric by name."""
     import torch
@@ -135,10 +146,19 @@ def measure(config: RegressConfig, workdir: Path | None = None, progress: bool =
             shards = make_data(config, folder)
             manifest = json.loads((shards / "manifest.json").read_text())
             run = experiment.RunConfig(
-                shards=str(shards), out=str(folder / "run"), preset=config.preset, variant=config.variant,
-                k=config.k, fraction=config.fraction, seed=config.seed, train_split=config.train_split,
-                val_split=config.val_split, epochs=config.epochs, batch_size=config.batch_size,
-                max_agents=config.max_agents, max_lanes=config.max_lanes,
+                shards=str(shards),
+                out=str(folder / "run"),
+                preset=config.preset,
+                variant=config.variant,
+                k=config.k,
+                fraction=config.fraction,
+                seed=config.seed,
+                train_split=config.train_split,
+                val_split=config.val_split,
+                epochs=config.epochs,
+                batch_size=config.batch_size,
+                max_agents=config.max_agents,
+                max_lanes=config.max_lanes,
             )
             run_dir = experiment.train(run, resume=True, progress=progress)
             result = experiment.evaluate(run_dir, split=config.val_split)
@@ -152,16 +172,26 @@ def measure(config: RegressConfig, workdir: Path | None = None, progress: bool =
                 values = evaluate_predictor(get_baseline(name), shards, config.val_split, config.k)
                 for metric, value in values.items():
                     metrics[f"baseline_{name}/{_metric_name(metric, config.k)}"] = float(value)
-            details = {"val_samples": int(result["num_samples"]),
-                       "train_samples": json.loads((Path(run_dir) / "config.json").read_text())
-                       ["data"]["train_samples_used"]}
+            details = {
+                "val_samples": int(result["num_samples"]),
+                "train_samples": json.loads((Path(run_dir) / "config.json").read_text())["data"][
+                    "train_samples_used"
+                ],
+            }
     finally:
         torch.set_num_threads(previous_threads)
-    return Measurement(metrics, str(manifest.get("fingerprint", "")), time.perf_counter() - start, details)
+    return Measurement(
+        metrics, str(manifest.get("fingerprint", "")), time.perf_counter() - start, details
+    )
 
 
-_SWEEP_TO_METRIC = {"minADE": "minADE", "minFDE": "minFDE", "MR": "MR_endpoint",
-                    "MR_nuscenes": "MR_nuscenes", "brier_minFDE": "brier_minFDE"}
+_SWEEP_TO_METRIC = {
+    "minADE": "minADE",
+    "minFDE": "minFDE",
+    "MR": "MR_endpoint",
+    "MR_nuscenes": "MR_nuscenes",
+    "brier_minFDE": "brier_minFDE",
+}
 
 
 def _metric_name(sweep_name: str, k: int) -> str:
@@ -213,29 +243,37 @@ def failed(comparisons: list[Comparison]) -> bool:
 
 def load_baseline(path: Path) -> dict[str, Any]:
     if not path.is_file():
-        raise ConfigError(f"regression baseline {path} not found; create it with "
-                          f"{UPDATE_COMMAND.format(path=path)}")
+        raise ConfigError(
+            f"regression baseline {path} not found; create it with "
+            f"{UPDATE_COMMAND.format(path=path)}"
+        )
     try:
         data: dict[str, Any] = json.loads(path.read_text())
     except ValueError as error:
         raise DataError(f"{path}: not valid JSON ({error})") from None
     if data.get("format") != BASELINE_FORMAT or not isinstance(data.get("metrics"), dict):
-        raise DataError(f"{path}: not a trajbench regression baseline (format {BASELINE_FORMAT} with 'metrics')")
+        raise DataError(
+            f"{path}: not a trajbench regression baseline (format {BASELINE_FORMAT} with 'metrics')"
+        )
     return data
 
 
-def baseline_payload(config: RegressConfig, measurement: Measurement, previous: Mapping[str, Any] | None) -> dict[str, Any]:
+def baseline_payload(
+    config: RegressConfig, measurement: Measurement, previous: Mapping[str, Any] | None
+) -> dict[str, Any]:
     """The JSON written by ``--update``: config, tolerance (kept from the previous file),
     metrics and where they came from."""
     import torch
 
-    tolerance = dict(previous.get("tolerance", DEFAULT_TOLERANCE)) if previous else dict(DEFAULT_TOLERANCE)
+    tolerance = (
+        dict(previous.get("tolerance", DEFAULT_TOLERANCE)) if previous else dict(DEFAULT_TOLERANCE)
+    )
     return {
         "format": BASELINE_FORMAT,
         "description": "Metric regression baseline of `trajbench regress`: a fixed tiny Traj-LLM run and "
-                       "baselines on fixed seeded synthetic data. Lower is better for every metric; a "
-                       "metric regresses when measured > baseline + abs + rel * |baseline| (tolerance by "
-                       "kind: distance in metres, rate as a fraction).",
+        "baselines on fixed seeded synthetic data. Lower is better for every metric; a "
+        "metric regresses when measured > baseline + abs + rel * |baseline| (tolerance by "
+        "kind: distance in metres, rate as a fraction).",
         "config": config.to_dict(),
         "tolerance": tolerance,
         "data_fingerprint": measurement.data_fingerprint,
@@ -268,11 +306,24 @@ def render(comparisons: list[Comparison], only: tuple[str, ...] | None = None) -
             return "-"
         return f"{value:+.4f}" if sign else f"{value:.4f}"
 
-    cells = [header] + [(c.name, number(c.baseline), number(c.measured), number(c.change, True),
-                         f"±{c.allowed:.4f}", c.status.upper() if c.status in ("worse", "missing") else c.status)
-                        for c in rows]
+    cells = [header] + [
+        (
+            c.name,
+            number(c.baseline),
+            number(c.measured),
+            number(c.change, True),
+            f"±{c.allowed:.4f}",
+            c.status.upper() if c.status in ("worse", "missing") else c.status,
+        )
+        for c in rows
+    ]
     widths = [max(len(r[i]) for r in cells) for i in range(len(header))]
-    lines = ["  ".join(v.ljust(w) if i == 0 else v.rjust(w) for i, (v, w) in enumerate(zip(r, widths, strict=True)))
-             for r in cells]
+    lines = [
+        "  ".join(
+            v.ljust(w) if i == 0 else v.rjust(w)
+            for i, (v, w) in enumerate(zip(r, widths, strict=True))
+        )
+        for r in cells
+    ]
     lines.insert(1, "  ".join("-" * w for w in widths))
     return "\n".join(lines)

@@ -227,19 +227,32 @@ def to_markdown(table: Table) -> str:
     lines = [f"## {table.title}", ""]
     headers = [c.header for c in table.columns]
     lines.append("| " + " | ".join(headers) + " |")
-    aligns = [":---" if c.kind == "text" else ":---:" if c.kind == "check" else "---:" for c in table.columns]
+    aligns = [
+        ":---" if c.kind == "text" else ":---:" if c.kind == "check" else "---:"
+        for c in table.columns
+    ]
     lines.append("| " + " | ".join(aligns) + " |")
     for i, row in enumerate(table.rows):
-        cells = [_markdown_cell(row.cells.get(c.key), c, marks.get(c.key, {}).get(i)) for c in table.columns]
+        cells = [
+            _markdown_cell(row.cells.get(c.key), c, marks.get(c.key, {}).get(i))
+            for c in table.columns
+        ]
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
-    lines.append("Lower is better for every metric; best in **bold**, second <u>underlined</u>"
-                 " (ranked within each column; rows marked as not ranked are excluded).")
+    lines.append(
+        "Lower is better for every metric; best in **bold**, second <u>underlined</u>"
+        " (ranked within each column; rows marked as not ranked are excluded)."
+    )
     if table.groups:
-        lines.append("Column groups: " + "; ".join(
-            f"{heading}: {', '.join(c.header for c in table.columns if c.group == group)}"
-            for group, heading in table.groups.items()
-            if any(c.group == group for c in table.columns)) + ".")
+        lines.append(
+            "Column groups: "
+            + "; ".join(
+                f"{heading}: {', '.join(c.header for c in table.columns if c.group == group)}"
+                for group, heading in table.groups.items()
+                if any(c.group == group for c in table.columns)
+            )
+            + "."
+        )
     for note in table.notes:
         lines.append(f"- {note}")
     lines.append("")
@@ -257,7 +270,9 @@ def to_csv(table: Table) -> str:
     writer = csv.writer(buffer, lineterminator="\n")
     header: list[str] = []
     with_spread = {
-        c.key for c in table.columns if any(isinstance(r.cells.get(c.key), Stat) for r in table.rows)
+        c.key
+        for c in table.columns
+        if any(isinstance(r.cells.get(c.key), Stat) for r in table.rows)
     }
     for c in table.columns:
         header.append(c.key)
@@ -270,7 +285,9 @@ def to_csv(table: Table) -> str:
         for c in table.columns:
             value = row.cells.get(c.key)
             if isinstance(value, Stat):
-                out.extend([repr(value.mean), "" if value.std is None else repr(value.std), str(value.n)])
+                out.extend(
+                    [repr(value.mean), "" if value.std is None else repr(value.std), str(value.n)]
+                )
                 continue
             if value is None:
                 out.append("")
@@ -333,7 +350,10 @@ def to_latex(table: Table) -> str:
     spec = ""
     previous: tuple[str, str] | None = None
     for index, c in enumerate(table.columns):
-        block = (c.group, "metric" if c.kind == "metric" else "check" if c.kind == "check" else "other")
+        block = (
+            c.group,
+            "metric" if c.kind == "metric" else "check" if c.kind == "check" else "other",
+        )
         if previous is not None and block != previous:
             spec += "|"
         spec += "l" if c.kind == "text" and index == 0 else "c"
@@ -351,18 +371,27 @@ def to_latex(table: Table) -> str:
         heads, rules = [], []
         for group, start, length in runs:
             heading = table.groups.get(group, "")
-            heads.append(rf"\multicolumn{{{length}}}{{c}}{{{latex_escape(heading)}}}" if heading else
-                         " & ".join([""] * length))
+            heads.append(
+                rf"\multicolumn{{{length}}}{{c}}{{{latex_escape(heading)}}}"
+                if heading
+                else " & ".join([""] * length)
+            )
             if heading:
                 rules.append(rf"\cmidrule(lr){{{start + 1}-{start + length}}}")
         lines.append(" & ".join(heads) + r" \\ " + " ".join(rules))
-    lines.append(" & ".join(c.latex or latex_escape(c.header) for c in table.columns) + r" \\ \midrule")
+    lines.append(
+        " & ".join(c.latex or latex_escape(c.header) for c in table.columns) + r" \\ \midrule"
+    )
     for i, row in enumerate(table.rows):
-        cells = [_latex_cell(row.cells.get(c.key), c, marks.get(c.key, {}).get(i)) for c in table.columns]
+        cells = [
+            _latex_cell(row.cells.get(c.key), c, marks.get(c.key, {}).get(i)) for c in table.columns
+        ]
         lines.append(" & ".join(cells) + r" \\")
     lines += [r"\bottomrule", r"\end{tabular}"]
     footer = [latex_escape(n) for n in table.notes]
-    footer += [latex_escape(line) for line in table.provenance.lines() if not line.startswith("command:")]
+    footer += [
+        latex_escape(line) for line in table.provenance.lines() if not line.startswith("command:")
+    ]
     lines.append(r"\par\smallskip{\footnotesize " + r" \\ ".join(footer) + "}")
     lines.append(r"\end{table}")
     return "\n".join(lines) + "\n"
@@ -380,7 +409,9 @@ def _group_runs(columns: Sequence[Column]) -> list[tuple[str, int, int]]:
     return runs
 
 
-def write_table(table: Table, out_dir: Path | str, formats: Iterable[str] = TABLE_FORMATS) -> dict[str, Path]:
+def write_table(
+    table: Table, out_dir: Path | str, formats: Iterable[str] = TABLE_FORMATS
+) -> dict[str, Path]:
     """Write ``<out_dir>/<table.name>.{md,csv,json,tex}`` atomically; return the paths."""
     out = Path(out_dir)
     paths: dict[str, Path] = {}
@@ -395,7 +426,9 @@ def write_table(table: Table, out_dir: Path | str, formats: Iterable[str] = TABL
         elif fmt == "tex":
             atomic_write_bytes(path, to_latex(table).encode())
         else:
-            raise ConfigError(f"unknown table format {fmt!r}; choose from {', '.join(TABLE_FORMATS)}")
+            raise ConfigError(
+                f"unknown table format {fmt!r}; choose from {', '.join(TABLE_FORMATS)}"
+            )
         paths[fmt] = path
     return paths
 
@@ -410,7 +443,7 @@ def load_published(name: str) -> dict[str, Any]:
         raise ConfigError(f"published table {name!r} not found: expected {path}")
     data: dict[str, Any] = json.loads(path.read_text())
     if data.get("status") != "published":
-        raise ConfigError(f"{path}: expected \"status\": \"published\", got {data.get('status')!r}")
+        raise ConfigError(f'{path}: expected "status": "published", got {data.get("status")!r}')
     return data
 
 
@@ -516,25 +549,43 @@ def fewshot_figure(
         errs = [p.values[metric].std or 0.0 for p in ordered if metric in p.values]
         axis.errorbar(xs, ys, yerr=errs, marker="o", color="tab:blue", capsize=3, label="measured")
         if full and metric in full:
-            axis.axhline(full[metric].mean, color="tab:blue", linestyle="--", linewidth=1,
-                         label="measured, 100% data")
+            axis.axhline(
+                full[metric].mean,
+                color="tab:blue",
+                linestyle="--",
+                linewidth=1,
+                label="measured, 100% data",
+            )
         if paper:
             px = sorted(paper)
             py = [paper[r].get(metric) for r in px]
             keep = [(100 * x, y) for x, y in zip(px, py, strict=True) if y is not None]
             if keep:
-                axis.plot(*zip(*keep, strict=True), marker="s", color="grey", linestyle=":",
-                          label="paper (published, nuScenes)")
+                axis.plot(
+                    *zip(*keep, strict=True),
+                    marker="s",
+                    color="grey",
+                    linestyle=":",
+                    label="paper (published, nuScenes)",
+                )
         paper_full_value = paper_full.get(metric) if paper_full else None
         if paper_full_value is not None:
-            axis.axhline(float(paper_full_value), color="grey", linestyle="-.", linewidth=1,
-                         label="paper, 100% data")
+            axis.axhline(
+                float(paper_full_value),
+                color="grey",
+                linestyle="-.",
+                linewidth=1,
+                label="paper, 100% data",
+            )
         axis.set_xlabel("training data (%)")
         axis.set_ylabel(f"{ylabel}, K={k}")
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
-    figure.suptitle(f"Few-shot study, K={k} | {provenance.data_source} | {provenance.backbone} | "
-                    f"preset {provenance.preset} | commit {provenance.commit}", fontsize=8)
+    figure.suptitle(
+        f"Few-shot study, K={k} | {provenance.data_source} | {provenance.backbone} | "
+        f"preset {provenance.preset} | commit {provenance.commit}",
+        fontsize=8,
+    )
     return save_figure(figure, stem)
 
 
@@ -565,28 +616,64 @@ def sample_figure(scene: SampleScene, stem: Path, formats: Sequence[str] = ("png
         axis.plot(lane[:, 0], lane[:, 1], color="0.8", linewidth=1, zorder=1)
     for i, track in enumerate(scene.neighbors):
         if len(track):
-            axis.plot(track[:, 0], track[:, 1], color="0.35", linewidth=1.2, zorder=2,
-                      label="other agents" if i == 0 else None)
+            axis.plot(
+                track[:, 0],
+                track[:, 1],
+                color="0.35",
+                linewidth=1.2,
+                zorder=2,
+                label="other agents" if i == 0 else None,
+            )
             axis.scatter(track[-1:, 0], track[-1:, 1], color="0.35", s=12, zorder=2)
     order = np.argsort(-scene.probabilities, kind="stable")
     p_max = float(scene.probabilities.max()) if scene.probabilities.size else 1.0
     for rank, mode in enumerate(order, start=1):
         trajectory, p = scene.predictions[mode], float(scene.probabilities[mode])
         path = np.vstack([scene.history[-1:], trajectory]) if len(scene.history) else trajectory
-        axis.plot(path[:, 0], path[:, 1], color="red", alpha=0.85,
-                  linewidth=0.8 + 2.2 * p / max(p_max, 1e-9), zorder=3,
-                  label=f"prediction {rank}: p={p:.2f}")
-        axis.annotate(str(rank), trajectory[-1], fontsize=7, color="darkred", zorder=5,
-                      xytext=(2, 2), textcoords="offset points")
+        axis.plot(
+            path[:, 0],
+            path[:, 1],
+            color="red",
+            alpha=0.85,
+            linewidth=0.8 + 2.2 * p / max(p_max, 1e-9),
+            zorder=3,
+            label=f"prediction {rank}: p={p:.2f}",
+        )
+        axis.annotate(
+            str(rank),
+            trajectory[-1],
+            fontsize=7,
+            color="darkred",
+            zorder=5,
+            xytext=(2, 2),
+            textcoords="offset points",
+        )
     if len(scene.history):
-        axis.plot(scene.history[:, 0], scene.history[:, 1], color="tab:blue", linewidth=2,
-                  marker="o", markersize=3, zorder=4, label="target history")
+        axis.plot(
+            scene.history[:, 0],
+            scene.history[:, 1],
+            color="tab:blue",
+            linewidth=2,
+            marker="o",
+            markersize=3,
+            zorder=4,
+            label="target history",
+        )
     if len(scene.future):
-        truth = np.vstack([scene.history[-1:], scene.future]) if len(scene.history) else scene.future
-        axis.plot(truth[:, 0], truth[:, 1], color="green", linewidth=2, zorder=4, label="ground truth")
+        truth = (
+            np.vstack([scene.history[-1:], scene.future]) if len(scene.history) else scene.future
+        )
+        axis.plot(
+            truth[:, 0], truth[:, 1], color="green", linewidth=2, zorder=4, label="ground truth"
+        )
     # a square view around the target's history, future and predictions, 5 m margin
-    extent = np.vstack([scene.history.reshape(-1, 2), scene.future.reshape(-1, 2),
-                        scene.predictions.reshape(-1, 2)])
+    extent = np.vstack(
+        [
+            scene.history.reshape(-1, 2),
+            scene.future.reshape(-1, 2),
+            scene.predictions.reshape(-1, 2),
+        ]
+    )
     low, high = extent.min(axis=0), extent.max(axis=0)
     centre, half = (low + high) / 2.0, max(15.0, float((high - low).max()) / 2.0 + 5.0)
     axis.set_xlim(centre[0] - half, centre[0] + half)
@@ -650,9 +737,13 @@ def qualitative_scenes(
     ids = list(dict.fromkeys(table["sample_id"]))
     missing = [i for i in ids if i not in by_id]
     if missing:
-        raise DataError(f"{path}: {len(missing)} predicted samples are not in {root}/{split} "
-                        f"(first: {missing[0]}); pass the shard folder the run was evaluated on")
-    chosen = sorted(np.random.default_rng(seed).choice(len(ids), size=min(samples, len(ids)), replace=False))
+        raise DataError(
+            f"{path}: {len(missing)} predicted samples are not in {root}/{split} "
+            f"(first: {missing[0]}); pass the shard folder the run was evaluated on"
+        )
+    chosen = sorted(
+        np.random.default_rng(seed).choice(len(ids), size=min(samples, len(ids)), replace=False)
+    )
     column = "trajectory" if frame == "agent" else "trajectory_global"
     run = record.get("run", {})
     scenes = []
@@ -660,19 +751,39 @@ def qualitative_scenes(
         sample_id = ids[int(index)]
         sample = by_id[sample_id]
         rows = table[table["sample_id"] == sample_id].sort_values("mode")
-        predictions = np.stack([np.asarray(t, np.float64).reshape(FUTURE_STEPS, 2) for t in rows[column]])
+        predictions = np.stack(
+            [np.asarray(t, np.float64).reshape(FUTURE_STEPS, 2) for t in rows[column]]
+        )
         probabilities = rows["probability"].to_numpy(np.float64)
         origin, rotation = (sample["origin_x"], sample["origin_y"]), float(sample["rotation"])
 
-        def place(points: np.ndarray, origin: Any = origin, rotation: float = rotation) -> np.ndarray:
+        def place(
+            points: np.ndarray, origin: Any = origin, rotation: float = rotation
+        ) -> np.ndarray:
             points = np.asarray(points, np.float64)
             return points if frame == "agent" else to_global(points, origin, rotation)
 
-        lanes = [place(p[m]) for p, m in zip(sample["lane_points"], sample["lane_point_mask"], strict=True) if m.sum() >= 2]
-        neighbors = [place(h[m]) for h, m in zip(sample["neighbor_history"], sample["neighbor_history_mask"], strict=True) if m.any()]
+        lanes = [
+            place(p[m])
+            for p, m in zip(sample["lane_points"], sample["lane_point_mask"], strict=True)
+            if m.sum() >= 2
+        ]
+        neighbors = [
+            place(h[m])
+            for h, m in zip(
+                sample["neighbor_history"], sample["neighbor_history_mask"], strict=True
+            )
+            if m.any()
+        ]
         history = place(sample["target_history"][sample["target_history_mask"]])
         future = place(sample["target_future"][sample["target_future_mask"]])
-        title = (f"{sample_id} | {run.get('model', '?')} {run.get('variant', '')} K={len(probabilities)} | "
-                 f"{split} | {frame} frame")
-        scenes.append(SampleScene(sample_id, lanes, history, future, predictions, probabilities, neighbors, title))
+        title = (
+            f"{sample_id} | {run.get('model', '?')} {run.get('variant', '')} K={len(probabilities)} | "
+            f"{split} | {frame} frame"
+        )
+        scenes.append(
+            SampleScene(
+                sample_id, lanes, history, future, predictions, probabilities, neighbors, title
+            )
+        )
     return scenes

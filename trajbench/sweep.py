@@ -48,7 +48,12 @@ from trajbench.schema import atomic_write_bytes, atomic_write_json
 
 # Paper order of Tables V / VI; the display names the paper uses.
 VARIANTS = ("no_llm", "no_lora", "no_lane", "full")
-VARIANT_LABELS = {"full": "Traj-LLM", "no_llm": "w/o LLM", "no_lora": "w/o LoRA", "no_lane": "w/o Lane"}
+VARIANT_LABELS = {
+    "full": "Traj-LLM",
+    "no_llm": "w/o LLM",
+    "no_lora": "w/o LoRA",
+    "no_lane": "w/o Lane",
+}
 # Which components each variant keeps (what the code builds, not the paper's marks).
 VARIANT_PARTS = {
     "full": {"llm": True, "lora": True, "lane": True},
@@ -95,7 +100,9 @@ def parse_ratios(text: str, step: float | None = None) -> tuple[float, ...]:
     if ".." in raw:
         parts = raw.split("..")
         if len(parts) != 2 or not parts[0].strip() or not parts[1].strip():
-            raise ConfigError(f"--ratios: malformed range {text!r}; expected START..END, e.g. 0.1..0.5")
+            raise ConfigError(
+                f"--ratios: malformed range {text!r}; expected START..END, e.g. 0.1..0.5"
+            )
         start, end = number(parts[0]), number(parts[1])
         step = 0.1 if step is None else float(step)
         if not (math.isfinite(step) and step > 0):
@@ -113,7 +120,9 @@ def parse_ratios(text: str, step: float | None = None) -> tuple[float, ...]:
         ratios = [number(t) for t in tokens]
     for ratio in ratios:
         if not 0.0 < ratio <= 1.0:
-            raise ConfigError(f"--ratios: {ratio:g} is outside (0, 1]; a ratio is a fraction of the training split")
+            raise ConfigError(
+                f"--ratios: {ratio:g} is outside (0, 1]; a ratio is a fraction of the training split"
+            )
     if len(set(ratios)) != len(ratios):
         raise ConfigError(f"--ratios: duplicate ratios in {text!r}")
     return tuple(ratios)
@@ -151,6 +160,8 @@ class SweepSettings:
     device: str = "cpu"
     train_split: str | None = None
     val_split: str | None = None
+    max_agents: int = 32
+    max_lanes: int = 128
     progress: bool = True
 
     def validate(self) -> None:
@@ -160,6 +171,10 @@ class SweepSettings:
             raise ConfigError(f"--jobs must be >= 1, got {self.jobs}")
         if self.epochs is not None and self.epochs < 1:
             raise ConfigError(f"--epochs must be >= 1, got {self.epochs}")
+        if self.max_agents < 1 or self.max_lanes < 1:
+            raise ConfigError(
+                f"--max-agents and --max-lanes must be >= 1 (got {self.max_agents}, {self.max_lanes})"
+            )
         if not Path(self.shards).is_dir():
             raise ConfigError(f"--shards {self.shards}: no such folder")
 
@@ -176,6 +191,8 @@ class SweepSettings:
             "train_split": self.train_split,
             "val_split": self.val_split,
         }
+        if (self.max_agents, self.max_lanes) != (32, 128):  # keeps the hash of default settings
+            key.update(max_agents=self.max_agents, max_lanes=self.max_lanes)
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
 
     def runs_dir(self) -> Path:
@@ -220,10 +237,14 @@ def resolve_splits(settings: SweepSettings) -> tuple[str, str]:
         for name in choices:
             if name in present:
                 return name
-        raise DataError(f"{root}: no {what} split among {list(choices)} (present: {sorted(present)}); "
-                        f"name one with --{what}-split")
+        raise DataError(
+            f"{root}: no {what} split among {list(choices)} (present: {sorted(present)}); "
+            f"name one with --{what}-split"
+        )
 
-    return pick(settings.train_split, _TRAIN_SPLITS, "train"), pick(settings.val_split, _VAL_SPLITS, "val")
+    return pick(settings.train_split, _TRAIN_SPLITS, "train"), pick(
+        settings.val_split, _VAL_SPLITS, "val"
+    )
 
 
 def split_size(shards: Path, split: str) -> int:
@@ -269,6 +290,8 @@ class ExperimentRunner:
             backbone_path=None if settings.backbone_path is None else str(settings.backbone_path),
             model=spec.model,
             device=settings.device,
+            max_agents=settings.max_agents,
+            max_lanes=settings.max_lanes,
         )
         return Path(experiment.train(config, resume=True, progress=False))
 
@@ -281,7 +304,9 @@ class ExperimentRunner:
 def pick_metrics(values: Mapping[str, Any], k: int, where: str) -> dict[str, float]:
     """The table's metrics for K out of an evaluation dict (top level or ``"metrics"``)."""
     source: Mapping[str, Any] = values
-    if _METRIC_KEYS["minADE"].format(k=k) not in values and isinstance(values.get("metrics"), Mapping):
+    if _METRIC_KEYS["minADE"].format(k=k) not in values and isinstance(
+        values.get("metrics"), Mapping
+    ):
         source = values["metrics"]
     out: dict[str, float] = {}
     for name, pattern in _METRIC_KEYS.items():
@@ -350,7 +375,9 @@ def _run_job(job: _Job) -> RunResult:
     if metrics is None:
         values = job.runner.evaluate(run_dir, val_split)
         metrics = pick_metrics(values, job.spec.k, f"{run_dir} ({val_split})")
-    return RunResult(job.spec, str(run_dir), metrics, reused, _trainable_parameters_recorded(run_dir))
+    return RunResult(
+        job.spec, str(run_dir), metrics, reused, _trainable_parameters_recorded(run_dir)
+    )
 
 
 def execute_runs(
@@ -370,8 +397,13 @@ def execute_runs(
     jobs = [_Job(spec, settings, runs_dir / spec.name, runner, threads) for spec in specs]
     results: dict[RunSpec, RunResult] = {}
     failures: list[str] = []
-    columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("runs"), TimeElapsedColumn()]
+    columns = [
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("runs"),
+        TimeElapsedColumn(),
+    ]
     with Progress(*columns, console=console, disable=not settings.progress) as bar:
         task = bar.add_task("train+evaluate", total=len(jobs))
 
@@ -381,7 +413,9 @@ def execute_runs(
             except TrajbenchError as error:
                 failures.append(f"{job.spec.name}: {error}")
             except Exception as error:  # noqa: BLE001 - reported with its traceback below
-                failures.append(f"{job.spec.name}: {type(error).__name__}: {error}\n{traceback.format_exc()}")
+                failures.append(
+                    f"{job.spec.name}: {type(error).__name__}: {error}\n{traceback.format_exc()}"
+                )
             bar.advance(task)
 
         if settings.jobs == 1 or len(jobs) <= 1:
@@ -393,12 +427,16 @@ def execute_runs(
 
             context = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=settings.jobs, mp_context=context) as pool:
-                futures: list[tuple[_Job, Future[RunResult]]] = [(job, pool.submit(_run_job, job)) for job in jobs]
+                futures: list[tuple[_Job, Future[RunResult]]] = [
+                    (job, pool.submit(_run_job, job)) for job in jobs
+                ]
                 for job, future in futures:
                     finished(job, future.result)
     if failures:
-        raise TrajbenchError(f"{len(failures)} of {len(jobs)} runs failed (finished runs are kept and "
-                             "will be reused):\n" + "\n".join(failures))
+        raise TrajbenchError(
+            f"{len(failures)} of {len(jobs)} runs failed (finished runs are kept and "
+            "will be reused):\n" + "\n".join(failures)
+        )
     return [results[spec] for spec in specs]
 
 
@@ -423,7 +461,9 @@ def is_oracle(name: str, predictor: Any) -> bool:
     return name in getattr(baselines, "ORACLES", ()) or bool(getattr(predictor, "oracle", False))
 
 
-def evaluate_predictor(predictor: Any, shards: Path, split: str, k: int, batch_size: int = 64) -> dict[str, float]:
+def evaluate_predictor(
+    predictor: Any, shards: Path, split: str, k: int, batch_size: int = 64
+) -> dict[str, float]:
     """Run a predictor over a whole split and compute the metrics for K."""
     import torch
 
@@ -440,7 +480,11 @@ def evaluate_predictor(predictor: Any, shards: Path, split: str, k: int, batch_s
             futures.append(batch.future)
             masks.append(batch.future_mask)
     values = compute_metrics(
-        torch.cat(trajectories), torch.cat(probabilities), torch.cat(futures), torch.cat(masks), ks=(k,)
+        torch.cat(trajectories),
+        torch.cat(probabilities),
+        torch.cat(futures),
+        torch.cat(masks),
+        ks=(k,),
     )
     return pick_metrics(values, k, f"baseline {getattr(predictor, 'name', predictor)}")
 
@@ -467,16 +511,32 @@ def evaluate_baselines(
         label = str(getattr(predictor, "name", name))
         oracle = is_oracle(name, predictor)
         for k in settings.ks:
-            path = Path(settings.out) / "baselines" / str(settings.val_split) / f"{report.safe_file_name(name)}-k{k}.json"
+            path = (
+                Path(settings.out)
+                / "baselines"
+                / str(settings.val_split)
+                / f"{report.safe_file_name(name)}-k{k}.json"
+            )
             cached = json.loads(path.read_text()) if path.is_file() else None
             if cached and cached.get("data") == data_key:
                 metrics = {m: float(v) for m, v in cached["metrics"].items()}
             else:
                 if console and settings.progress:
                     console.print(f"baseline {label} (K={k}) on {settings.val_split}")
-                metrics = evaluate_predictor(predictor, Path(settings.shards), str(settings.val_split), k)
-                atomic_write_json(path, {"name": name, "label": label, "k": k, "oracle": oracle,
-                                         "data": data_key, "metrics": metrics})
+                metrics = evaluate_predictor(
+                    predictor, Path(settings.shards), str(settings.val_split), k
+                )
+                atomic_write_json(
+                    path,
+                    {
+                        "name": name,
+                        "label": label,
+                        "k": k,
+                        "oracle": oracle,
+                        "data": data_key,
+                        "metrics": metrics,
+                    },
+                )
             out.append(BaselineResult(name, label, k, metrics, oracle))
     return out
 
@@ -496,20 +556,29 @@ def trainable_parameters(spec: RunSpec, settings: SweepSettings) -> int | None:
     model is built, not trained); ``None`` for other models."""
     if spec.model != "trajllm":
         return None
-    return _trajllm_parameters(settings.preset, spec.variant, spec.k, settings.backbone,
-                               None if settings.backbone_path is None else str(settings.backbone_path))
+    return _trajllm_parameters(
+        settings.preset,
+        spec.variant,
+        spec.k,
+        settings.backbone,
+        None if settings.backbone_path is None else str(settings.backbone_path),
+    )
 
 
 _PARAMETER_CACHE: dict[tuple[Any, ...], int] = {}
 
 
-def _trajllm_parameters(preset: str, variant: str, k: int, backbone: str | None, backbone_path: str | None) -> int:
+def _trajllm_parameters(
+    preset: str, variant: str, k: int, backbone: str | None, backbone_path: str | None
+) -> int:
     key = (preset, variant, k, backbone, backbone_path)
     if key not in _PARAMETER_CACHE:
         from trajllm.config import preset as make_preset
         from trajllm.model import build_model, count_trainable_parameters
 
-        config = make_preset(preset, variant=variant, num_modes=k, backbone=backbone, backbone_path=backbone_path)
+        config = make_preset(
+            preset, variant=variant, num_modes=k, backbone=backbone, backbone_path=backbone_path
+        )
         _PARAMETER_CACHE[key] = count_trainable_parameters(build_model(config))
     return _PARAMETER_CACHE[key]
 
@@ -519,18 +588,27 @@ def backbone_text(settings: SweepSettings) -> str:
     from trajllm.config import preset as make_preset
     from trajllm.llm import backbone_label
 
-    config = make_preset(settings.preset, backbone=settings.backbone,
-                         backbone_path=None if settings.backbone_path is None else str(settings.backbone_path))
+    config = make_preset(
+        settings.preset,
+        backbone=settings.backbone,
+        backbone_path=None if settings.backbone_path is None else str(settings.backbone_path),
+    )
     return backbone_label(config)
 
 
-def make_provenance(settings: SweepSettings, train_split: str, val_split: str, extra: Mapping[str, str] | None = None) -> prov.Provenance:
+def make_provenance(
+    settings: SweepSettings,
+    train_split: str,
+    val_split: str,
+    extra: Mapping[str, str] | None = None,
+) -> prov.Provenance:
     source = prov.data_source(settings.shards)
     details = {
         "data folder": str(settings.shards),
         "train split": f"{train_split} ({split_size(Path(settings.shards), train_split)} samples)",
         "val split": f"{val_split} ({split_size(Path(settings.shards), val_split)} samples)",
         "epochs": "preset default" if settings.epochs is None else str(settings.epochs),
+        "caps": f"{settings.max_agents} agents, {settings.max_lanes} lane segments per sample",
     }
     details.update(extra or {})
     return prov.Provenance(
@@ -564,15 +642,21 @@ def _metric_columns(k: int) -> list[Column]:
 
 def _published_columns(k: int) -> list[Column]:
     return [
-        Column("paper_minADE", f"paper minADE_{k}", rf"minADE$_{{{k}}}$", group="published", decimals=2),
-        Column("paper_minFDE", f"paper minFDE_{k}", rf"minFDE$_{{{k}}}$", group="published", decimals=2),
+        Column(
+            "paper_minADE", f"paper minADE_{k}", rf"minADE$_{{{k}}}$", group="published", decimals=2
+        ),
+        Column(
+            "paper_minFDE", f"paper minFDE_{k}", rf"minFDE$_{{{k}}}$", group="published", decimals=2
+        ),
         Column("paper_MR", f"paper MR_{k}", rf"MR$_{{{k}}}$", group="published", decimals=2),
     ]
 
 
-MR_NOTE = ("MR (endpoint): a miss iff the minFDE mode's final error > 2 m (the paper's "
-           "convention); MR (nuScenes): the devkit's MissRateTopK_2, a miss iff every top-K "
-           "mode's pointwise maximum error >= 2 m.")
+MR_NOTE = (
+    "MR (endpoint): a miss iff the minFDE mode's final error > 2 m (the paper's "
+    "convention); MR (nuScenes): the devkit's MissRateTopK_2, a miss iff every top-K "
+    "mode's pointwise maximum error >= 2 m."
+)
 GROUPS = {"measured": "this project (measured)", "published": "paper (published, nuScenes val)"}
 
 
@@ -600,7 +684,11 @@ def ablation_table(
     ]
     rows: list[Row] = []
     for variant in variants:
-        chosen = [r for r in runs if r.spec.model == "trajllm" and r.spec.variant == variant and r.spec.k == k]
+        chosen = [
+            r
+            for r in runs
+            if r.spec.model == "trajllm" and r.spec.variant == variant and r.spec.k == k
+        ]
         if not chosen:
             continue
         paper = published.get(variant, {})
@@ -618,16 +706,33 @@ def ablation_table(
         rows.append(Row(cells))
     for model in sorted({r.spec.model for r in runs if r.spec.model != "trajllm"}):
         chosen = [r for r in runs if r.spec.model == model and r.spec.k == k]
-        cells = {"model": f"{model.upper()} (baseline, learned)", "llm": False, "lora": False, "lane": False,
-                 "params": chosen[0].trainable_parameters if chosen else None, "seeds": len(chosen)}
+        cells = {
+            "model": f"{model.upper()} (baseline, learned)",
+            "llm": False,
+            "lora": False,
+            "lane": False,
+            "params": chosen[0].trainable_parameters if chosen else None,
+            "seeds": len(chosen),
+        }
         cells.update({m: _stat(chosen, m) for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
         rows.append(Row(cells))
     for base in (b for b in baselines if b.k == k):
         if base.oracle:
-            label = f"{base.label} (not ranked)" if "oracle" in base.label else f"{base.label} (oracle, not ranked)"
+            label = (
+                f"{base.label} (not ranked)"
+                if "oracle" in base.label
+                else f"{base.label} (oracle, not ranked)"
+            )
         else:
             label = f"{base.label} (baseline)"
-        cells = {"model": label, "llm": False, "lora": False, "lane": False, "params": 0, "seeds": None}
+        cells = {
+            "model": label,
+            "llm": False,
+            "lora": False,
+            "lane": False,
+            "params": 0,
+            "seeds": None,
+        }
         cells.update({m: base.metrics[m] for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
         rows.append(Row(cells, rank=not base.oracle))
     number = {5: "V", 10: "VI"}.get(k)
@@ -643,8 +748,16 @@ def ablation_table(
     ]
     if not published:
         notes.append(f"The paper publishes no ablation for K={k}.")
-    return Table(name=f"ablation_k{k}", title=title, columns=columns, rows=rows, provenance=provenance,
-                 notes=notes, label=f"tab:ablation_k{k}", groups=GROUPS)
+    return Table(
+        name=f"ablation_k{k}",
+        title=title,
+        columns=columns,
+        rows=rows,
+        provenance=provenance,
+        notes=notes,
+        label=f"tab:ablation_k{k}",
+        groups=GROUPS,
+    )
 
 
 def _ratio_label(ratio: float) -> str:
@@ -675,7 +788,9 @@ def fewshot_table(
         if not chosen:
             continue
         paper = published.get(round(ratio, 6)) or (paper_full if ratio == 1.0 else {})
-        label = _ratio_label(ratio) + (" (full data, reference)" if ratio == 1.0 and extra_full else "")
+        label = _ratio_label(ratio) + (
+            " (full data, reference)" if ratio == 1.0 and extra_full else ""
+        )
         cells: dict[str, Any] = {
             "ratio": label,
             "train_samples": train_samples.get(ratio),
@@ -687,7 +802,9 @@ def fewshot_table(
         cells.update({m: _stat(chosen, m) for m in ("minADE", "minFDE", "MR", "MR_nuscenes")})
         rows.append(Row(cells, rank=not (ratio == 1.0 and extra_full)))
     number = {5: "VII", 10: "VIII"}.get(k)
-    title = f"Few-shot study of Traj-LLM, K={k}" + (f" (the paper's Table {number})" if number else "")
+    title = f"Few-shot study of Traj-LLM, K={k}" + (
+        f" (the paper's Table {number})" if number else ""
+    )
     notes = [
         MR_NOTE,
         "Each ratio trains on a nested seeded subset of the training split (for one seed the "
@@ -695,15 +812,38 @@ def fewshot_table(
         "Measured: mean ± sample std over seeds. The full-data row is a reference, not ranked.",
         "Published columns: the paper's numbers (nuScenes, 50 epochs; 100 %: its Table I/II).",
     ]
-    return Table(name=f"fewshot_k{k}", title=title, columns=columns, rows=rows, provenance=provenance,
-                 notes=notes, label=f"tab:fewshot_k{k}", groups=GROUPS)
+    return Table(
+        name=f"fewshot_k{k}",
+        title=title,
+        columns=columns,
+        rows=rows,
+        provenance=provenance,
+        notes=notes,
+        label=f"tab:fewshot_k{k}",
+        groups=GROUPS,
+    )
 
 
-def write_runs(path: Path, runs: Sequence[RunResult], baselines: Sequence[BaselineResult] = ()) -> None:
+def write_runs(
+    path: Path, runs: Sequence[RunResult], baselines: Sequence[BaselineResult] = ()
+) -> None:
     """Every run's metrics per seed, as JSON and CSV (``path`` with .json and .csv)."""
-    records = [{**asdict(r.spec), "run_dir": r.run_dir, "reused": r.reused, **r.metrics} for r in runs]
-    records += [{"model": b.name, "variant": "baseline", "k": b.k, "fraction": 1.0, "seed": None,
-                 "run_dir": None, "reused": None, **b.metrics} for b in baselines]
+    records = [
+        {**asdict(r.spec), "run_dir": r.run_dir, "reused": r.reused, **r.metrics} for r in runs
+    ]
+    records += [
+        {
+            "model": b.name,
+            "variant": "baseline",
+            "k": b.k,
+            "fraction": 1.0,
+            "seed": None,
+            "run_dir": None,
+            "reused": None,
+            **b.metrics,
+        }
+        for b in baselines
+    ]
     atomic_write_json(path.with_suffix(".json"), records)
     buffer = io.StringIO()
     keys = ["model", "variant", "k", "fraction", "seed", *METRICS, "run_dir", "reused"]
@@ -741,7 +881,11 @@ class SweepOutcome:
 
     def paths(self) -> list[Path]:
         out = [p for formats in self.tables.values() for p in formats.values()] + list(self.figures)
-        return out + ([self.runs_file.with_suffix(".json"), self.runs_file.with_suffix(".csv")] if self.runs_file else [])
+        return out + (
+            [self.runs_file.with_suffix(".json"), self.runs_file.with_suffix(".csv")]
+            if self.runs_file
+            else []
+        )
 
 
 def _prepare(settings: SweepSettings) -> tuple[SweepSettings, str, str]:
@@ -752,7 +896,9 @@ def _prepare(settings: SweepSettings) -> tuple[SweepSettings, str, str]:
     return settings, train_split, val_split
 
 
-def run_ablation(config: AblationConfig, runner: Runner | None = None, console: Console | None = None) -> SweepOutcome:
+def run_ablation(
+    config: AblationConfig, runner: Runner | None = None, console: Console | None = None
+) -> SweepOutcome:
     """Train/evaluate every variant x K x seed (+ learned baselines), evaluate the other
     baselines on the same val split, and write Tables V/VI for each K."""
     console = console or Console()
@@ -765,9 +911,16 @@ def run_ablation(config: AblationConfig, runner: Runner | None = None, console: 
     if unknown:
         raise ConfigError(f"unknown learned baselines {unknown}; known: {LEARNED_BASELINES}")
     baseline_names = default_baselines() if config.baselines is None else tuple(config.baselines)
-    specs = [RunSpec("trajllm", v, k, 1.0, s) for v in VARIANTS if v in config.variants
-             for k in settings.ks for s in settings.seeds]
-    specs += [RunSpec(m, "full", k, 1.0, s) for m in learned for k in settings.ks for s in settings.seeds]
+    specs = [
+        RunSpec("trajllm", v, k, 1.0, s)
+        for v in VARIANTS
+        if v in config.variants
+        for k in settings.ks
+        for s in settings.seeds
+    ]
+    specs += [
+        RunSpec(m, "full", k, 1.0, s) for m in learned for k in settings.ks for s in settings.seeds
+    ]
     runs = execute_runs(specs, settings, runner, console)
     baselines = evaluate_baselines(baseline_names, settings, console)
     provenance = make_provenance(settings, train_split, val_split)
@@ -776,10 +929,16 @@ def run_ablation(config: AblationConfig, runner: Runner | None = None, console: 
     for k in settings.ks:
         parameters: dict[str, int | None] = {}
         for variant in config.variants:
-            recorded = [r.trainable_parameters for r in runs
-                        if r.spec.model == "trajllm" and r.spec.variant == variant and r.spec.k == k]
-            parameters[variant] = (recorded[0] if recorded and recorded[0] is not None
-                                   else trainable_parameters(RunSpec("trajllm", variant, k, 1.0, 0), settings))
+            recorded = [
+                r.trainable_parameters
+                for r in runs
+                if r.spec.model == "trajllm" and r.spec.variant == variant and r.spec.k == k
+            ]
+            parameters[variant] = (
+                recorded[0]
+                if recorded and recorded[0] is not None
+                else trainable_parameters(RunSpec("trajllm", variant, k, 1.0, 0), settings)
+            )
         table = ablation_table(k, runs, baselines, parameters, provenance, variants=config.variants)
         outcome.tables[table.name] = report.write_table(table, tables_dir)
     outcome.runs_file = Path(settings.out) / "ablation_runs.json"
@@ -787,7 +946,9 @@ def run_ablation(config: AblationConfig, runner: Runner | None = None, console: 
     return outcome
 
 
-def run_fewshot(config: FewshotConfig, runner: Runner | None = None, console: Console | None = None) -> SweepOutcome:
+def run_fewshot(
+    config: FewshotConfig, runner: Runner | None = None, console: Console | None = None
+) -> SweepOutcome:
     """Train on nested seeded fractions of the training split, evaluate on the full val
     split, and write Tables VII/VIII and the curves for each K."""
     from trajbench.data import nested_subset
@@ -805,10 +966,17 @@ def run_fewshot(config: FewshotConfig, runner: Runner | None = None, console: Co
     fractions = list(ratios) + ([1.0] if config.include_full and 1.0 not in ratios else [])
     n_train = split_size(Path(settings.shards), train_split)
     train_samples = {f: len(nested_subset(n_train, f, settings.seeds[0])) for f in fractions}
-    specs = [RunSpec("trajllm", config.variant, k, f, s) for f in fractions for k in settings.ks for s in settings.seeds]
+    specs = [
+        RunSpec("trajllm", config.variant, k, f, s)
+        for f in fractions
+        for k in settings.ks
+        for s in settings.seeds
+    ]
     runs = execute_runs(specs, settings, runner, console)
-    extra = {"variant": VARIANT_LABELS[config.variant],
-             "subsets": f"nested, seeded by the run seed, of {n_train} {train_split} samples"}
+    extra = {
+        "variant": VARIANT_LABELS[config.variant],
+        "subsets": f"nested, seeded by the run seed, of {n_train} {train_split} samples",
+    }
     provenance = make_provenance(settings, train_split, val_split, extra)
     outcome = SweepOutcome(runs=runs)
     tables_dir = Path(settings.out) / "tables"
@@ -816,14 +984,27 @@ def run_fewshot(config: FewshotConfig, runner: Runner | None = None, console: Co
     for k in settings.ks:
         table = fewshot_table(k, runs, ratios, train_samples, provenance)
         outcome.tables[table.name] = report.write_table(table, tables_dir)
-        points = [report.CurvePoint(r, {m: s for m in ("minADE", "minFDE", "MR")
-                                        if (s := _stat([x for x in runs if x.spec.k == k and x.spec.fraction == r], m))})
-                  for r in ratios]
+        points = [
+            report.CurvePoint(
+                r,
+                {
+                    m: s
+                    for m in ("minADE", "minFDE", "MR")
+                    if (s := _stat([x for x in runs if x.spec.k == k and x.spec.fraction == r], m))
+                },
+            )
+            for r in ratios
+        ]
         full_runs = [x for x in runs if x.spec.k == k and x.spec.fraction == 1.0]
         full = {m: s for m in ("minADE", "minFDE", "MR") if (s := _stat(full_runs, m))} or None
         outcome.figures += report.fewshot_figure(
-            k, points, full, report.published_fewshot(k) or None, report.published_full_result(k),
-            provenance, figures_dir / f"fewshot_k{k}",
+            k,
+            points,
+            full,
+            report.published_fewshot(k) or None,
+            report.published_full_result(k),
+            provenance,
+            figures_dir / f"fewshot_k{k}",
         )
     outcome.runs_file = Path(settings.out) / "fewshot_runs.json"
     write_runs(outcome.runs_file, runs)
@@ -839,4 +1020,3 @@ def print_outcome(outcome: SweepOutcome, console: Console, out: Path) -> None:
     console.print(f"{len(outcome.runs)} runs ({reused} reused from earlier). Results in {out}:")
     for path in outcome.paths():
         console.print(f"  {path}", markup=False, highlight=False, soft_wrap=True)
-

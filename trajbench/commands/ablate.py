@@ -103,6 +103,8 @@ def settings_from_options(**options: Any) -> Any:
         device=options["device"],
         train_split=options["train_split"],
         val_split=options["val_split"],
+        max_agents=options["max_agents"],
+        max_lanes=options["max_lanes"],
         progress=not options["no_progress"],
     )
 
@@ -112,24 +114,56 @@ def register(app: typer.Typer) -> None:
 
     @app.command("ablate", cls=MultiValueCommand)
     def ablate(
-        shards: Path = typer.Option(..., "--shards", help="Converted shard folder (trajbench convert / synth)."),
-        out: Path = typer.Option(..., "--out", help="Results folder (runs, tables); reruns reuse finished runs."),
+        shards: Path = typer.Option(
+            ..., "--shards", help="Converted shard folder (trajbench convert / synth)."
+        ),
+        out: Path = typer.Option(
+            ..., "--out", help="Results folder (runs, tables); reruns reuse finished runs."
+        ),
         preset: str = typer.Option("tiny", "--preset", help="Model preset: tiny | small | paper."),
-        k: list[str] = typer.Option(None, "--k", help="Numbers of modes K, e.g. --k 5 10 (default 5 10)."),
-        seeds: list[str] = typer.Option(None, "--seeds", help="Seeds, e.g. --seeds 0 1 2 (default 0)."),
+        k: list[str] = typer.Option(
+            None, "--k", help="Numbers of modes K, e.g. --k 5 10 (default 5 10)."
+        ),
+        seeds: list[str] = typer.Option(
+            None, "--seeds", help="Seeds, e.g. --seeds 0 1 2 (default 0)."
+        ),
         jobs: int = typer.Option(1, "--jobs", help="Runs trained in parallel (processes)."),
         epochs: int | None = typer.Option(None, "--epochs", help="Epochs (default: the preset's)."),
-        batch_size: int | None = typer.Option(None, "--batch-size", help="Global batch size (default: preset)."),
+        batch_size: int | None = typer.Option(
+            None, "--batch-size", help="Global batch size (default: preset)."
+        ),
         lr: float | None = typer.Option(None, "--lr", help="Learning rate (default: preset)."),
-        backbone: str | None = typer.Option(None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: preset)."),
-        backbone_path: Path | None = typer.Option(None, "--backbone-path", help="Local pretrained GPT-2 directory."),
+        backbone: str | None = typer.Option(
+            None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: preset)."
+        ),
+        backbone_path: Path | None = typer.Option(
+            None, "--backbone-path", help="Local pretrained GPT-2 directory."
+        ),
         device: str = typer.Option("cpu", "--device", help="cpu | cuda | cuda:N."),
-        train_split: str | None = typer.Option(None, "--train-split", help="Default: train, else mini_train."),
-        val_split: str | None = typer.Option(None, "--val-split", help="Default: val, else mini_val."),
-        variants: list[str] = typer.Option(None, "--variants", help="Subset of full no_llm no_lora no_lane (default all)."),
-        baselines: list[str] = typer.Option(None, "--baselines", help="Baselines to evaluate (default: every registered one)."),
-        no_baselines: bool = typer.Option(False, "--no-baselines", help="Evaluate no non-learned baseline."),
-        no_lstm: bool = typer.Option(False, "--no-lstm", help="Do not train the learned LSTM baseline."),
+        train_split: str | None = typer.Option(
+            None, "--train-split", help="Default: train, else mini_train."
+        ),
+        val_split: str | None = typer.Option(
+            None, "--val-split", help="Default: val, else mini_val."
+        ),
+        max_agents: int = typer.Option(
+            32, "--max-agents", help="Agents per sample, nearest first (incl. the target)."
+        ),
+        max_lanes: int = typer.Option(
+            128, "--max-lanes", help="Lane segments per sample, nearest first."
+        ),
+        variants: list[str] = typer.Option(
+            None, "--variants", help="Subset of full no_llm no_lora no_lane (default all)."
+        ),
+        baselines: list[str] = typer.Option(
+            None, "--baselines", help="Baselines to evaluate (default: every registered one)."
+        ),
+        no_baselines: bool = typer.Option(
+            False, "--no-baselines", help="Evaluate no non-learned baseline."
+        ),
+        no_lstm: bool = typer.Option(
+            False, "--no-lstm", help="Do not train the learned LSTM baseline."
+        ),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
     ) -> None:
         """Train and evaluate Traj-LLM and its ablations (w/o LLM, w/o LoRA, w/o Lane) on the
@@ -141,7 +175,9 @@ def register(app: typer.Typer) -> None:
         chosen = str_list(variants) or VARIANTS
         config = AblationConfig(
             settings=settings,
-            variants=tuple(v for v in VARIANTS if v in chosen) if set(chosen) <= set(VARIANTS) else chosen,
+            variants=tuple(v for v in VARIANTS if v in chosen)
+            if set(chosen) <= set(VARIANTS)
+            else chosen,
             baselines=() if no_baselines else str_list(baselines),
             learned_baselines=() if no_lstm else ("lstm",),
         )

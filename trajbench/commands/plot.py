@@ -16,10 +16,16 @@ def register(app: typer.Typer) -> None:
         run: Path = typer.Option(..., "--run", help="A finished run directory (trajbench train)."),
         samples: int = typer.Option(8, "--samples", help="How many samples to draw."),
         out: Path = typer.Option(..., "--out", help="Folder for the PNGs (one per sample)."),
-        split: str | None = typer.Option(None, "--split", help="Split to plot (default: the run's val split)."),
+        split: str | None = typer.Option(
+            None, "--split", help="Split to plot (default: the run's val split)."
+        ),
         seed: int = typer.Option(0, "--seed", help="Seed of the choice of samples."),
-        frame: str = typer.Option("agent", "--frame", help="agent (target at the origin, heading +y) | global."),
-        shards: Path | None = typer.Option(None, "--shards", help="Shard folder (default: the run's)."),
+        frame: str = typer.Option(
+            "agent", "--frame", help="agent (target at the origin, heading +y) | global."
+        ),
+        shards: Path | None = typer.Option(
+            None, "--shards", help="Shard folder (default: the run's)."
+        ),
         svg: bool = typer.Option(False, "--svg", help="Also write SVG."),
     ) -> None:
         """Per sample: lane segments (grey), other agents (dark grey), the target's history
@@ -28,18 +34,24 @@ def register(app: typer.Typer) -> None:
         from trajbench import report
 
         record = report.run_record(run)
-        chosen_split = split or str(record.get("data", {}).get("val_split") or record["run"]["val_split"])
+        chosen_split = split or str(
+            record.get("data", {}).get("val_split") or record["run"]["val_split"]
+        )
         console = Console()
         if not (run / f"predictions_{chosen_split}.parquet").is_file():
             from trajbench.experiment import evaluate
 
             console.print(f"{run}: no predictions for {chosen_split}; evaluating first")
             evaluate(run, split=chosen_split, shards=shards)
-        scenes = report.qualitative_scenes(run, chosen_split, samples, seed=seed, frame=frame, shards=shards)
+        scenes = report.qualitative_scenes(
+            run, chosen_split, samples, seed=seed, frame=frame, shards=shards
+        )
         formats = ("png", "svg") if svg else ("png",)
         written = []
         for scene in scenes:
-            written += report.sample_figure(scene, out / report.safe_file_name(scene.sample_id), formats)
+            written += report.sample_figure(
+                scene, out / report.safe_file_name(scene.sample_id), formats
+            )
         console.print(f"{len(scenes)} figures of {run} ({chosen_split}) in {out}:", soft_wrap=True)
         for path in written:
             console.print(f"  {path}", markup=False, highlight=False, soft_wrap=True)

@@ -13,13 +13,21 @@ def register(app: typer.Typer) -> None:
 
     @app.command("regress")
     def regress(
-        baseline: Path = typer.Option(Path("leaderboards/regression.json"), "--baseline",
-                                      help="The committed baseline JSON."),
-        update: bool = typer.Option(False, "--update", help="Write the measured metrics as the new baseline."),
-        reset_config: bool = typer.Option(False, "--reset-config",
-                                          help="With --update: take the code's default configuration, "
-                                               "not the one stored in the baseline."),
-        workdir: Path | None = typer.Option(None, "--workdir", help="Keep the data and the run here."),
+        baseline: Path = typer.Option(
+            Path("leaderboards/regression.json"), "--baseline", help="The committed baseline JSON."
+        ),
+        update: bool = typer.Option(
+            False, "--update", help="Write the measured metrics as the new baseline."
+        ),
+        reset_config: bool = typer.Option(
+            False,
+            "--reset-config",
+            help="With --update: take the code's default configuration, "
+            "not the one stored in the baseline.",
+        ),
+        workdir: Path | None = typer.Option(
+            None, "--workdir", help="Keep the data and the run here."
+        ),
         progress: bool = typer.Option(False, "--progress", help="Show training progress."),
     ) -> None:
         """Train and evaluate a fixed tiny configuration on fixed seeded synthetic data and
@@ -31,40 +39,79 @@ def register(app: typer.Typer) -> None:
         previous = r.load_baseline(baseline) if baseline.is_file() else None
         if previous is None and not update:
             r.load_baseline(baseline)  # raises with the hint to create it
-        config = (r.RegressConfig() if reset_config or previous is None
-                  else r.RegressConfig.from_dict(previous.get("config", {})))
-        console.print(f"regress: {config.preset} Traj-LLM ({config.variant}, K={config.k}, {config.epochs} "
-                      f"epochs, {config.fraction:g} of {config.train_split}) and baselines "
-                      f"{', '.join(config.baselines)} on {config.scenes} synthetic scenes (seed "
-                      f"{config.synth_seed}), evaluated on {config.val_split}", highlight=False, soft_wrap=True)
+        config = (
+            r.RegressConfig()
+            if reset_config or previous is None
+            else r.RegressConfig.from_dict(previous.get("config", {}))
+        )
+        console.print(
+            f"regress: {config.preset} Traj-LLM ({config.variant}, K={config.k}, {config.epochs} "
+            f"epochs, {config.fraction:g} of {config.train_split}) and baselines "
+            f"{', '.join(config.baselines)} on {config.scenes} synthetic scenes (seed "
+            f"{config.synth_seed}), evaluated on {config.val_split}",
+            highlight=False,
+            soft_wrap=True,
+        )
         measurement = r.measure(config, workdir, progress=progress)
-        console.print(f"measured {len(measurement.metrics)} metrics in {measurement.seconds:.1f} s", highlight=False)
+        console.print(
+            f"measured {len(measurement.metrics)} metrics in {measurement.seconds:.1f} s",
+            highlight=False,
+        )
         if update:
             payload = r.baseline_payload(config, measurement, previous)
             if previous is not None:
-                console.print(r.render(r.compare(measurement.metrics, previous)), markup=False, highlight=False, soft_wrap=True)
+                console.print(
+                    r.render(r.compare(measurement.metrics, previous)),
+                    markup=False,
+                    highlight=False,
+                    soft_wrap=True,
+                )
             r.write_baseline(baseline, payload)
             console.print(f"wrote the baseline {baseline}; commit it", highlight=False)
             return
         assert previous is not None
         comparisons = r.compare(measurement.metrics, previous)
-        if previous.get("data_fingerprint") and previous["data_fingerprint"] != measurement.data_fingerprint:
-            console.print("note: the synthetic data differs from the baseline's (data fingerprint "
-                          f"{measurement.data_fingerprint[:12]} vs {str(previous['data_fingerprint'])[:12]}): "
-                          "the generator or the converter changed", highlight=False, soft_wrap=True)
+        if (
+            previous.get("data_fingerprint")
+            and previous["data_fingerprint"] != measurement.data_fingerprint
+        ):
+            console.print(
+                "note: the synthetic data differs from the baseline's (data fingerprint "
+                f"{measurement.data_fingerprint[:12]} vs {str(previous['data_fingerprint'])[:12]}): "
+                "the generator or the converter changed",
+                highlight=False,
+                soft_wrap=True,
+            )
         hint = r.UPDATE_COMMAND.format(path=baseline)
         if r.failed(comparisons):
             bad = [c for c in comparisons if c.status in ("worse", "missing")]
-            console.print(f"[bold red]REGRESSION[/]: {len(bad)} of {len(comparisons)} metrics got worse "
-                          "(or are missing) beyond the tolerance:", highlight=False)
-            console.print(r.render(comparisons, only=("worse", "missing")), markup=False, highlight=False, soft_wrap=True)
-            console.print(f"If the change is intended, update the baseline with `{hint}` and commit it.",
-                          highlight=False, soft_wrap=True)
+            console.print(
+                f"[bold red]REGRESSION[/]: {len(bad)} of {len(comparisons)} metrics got worse "
+                "(or are missing) beyond the tolerance:",
+                highlight=False,
+            )
+            console.print(
+                r.render(comparisons, only=("worse", "missing")),
+                markup=False,
+                highlight=False,
+                soft_wrap=True,
+            )
+            console.print(
+                f"If the change is intended, update the baseline with `{hint}` and commit it.",
+                highlight=False,
+                soft_wrap=True,
+            )
             raise typer.Exit(1)
         console.print(r.render(comparisons), markup=False, highlight=False, soft_wrap=True)
         better = [c for c in comparisons if c.status == "better"]
         new = [c for c in comparisons if c.status == "new"]
         if better or new:
-            console.print(f"{len(better)} metrics improved beyond the tolerance and {len(new)} are new: "
-                          f"record them with `{hint}` and commit the file.", highlight=False, soft_wrap=True)
-        console.print(f"[bold green]ok[/]: no metric regressed ({len(comparisons)} compared)", highlight=False)
+            console.print(
+                f"{len(better)} metrics improved beyond the tolerance and {len(new)} are new: "
+                f"record them with `{hint}` and commit the file.",
+                highlight=False,
+                soft_wrap=True,
+            )
+        console.print(
+            f"[bold green]ok[/]: no metric regressed ({len(comparisons)} compared)", highlight=False
+        )
