@@ -717,22 +717,29 @@ def convert_nuscenes(
         source_label=source_label,
     )
     jobs = plan_shards({split: list(plan.entries) for split, plan in plans.items()}, config.scenes_per_shard)
+    # every map the version's logs name (not only this run's): one fingerprint for every
+    # split, so splits converted one at a time into one folder agree
+    named_maps = {map_path(dataroot, location) for location in set(tables.scene_location)}
     fingerprint = fingerprint_files(
-        [*tables.paths, prediction_path, *(m.path for m in location_maps.values())], dataroot
+        [*tables.paths, prediction_path, *sorted(p for p in named_maps if p.is_file())], dataroot
     )
+    # splits converted into this folder by an earlier run (same settings) stay listed
+    earlier_path = Path(out) / "manifest.json"
+    earlier = json.loads(earlier_path.read_text()) if earlier_path.is_file() else {}
+    outside = {split: plan.scenes_outside_version for split, plan in plans.items() if plan.scenes_outside_version}
     extra = {
         "data_source": data_source_of(dataroot, version),
         "nuscenes_version": version,
         "category_map": "vehicle.bicycle/motorcycle -> cyclist, vehicle.* -> vehicle, "
                         "human.pedestrian.* -> pedestrian, others dropped",
-        "locations": locations,
-        "scenes": {split: len(plan.entries) for split, plan in plans.items()},
+        "locations": sorted(set(earlier.get("locations", [])) | set(locations)),
+        "scenes": {**earlier.get("scenes", {}), **{split: len(plan.entries) for split, plan in plans.items()}},
+        "scenes_outside_version": {
+            **{k: v for k, v in earlier.get("scenes_outside_version", {}).items() if k not in plans}, **outside
+        },
     }
-    outside = {split: plan.scenes_outside_version for split, plan in plans.items() if plan.scenes_outside_version}
-    if outside:
-        extra["scenes_outside_version"] = outside
-        for split, count in outside.items():
-            say(f"note: {count} scenes of split {split} are not part of {version} and were left out")
+    for split, count in outside.items():
+        say(f"note: {count} scenes of split {split} are not part of {version} and were left out")
     say(f"{sum(p.count for p in plans.values())} samples in {len(jobs)} shards")
     manifest = run_conversion(
         out=Path(out), source=SOURCE, source_label=source_label, jobs=jobs, extract=state.extract,

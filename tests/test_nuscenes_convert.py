@@ -252,3 +252,18 @@ def test_follow_chain_applies_the_devkit_window() -> None:
     np.testing.assert_array_equal(follow_chain(np.array([2]), chain, np.array([0, 100_000, 2_500_000]), 2.0),
                                   [[-1, -1, -1, -1]])
     np.testing.assert_array_equal(follow_chain(np.array([0]), prev, times, 2.0), [[-1, -1, -1, -1]])
+
+
+def test_splits_converted_one_at_a_time_share_a_folder(dataroot: Path, tmp_path: Path,
+                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+    out = tmp_path / "incremental"
+    for split in ("val", "train_val"):
+        assert run_cli("convert", dataroot, "--split", split, "--out", out, "--no-progress",
+                       monkeypatch=monkeypatch) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    expected = split_sizes(dataroot, ("val", "train_val"))
+    assert {s: v["samples"] for s, v in manifest["splits"].items()} == expected
+    assert set(manifest["scenes"]) == {"val", "train_val"}
+    locations = {row for split in expected for row in schema.read_split(out, split).column("location").to_pylist()}
+    assert set(manifest["locations"]) == locations
+    assert all((out / "maps" / f"{loc}.drivable.wkb").is_file() for loc in locations)
