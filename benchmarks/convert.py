@@ -87,7 +87,9 @@ def run_measured(command: list[str]) -> dict[str, Any]:
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
-    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+    process = subprocess.Popen(
+        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO
+    )
     peak = [0.0]
 
     def sample() -> None:
@@ -104,8 +106,13 @@ def run_measured(command: list[str]) -> dict[str, Any]:
         raise SystemExit(f"{' '.join(command)} failed ({process.returncode}):\n{stderr[-4000:]}")
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
-    return {"wall_s": wall, "cpu_s": cpu, "stdout": stdout, "peak_tree_pss_mb": peak[0],
-            "load_average": [load_before, os.getloadavg()[0]]}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "stdout": stdout,
+        "peak_tree_pss_mb": peak[0],
+        "load_average": [load_before, os.getloadavg()[0]],
+    }
 
 
 def children_max_rss_mb() -> float:
@@ -116,7 +123,9 @@ def children_max_rss_mb() -> float:
 # --------------------------------------------------------------------------- dataroot
 
 
-def ensure_dataroot(work: Path, scenes: int, seed: int) -> tuple[Path, dict[str, Any], float | None]:
+def ensure_dataroot(
+    work: Path, scenes: int, seed: int
+) -> tuple[Path, dict[str, Any], float | None]:
     root = work / f"synthetic-{scenes}-seed{seed}"
     marker = root / "SYNTHETIC.json"
     if marker.is_file():
@@ -147,9 +156,13 @@ def reference_main(dataroot: Path, samples: int) -> None:
     start, cpu_start = time.perf_counter(), time.process_time()
     nusc = NuScenes("v1.0-trainval", dataroot=str(dataroot), verbose=False)
     helper = PredictHelper(nusc)
-    maps = {location: NuScenesMap(dataroot=str(dataroot), map_name=location)
-            for location in sorted({log["location"] for log in nusc.log})}
-    entries = [e for split in SPLITS for e in get_prediction_challenge_split(split, dataroot=str(dataroot))]
+    maps = {
+        location: NuScenesMap(dataroot=str(dataroot), map_name=location)
+        for location in sorted({log["location"] for log in nusc.log})
+    }
+    entries = [
+        e for split in SPLITS for e in get_prediction_challenge_split(split, dataroot=str(dataroot))
+    ]
     load_s, load_cpu_s = time.perf_counter() - start, time.process_time() - cpu_start
 
     chosen = [entries[int(i)] for i in np.linspace(0, len(entries) - 1, min(samples, len(entries)))]
@@ -167,16 +180,26 @@ def reference_main(dataroot: Path, samples: int) -> None:
         tokens = records["lane"] + records["lane_connector"]
         for poses in nmap.discretize_lanes(tokens, LANE_RESOLUTION_M).values():
             if poses:
-                local = convert_global_coords_to_local(np.asarray(poses)[:, :2], annotation["translation"],
-                                                       annotation["rotation"])
+                local = convert_global_coords_to_local(
+                    np.asarray(poses)[:, :2], annotation["translation"], annotation["rotation"]
+                )
                 lane_points += len(local)
     per_sample_s = (time.perf_counter() - start) / max(len(chosen), 1)
     per_sample_cpu_s = (time.process_time() - cpu_start) / max(len(chosen), 1)
-    print(json.dumps({
-        "load_s": load_s, "per_sample_s": per_sample_s, "load_cpu_s": load_cpu_s, "per_sample_cpu_s": per_sample_cpu_s, "timed_samples": len(chosen),
-        "total_samples": len(entries), "lane_points": lane_points,
-        "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-    }))
+    print(
+        json.dumps(
+            {
+                "load_s": load_s,
+                "per_sample_s": per_sample_s,
+                "load_cpu_s": load_cpu_s,
+                "per_sample_cpu_s": per_sample_cpu_s,
+                "timed_samples": len(chosen),
+                "total_samples": len(entries),
+                "lane_points": lane_points,
+                "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+            }
+        )
+    )
 
 
 # --------------------------------------------------------------------------- main
@@ -199,15 +222,34 @@ def main() -> None:
     args.work.mkdir(parents=True, exist_ok=True)
     dataroot, summary, synth_s = ensure_dataroot(args.work, args.scenes, args.seed)
     expected = sum(summary["prediction_entries"][s] for s in SPLITS)
-    print(f"dataroot {dataroot}: {summary['scenes']} scenes, {summary['samples']} keyframes, "
-          f"{summary['annotations']} annotations, {expected} prediction samples"
-          + (f" (generated in {synth_s:.0f} s)" if synth_s else " (reused)"), flush=True)
+    print(
+        f"dataroot {dataroot}: {summary['scenes']} scenes, {summary['samples']} keyframes, "
+        f"{summary['annotations']} annotations, {expected} prediction samples"
+        + (f" (generated in {synth_s:.0f} s)" if synth_s else " (reused)"),
+        flush=True,
+    )
 
     out = args.work / "shards"
     if out.exists():
         shutil.rmtree(out)
-    ours = run_measured([sys.executable, "-m", "trajbench", "convert", str(dataroot), "--version", "v1.0-trainval",
-                         "--split", "all", "--out", str(out), "--workers", str(args.workers), "--no-progress"])
+    ours = run_measured(
+        [
+            sys.executable,
+            "-m",
+            "trajbench",
+            "convert",
+            str(dataroot),
+            "--version",
+            "v1.0-trainval",
+            "--split",
+            "all",
+            "--out",
+            str(out),
+            "--workers",
+            str(args.workers),
+            "--no-progress",
+        ]
+    )
     ours_rss = children_max_rss_mb()
     counts = json.loads(ours["stdout"])["splits"]
     converted = sum(v["samples"] for v in counts.values())
@@ -215,13 +257,24 @@ def main() -> None:
         raise SystemExit(f"converted {converted} samples, the split file lists {expected}")
     ours_rate = converted / ours["wall_s"]
     ours_cpu_rate = converted / ours["cpu_s"]  # samples per CPU-second, all processes together
-    print(f"trajbench: {converted} samples in {ours['wall_s']:.1f} s wall = {ours_rate:.0f} samples/s "
-          f"({args.workers} workers; {ours['cpu_s']:.1f} CPU-s = {ours_cpu_rate:.0f} samples per CPU-s), "
-          f"peak RSS {ours_rss:.0f} MB, peak tree PSS {ours['peak_tree_pss_mb']:.0f} MB, "
-          f"load average {ours['load_average'][0]:.1f} -> {ours['load_average'][1]:.1f}", flush=True)
+    print(
+        f"trajbench: {converted} samples in {ours['wall_s']:.1f} s wall = {ours_rate:.0f} samples/s "
+        f"({args.workers} workers; {ours['cpu_s']:.1f} CPU-s = {ours_cpu_rate:.0f} samples per CPU-s), "
+        f"peak RSS {ours_rss:.0f} MB, peak tree PSS {ours['peak_tree_pss_mb']:.0f} MB, "
+        f"load average {ours['load_average'][0]:.1f} -> {ours['load_average'][1]:.1f}",
+        flush=True,
+    )
 
-    reference = run_measured([sys.executable, str(Path(__file__).resolve()), "--_reference", str(dataroot),
-                              "--reference-samples", str(args.reference_samples)])
+    reference = run_measured(
+        [
+            sys.executable,
+            str(Path(__file__).resolve()),
+            "--_reference",
+            str(dataroot),
+            "--reference-samples",
+            str(args.reference_samples),
+        ]
+    )
     ref = json.loads(reference["stdout"].strip().splitlines()[-1])
     total = ref["total_samples"]
     w = args.workers
@@ -230,37 +283,67 @@ def main() -> None:
     ref_rate_1, ref_rate_w = total / one_core_s, total / w_core_s
     ref_cpu_s = ref["load_cpu_s"] + ref["per_sample_cpu_s"] * total
     ref_cpu_rate = total / ref_cpu_s
-    print(f"devkit: load {ref['load_s']:.1f} s, {1000 * ref['per_sample_s']:.1f} ms/sample wall "
-          f"({1000 * ref['per_sample_cpu_s']:.1f} ms CPU) over {ref['timed_samples']} samples; EXTRAPOLATED to "
-          f"{total} samples: {one_core_s:.0f} s on 1 core ({ref_rate_1:.1f} samples/s), {w_core_s:.0f} s on {w} "
-          f"cores with perfect scaling ({ref_rate_w:.1f} samples/s), {ref_cpu_s:.0f} CPU-s "
-          f"({ref_cpu_rate:.1f} samples per CPU-s); peak RSS {ref['max_rss_mb']:.0f} MB", flush=True)
-    print(f"ratio (wall): {ours_rate / ref_rate_w:.0f}x vs the devkit on {w} cores (perfect scaling), "
-          f"{ours_rate / ref_rate_1:.0f}x vs one core; ratio (CPU time): {ours_cpu_rate / ref_cpu_rate:.0f}x",
-          flush=True)
+    print(
+        f"devkit: load {ref['load_s']:.1f} s, {1000 * ref['per_sample_s']:.1f} ms/sample wall "
+        f"({1000 * ref['per_sample_cpu_s']:.1f} ms CPU) over {ref['timed_samples']} samples; EXTRAPOLATED to "
+        f"{total} samples: {one_core_s:.0f} s on 1 core ({ref_rate_1:.1f} samples/s), {w_core_s:.0f} s on {w} "
+        f"cores with perfect scaling ({ref_rate_w:.1f} samples/s), {ref_cpu_s:.0f} CPU-s "
+        f"({ref_cpu_rate:.1f} samples per CPU-s); peak RSS {ref['max_rss_mb']:.0f} MB",
+        flush=True,
+    )
+    print(
+        f"ratio (wall): {ours_rate / ref_rate_w:.0f}x vs the devkit on {w} cores (perfect scaling), "
+        f"{ours_rate / ref_rate_1:.0f}x vs one core; ratio (CPU time): {ours_cpu_rate / ref_cpu_rate:.0f}x",
+        flush=True,
+    )
 
     result = {
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-                    "note": "wall times depend on other load on the machine (load_average); CPU times do not"},
-        "dataroot": {"scenes": summary["scenes"], "seed": args.seed, "keyframes": summary["samples"],
-                     "annotations": summary["annotations"], "instances": summary["instances"],
-                     "locations": summary["locations"], "prediction_samples": expected,
-                     "generated_s": synth_s},
-        "trajbench": {"samples": converted, "splits": counts, "workers": w, "wall_s": ours["wall_s"],
-                      "samples_per_s": ours_rate, "cpu_s": ours["cpu_s"], "samples_per_cpu_s": ours_cpu_rate,
-                      "peak_rss_mb": ours_rss, "peak_tree_pss_mb": ours["peak_tree_pss_mb"],
-                      "load_average": ours["load_average"]},
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "note": "wall times depend on other load on the machine (load_average); CPU times do not",
+        },
+        "dataroot": {
+            "scenes": summary["scenes"],
+            "seed": args.seed,
+            "keyframes": summary["samples"],
+            "annotations": summary["annotations"],
+            "instances": summary["instances"],
+            "locations": summary["locations"],
+            "prediction_samples": expected,
+            "generated_s": synth_s,
+        },
+        "trajbench": {
+            "samples": converted,
+            "splits": counts,
+            "workers": w,
+            "wall_s": ours["wall_s"],
+            "samples_per_s": ours_rate,
+            "cpu_s": ours["cpu_s"],
+            "samples_per_cpu_s": ours_cpu_rate,
+            "peak_rss_mb": ours_rss,
+            "peak_tree_pss_mb": ours["peak_tree_pss_mb"],
+            "load_average": ours["load_average"],
+        },
         "devkit_reference": {
             "method": "NuScenes + PredictHelper past/future/get_past_for_sample + NuScenesMap."
-                      f"get_records_in_radius({REFERENCE_RADIUS_M:.0f} m) + discretize_lanes({LANE_RESOLUTION_M} m)",
+            f"get_records_in_radius({REFERENCE_RADIUS_M:.0f} m) + discretize_lanes({LANE_RESOLUTION_M} m)",
             "extrapolated": f"timed on {ref['timed_samples']} of {total} samples; totals = load + per_sample * N",
-            "load_s": ref["load_s"], "per_sample_s": ref["per_sample_s"],
-            "load_cpu_s": ref["load_cpu_s"], "per_sample_cpu_s": ref["per_sample_cpu_s"],
-            "timed_samples": ref["timed_samples"], "total_samples": total,
-            "one_core_s": one_core_s, "one_core_samples_per_s": ref_rate_1,
-            f"{w}_core_perfect_scaling_s": w_core_s, f"{w}_core_perfect_scaling_samples_per_s": ref_rate_w,
-            "cpu_s": ref_cpu_s, "samples_per_cpu_s": ref_cpu_rate,
-            "peak_rss_mb": ref["max_rss_mb"], "load_average": reference["load_average"],
+            "load_s": ref["load_s"],
+            "per_sample_s": ref["per_sample_s"],
+            "load_cpu_s": ref["load_cpu_s"],
+            "per_sample_cpu_s": ref["per_sample_cpu_s"],
+            "timed_samples": ref["timed_samples"],
+            "total_samples": total,
+            "one_core_s": one_core_s,
+            "one_core_samples_per_s": ref_rate_1,
+            f"{w}_core_perfect_scaling_s": w_core_s,
+            f"{w}_core_perfect_scaling_samples_per_s": ref_rate_w,
+            "cpu_s": ref_cpu_s,
+            "samples_per_cpu_s": ref_cpu_rate,
+            "peak_rss_mb": ref["max_rss_mb"],
+            "load_average": reference["load_average"],
         },
         "ratio_wall_vs_devkit_same_cores": ours_rate / ref_rate_w,
         "ratio_wall_vs_devkit_one_core": ours_rate / ref_rate_1,

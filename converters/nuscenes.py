@@ -144,7 +144,9 @@ class _Columns:
     a record that does not fit is diagnosed field by field for the error message.
     """
 
-    def __init__(self, path: Path, fields: Mapping[str, str], refs: Mapping[str, Mapping[str, int]]):
+    def __init__(
+        self, path: Path, fields: Mapping[str, str], refs: Mapping[str, Mapping[str, int]]
+    ):
         self.path = path
         self.fields = dict(fields)
         self.count = 0
@@ -210,14 +212,22 @@ class _Columns:
             value = record[name]
             if kind in ("str", "ptr", "ref") and not isinstance(value, str):
                 raise DataError(f"{where}: field {name!r} must be a string, got {value!r}")
-            if kind == "int" and (isinstance(value, bool) or not isinstance(value, int) or abs(value) >= 2**63):
+            if kind == "int" and (
+                isinstance(value, bool) or not isinstance(value, int) or abs(value) >= 2**63
+            ):
                 raise DataError(f"{where}: field {name!r} must be an integer, got {value!r}")
             if kind in ("vec3", "vec4"):
                 size = 3 if kind == "vec3" else 4
-                if not isinstance(value, list) or len(value) != size or not all(
-                    isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+                if (
+                    not isinstance(value, list)
+                    or len(value) != size
+                    or not all(
+                        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+                    )
                 ):
-                    raise DataError(f"{where}: field {name!r} must be a list of {size} numbers, got {value!r}")
+                    raise DataError(
+                        f"{where}: field {name!r} must be a list of {size} numbers, got {value!r}"
+                    )
         raise DataError(f"{where}: malformed record")
 
     def finish(self, targets: Mapping[str, str]) -> None:
@@ -226,16 +236,24 @@ class _Columns:
         for name, column in self.strings.items():
             if set(map(type, column)) - {str}:
                 i = next(i for i, v in enumerate(column) if not isinstance(v, str))
-                raise DataError(f"{self.path}: record {i}: field {name!r} must be a string, got {column[i]!r}")
+                raise DataError(
+                    f"{self.path}: record {i}: field {name!r} must be a string, got {column[i]!r}"
+                )
         for name, kind in self.fields.items():
             if kind != "ref":
                 continue
-            resolved = np.frombuffer(self.ints[name], dtype=np.int64) if len(self.ints[name]) else np.zeros(0, np.int64)
+            resolved = (
+                np.frombuffer(self.ints[name], dtype=np.int64)
+                if len(self.ints[name])
+                else np.zeros(0, np.int64)
+            )
             bad = np.flatnonzero(resolved == -2)
             if len(bad):
                 i = int(bad[0])
                 token = f" (token {tokens[i]!r})" if tokens is not None else ""
-                raise DataError(f"{self.path}: record {i}{token}: {name} names no record of {targets[name]}")
+                raise DataError(
+                    f"{self.path}: record {i}{token}: {name} names no record of {targets[name]}"
+                )
 
 
 def _read_table(path: Path, columns: _Columns, targets: Mapping[str, str]) -> None:
@@ -252,7 +270,11 @@ def _read_table(path: Path, columns: _Columns, targets: Mapping[str, str]) -> No
     except json.JSONDecodeError as error:
         raise DataError(f"{path}: invalid JSON ({error})") from None
     del text
-    if not isinstance(parsed, list) or len(parsed) != columns.count or any(v is not None for v in parsed):
+    if (
+        not isinstance(parsed, list)
+        or len(parsed) != columns.count
+        or any(v is not None for v in parsed)
+    ):
         raise DataError(f"{path}: malformed table, expected a JSON list of records (objects)")
     columns.finish(targets)
 
@@ -309,10 +331,16 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     """Parse and cross-check the six tables of ``DATAROOT/<version>``."""
     version_dir = Path(dataroot) / version
     if not version_dir.is_dir():
-        raise DataError(f"{version_dir}: no such folder; is {dataroot} a nuScenes dataroot with {version}?")
+        raise DataError(
+            f"{version_dir}: no such folder; is {dataroot} a nuScenes dataroot with {version}?"
+        )
 
-    def table(name: str, fields: Mapping[str, str], refs: Mapping[str, Mapping[str, int]] | None = None,
-              targets: Mapping[str, str] | None = None) -> _Columns:
+    def table(
+        name: str,
+        fields: Mapping[str, str],
+        refs: Mapping[str, Mapping[str, int]] | None = None,
+        targets: Mapping[str, str] | None = None,
+    ) -> _Columns:
         columns = _Columns(version_dir / f"{name}.json", fields, refs or {})
         _read_table(columns.path, columns, targets or {})
         return columns
@@ -321,20 +349,39 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     category_index = _index(category.strings["token"], category.path)
     log = table("log", {"token": "str", "location": "str"})
     log_index = _index(log.strings["token"], log.path)
-    scene = table("scene", {"token": "str", "name": "str", "log_token": "ref"},
-                  {"log_token": log_index}, {"log_token": "log.json"})
+    scene = table(
+        "scene",
+        {"token": "str", "name": "str", "log_token": "ref"},
+        {"log_token": log_index},
+        {"log_token": "log.json"},
+    )
     scene_index = _index(scene.strings["token"], scene.path)
     name_index = _index(scene.strings["name"], scene.path)
-    sample = table("sample", {"token": "str", "timestamp": "int", "scene_token": "ref"},
-                   {"scene_token": scene_index}, {"scene_token": "scene.json"})
+    sample = table(
+        "sample",
+        {"token": "str", "timestamp": "int", "scene_token": "ref"},
+        {"scene_token": scene_index},
+        {"scene_token": "scene.json"},
+    )
     sample_index = _index(sample.strings["token"], sample.path)
-    instance = table("instance", {"token": "str", "category_token": "ref"},
-                     {"category_token": category_index}, {"category_token": "category.json"})
+    instance = table(
+        "instance",
+        {"token": "str", "category_token": "ref"},
+        {"category_token": category_index},
+        {"category_token": "category.json"},
+    )
     instance_index = _index(instance.strings["token"], instance.path)
     ann = table(
         "sample_annotation",
-        {"token": "str", "sample_token": "ref", "instance_token": "ref", "translation": "vec3",
-         "rotation": "vec4", "prev": "ptr", "next": "ptr"},
+        {
+            "token": "str",
+            "sample_token": "ref",
+            "instance_token": "ref",
+            "translation": "vec3",
+            "rotation": "vec4",
+            "prev": "ptr",
+            "next": "ptr",
+        },
         {"sample_token": sample_index, "instance_token": instance_index},
         {"sample_token": "sample.json", "instance_token": "instance.json"},
     )
@@ -344,8 +391,9 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     ann_index[""] = -1  # "" ends a chain
     pointers = {}
     for name in ("prev", "next"):
-        resolved = np.fromiter(map(ann_index.get, ann.strings[name], repeat(-2)), dtype=np.int64,
-                               count=ann.count)
+        resolved = np.fromiter(
+            map(ann_index.get, ann.strings[name], repeat(-2)), dtype=np.int64, count=ann.count
+        )
         bad = np.flatnonzero(resolved == -2)
         if len(bad):
             i = int(bad[0])
@@ -374,7 +422,9 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
         sample_time=np.frombuffer(sample.ints["timestamp"], dtype=np.int64).copy(),
         sample_scene=np.frombuffer(sample.ints["scene_token"], dtype=np.int64).copy(),
         instance_token=instance.strings["token"],
-        instance_type=category_type[instance_category_idx] if len(instance_category_idx) else np.zeros(0, np.int8),
+        instance_type=category_type[instance_category_idx]
+        if len(instance_category_idx)
+        else np.zeros(0, np.int8),
         instance_category=[category_names[int(i)] for i in instance_category_idx],
         ann_token=ann.strings["token"],
         ann_xy=translation[:, :2].copy(),
@@ -392,7 +442,9 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
 # --------------------------------------------------------------------------- chains
 
 
-def follow_chain(start: np.ndarray, pointer: np.ndarray, record_time: np.ndarray, seconds: float) -> np.ndarray:
+def follow_chain(
+    start: np.ndarray, pointer: np.ndarray, record_time: np.ndarray, seconds: float
+) -> np.ndarray:
     """The devkit's past/future walk for many start annotations at once.
 
     Returns [M, 2 * seconds] record indices in walk order (nearest in time first), -1
@@ -430,7 +482,9 @@ def follow_chain(start: np.ndarray, pointer: np.ndarray, record_time: np.ndarray
     return out
 
 
-def history_indices(start: np.ndarray, tables: NuScenesTables, record_time: np.ndarray) -> np.ndarray:
+def history_indices(
+    start: np.ndarray, tables: NuScenesTables, record_time: np.ndarray
+) -> np.ndarray:
     """[M, H] annotation indices on the history grid: oldest first, current last, -1 masked."""
     past = follow_chain(start, tables.ann_prev, record_time, PAST_SECONDS)  # most recent first
     h = schema.HISTORY_STEPS
@@ -469,7 +523,9 @@ def read_prediction_file(dataroot: Path) -> dict[str, list[str]]:
         raise DataError(f"{path}: expected an object {{scene_name: [entries]}}")
     for scene_name, entries in data.items():
         if not isinstance(entries, list) or not all(isinstance(e, str) for e in entries):
-            raise DataError(f"{path}: scene {scene_name!r}: expected a list of '<instance>_<sample>' strings")
+            raise DataError(
+                f"{path}: scene {scene_name!r}: expected a list of '<instance>_<sample>' strings"
+            )
     return data
 
 
@@ -499,8 +555,14 @@ class AnnotationLookup:
         return np.where(self.keys[at] == wanted, self.order[at], -1)
 
 
-def plan_split(split: str, version: str, tables: NuScenesTables, lookup: AnnotationLookup,
-               prediction: Mapping[str, list[str]], prediction_path: Path) -> SplitPlan:
+def plan_split(
+    split: str,
+    version: str,
+    tables: NuScenesTables,
+    lookup: AnnotationLookup,
+    prediction: Mapping[str, list[str]],
+    prediction_path: Path,
+) -> SplitPlan:
     """Resolve a split's entries to target annotations, checking every token."""
     plan = SplitPlan(split, {})
     home = split in home_splits(version)
@@ -522,29 +584,41 @@ def plan_split(split: str, version: str, tables: NuScenesTables, lookup: Annotat
         for j, entry in enumerate(entries):
             parts = entry.split("_")
             if len(parts) != 2:
-                raise DataError(f"{prediction_path}: scene {scene_name!r}: entry {entry!r} is not '<instance>_<sample>'")
+                raise DataError(
+                    f"{prediction_path}: scene {scene_name!r}: entry {entry!r} is not '<instance>_<sample>'"
+                )
             instance = tables.instance_index.get(parts[0])
             if instance is None:
-                raise DataError(f"{prediction_path}: entry {entry!r} names instance {parts[0]!r}, "
-                                f"which is not in {tables.table('instance')}")
+                raise DataError(
+                    f"{prediction_path}: entry {entry!r} names instance {parts[0]!r}, "
+                    f"which is not in {tables.table('instance')}"
+                )
             sample = tables.sample_index.get(parts[1])
             if sample is None:
-                raise DataError(f"{prediction_path}: entry {entry!r} names sample {parts[1]!r}, "
-                                f"which is not in {tables.table('sample')}")
+                raise DataError(
+                    f"{prediction_path}: entry {entry!r} names sample {parts[1]!r}, "
+                    f"which is not in {tables.table('sample')}"
+                )
             if int(tables.sample_scene[sample]) != tables.scene_index[scene_name]:
                 actual = tables.scene_name[int(tables.sample_scene[sample])]
-                raise DataError(f"{prediction_path}: entry {entry!r} is listed under {scene_name!r} "
-                                f"but its sample belongs to {actual!r}")
+                raise DataError(
+                    f"{prediction_path}: entry {entry!r} is listed under {scene_name!r} "
+                    f"but its sample belongs to {actual!r}"
+                )
             if tables.instance_type[instance] < 0:
-                raise DataError(f"{prediction_path}: entry {entry!r}: instance {parts[0]!r} is a "
-                                f"{tables.instance_category[instance]!r}, not an agent")
+                raise DataError(
+                    f"{prediction_path}: entry {entry!r}: instance {parts[0]!r} is a "
+                    f"{tables.instance_category[instance]!r}, not an agent"
+                )
             samples[j], instances[j] = sample, instance
         anns = lookup.find(samples, instances)
         missing = np.flatnonzero(anns < 0)
         if len(missing):
             entry = entries[int(missing[0])]
-            raise DataError(f"{prediction_path}: entry {entry!r}: the instance has no annotation in that "
-                            f"sample ({tables.table('sample_annotation')})")
+            raise DataError(
+                f"{prediction_path}: entry {entry!r}: the instance has no annotation in that "
+                f"sample ({tables.table('sample_annotation')})"
+            )
         plan.entries[scene_name] = (list(entries), anns)
     return plan
 
@@ -573,7 +647,9 @@ class _Extraction:
                 rows.append(self.row(job.split, scene_name, sample_id, ann, future))
         return rows
 
-    def row(self, split: str, scene_name: str, sample_id: str, ann: int, future: np.ndarray) -> dict[str, Any]:
+    def row(
+        self, split: str, scene_name: str, sample_id: str, ann: int, future: np.ndarray
+    ) -> dict[str, Any]:
         t = self.tables
         xy = t.ann_xy
         hist = self.history[ann]
@@ -592,7 +668,12 @@ class _Extraction:
         nb_mask = nb_hist >= 0
         nb_xy = np.where(nb_mask[..., None], xy[np.maximum(nb_hist, 0)], 0.0)
         neighbors = [
-            NeighborTrack(t.instance_token[int(t.ann_instance[a])], int(self.ann_type[a]), nb_xy[i], nb_mask[i])
+            NeighborTrack(
+                t.instance_token[int(t.ann_instance[a])],
+                int(self.ann_type[a]),
+                nb_xy[i],
+                nb_mask[i],
+            )
             for i, a in enumerate(others.tolist())
         ]
         location = t.scene_location[t.scene_index[scene_name]]
@@ -663,8 +744,10 @@ def convert_nuscenes(
     prediction_path = dataroot / PREDICTION_FILE
     prediction = read_prediction_file(dataroot)
     lookup = AnnotationLookup(tables)
-    plans = {split: plan_split(split, version, tables, lookup, prediction, prediction_path)
-             for split in chosen}
+    plans = {
+        split: plan_split(split, version, tables, lookup, prediction, prediction_path)
+        for split in chosen
+    }
     del lookup
     for split, plan in plans.items():
         if plan.count == 0:
@@ -705,18 +788,29 @@ def convert_nuscenes(
     for location in locations:
         say(f"map {location}")
         location_maps[location] = load_location_map(dataroot, location, config.lane_resolution)
-        lane_maps[location] = LaneMap.build(location_maps[location].lanes, config.lane_segment_points)
+        lane_maps[location] = LaneMap.build(
+            location_maps[location].lanes, config.lane_segment_points
+        )
         location_maps[location].lanes = []  # the lane map holds what is needed
 
     order = np.argsort(tables.ann_sample, kind="stable")
     bounds = np.searchsorted(tables.ann_sample[order], np.arange(len(tables.sample_token) + 1))
     source_label = f"nuScenes {version} at {dataroot}"
     state = _Extraction(
-        tables=tables, plans=plans, lane_maps=lane_maps, history=history, ann_type=ann_type,
-        sample_anns=order, sample_bounds=bounds, futures=futures, config=config,
+        tables=tables,
+        plans=plans,
+        lane_maps=lane_maps,
+        history=history,
+        ann_type=ann_type,
+        sample_anns=order,
+        sample_bounds=bounds,
+        futures=futures,
+        config=config,
         source_label=source_label,
     )
-    jobs = plan_shards({split: list(plan.entries) for split, plan in plans.items()}, config.scenes_per_shard)
+    jobs = plan_shards(
+        {split: list(plan.entries) for split, plan in plans.items()}, config.scenes_per_shard
+    )
     # every map the version's logs name (not only this run's): one fingerprint for every
     # split, so splits converted one at a time into one folder agree
     named_maps = {map_path(dataroot, location) for location in set(tables.scene_location)}
@@ -726,26 +820,42 @@ def convert_nuscenes(
     # splits converted into this folder by an earlier run (same settings) stay listed
     earlier_path = Path(out) / "manifest.json"
     earlier = json.loads(earlier_path.read_text()) if earlier_path.is_file() else {}
-    outside = {split: plan.scenes_outside_version for split, plan in plans.items() if plan.scenes_outside_version}
+    outside = {
+        split: plan.scenes_outside_version
+        for split, plan in plans.items()
+        if plan.scenes_outside_version
+    }
     extra = {
         "data_source": data_source_of(dataroot, version),
         "nuscenes_version": version,
         "category_map": "vehicle.bicycle/motorcycle -> cyclist, vehicle.* -> vehicle, "
-                        "human.pedestrian.* -> pedestrian, others dropped",
+        "human.pedestrian.* -> pedestrian, others dropped",
         "locations": sorted(set(earlier.get("locations", [])) | set(locations)),
-        "scenes": {**earlier.get("scenes", {}), **{split: len(plan.entries) for split, plan in plans.items()}},
+        "scenes": {
+            **earlier.get("scenes", {}),
+            **{split: len(plan.entries) for split, plan in plans.items()},
+        },
         "scenes_outside_version": {
-            **{k: v for k, v in earlier.get("scenes_outside_version", {}).items() if k not in plans}, **outside
+            **{
+                k: v for k, v in earlier.get("scenes_outside_version", {}).items() if k not in plans
+            },
+            **outside,
         },
     }
     for split, count in outside.items():
         say(f"note: {count} scenes of split {split} are not part of {version} and were left out")
     say(f"{sum(p.count for p in plans.values())} samples in {len(jobs)} shards")
     manifest = run_conversion(
-        out=Path(out), source=SOURCE, source_label=source_label, jobs=jobs, extract=state.extract,
-        config=config, fingerprint=fingerprint, extra_manifest=extra, progress=progress,
+        out=Path(out),
+        source=SOURCE,
+        source_label=source_label,
+        jobs=jobs,
+        extract=state.extract,
+        config=config,
+        fingerprint=fingerprint,
+        extra_manifest=extra,
+        progress=progress,
     )
     for location, location_map in location_maps.items():
         write_drivable_area(Path(out), location, location_map.drivable_area)
     return manifest
-

@@ -51,8 +51,15 @@ ARCLINE_SIGNS: dict[str, tuple[int, int, int]] = {
     "RLR": (-1, 1, -1),
 }
 STRAIGHT_CURVATURE = 1e-6  # below this |k| a piece is treated as a line (as the devkit does)
-MAP_LAYERS = ("node", "polygon", "drivable_area", "lane", "lane_connector", "arcline_path_3",
-              "connectivity")
+MAP_LAYERS = (
+    "node",
+    "polygon",
+    "drivable_area",
+    "lane",
+    "lane_connector",
+    "arcline_path_3",
+    "connectivity",
+)
 
 
 def map_path(dataroot: Path, location: str) -> Path:
@@ -80,7 +87,9 @@ def _compose(pose: np.ndarray, offset: np.ndarray) -> np.ndarray:
     return np.stack([x, y, yaw], axis=-1)
 
 
-def discretize_arclines(arclines: Sequence[Mapping[str, Any]], resolution: float) -> tuple[np.ndarray, np.ndarray]:
+def discretize_arclines(
+    arclines: Sequence[Mapping[str, Any]], resolution: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Poses of many arclines at once: ([sum n_a, 3] (x, y, yaw) in order, counts n_a).
 
     See the module docstring for the rule; the arclines must be valid (see
@@ -94,7 +103,9 @@ def discretize_arclines(arclines: Sequence[Mapping[str, Any]], resolution: float
     counts = np.maximum(np.ceil(total / resolution).astype(np.int64) + 1, 2)
     step = total / (counts - 1)
     signs = np.array([ARCLINE_SIGNS[a["shape"]] for a in arclines], dtype=np.float64)
-    curvature = signs / np.array([a["radius"] for a in arclines], dtype=np.float64)[:, None]  # [A, 3]
+    curvature = (
+        signs / np.array([a["radius"] for a in arclines], dtype=np.float64)[:, None]
+    )  # [A, 3]
     # poses where the three pieces of each arcline begin [A, 3, 3]
     begin = np.empty((len(arclines), 3, 3))
     begin[:, 0] = np.array([a["start_pose"] for a in arclines], dtype=np.float64).reshape(-1, 3)
@@ -148,15 +159,24 @@ def _check_arcline(arcline: Any, token: str, index: int, path: Path) -> None:
         if key not in arcline:
             raise DataError(f"{where}: missing field {key!r}")
     if arcline["shape"] not in ARCLINE_SIGNS:
-        raise DataError(f"{where}: unknown shape {arcline['shape']!r}; expected one of {sorted(ARCLINE_SIGNS)}")
+        raise DataError(
+            f"{where}: unknown shape {arcline['shape']!r}; expected one of {sorted(ARCLINE_SIGNS)}"
+        )
     if not _finite(arcline["start_pose"], 3):
-        raise DataError(f"{where}: start_pose must be 3 finite numbers, got {arcline['start_pose']!r}")
+        raise DataError(
+            f"{where}: start_pose must be 3 finite numbers, got {arcline['start_pose']!r}"
+        )
     if not _finite(arcline["segment_length"], 3) or min(arcline["segment_length"]) < 0:
         raise DataError(
             f"{where}: segment_length must be 3 finite lengths >= 0, got {arcline['segment_length']!r}"
         )
     radius = arcline["radius"]
-    if isinstance(radius, bool) or not isinstance(radius, (int, float)) or not math.isfinite(radius) or radius <= 0:
+    if (
+        isinstance(radius, bool)
+        or not isinstance(radius, (int, float))
+        or not math.isfinite(radius)
+        or radius <= 0
+    ):
         raise DataError(f"{where}: radius must be a finite number > 0, got {radius!r}")
 
 
@@ -164,7 +184,9 @@ def check_arclines(arclines: Sequence[tuple[str, int, Any]], path: Path) -> None
     """Check (lane token, index, arcline) triples; the first bad arcline is named."""
     records = [arcline for _, _, arcline in arclines]
     try:
-        fine = all(type(a) is dict for a in records) and all(a["shape"] in ARCLINE_SIGNS for a in records)
+        fine = all(type(a) is dict for a in records) and all(
+            a["shape"] in ARCLINE_SIGNS for a in records
+        )
         radii = [a["radius"] for a in records]
         fine = fine and set(map(type, radii)) <= {int, float}
         for key in ("start_pose", "segment_length"):
@@ -172,7 +194,11 @@ def check_arclines(arclines: Sequence[tuple[str, int, Any]], path: Path) -> None
             fine = fine and all(type(v) is list and len(v) == 3 for v in values)
             fine = fine and set(map(type, (x for v in values for x in v))) <= {int, float}
             array = np.array(values, dtype=np.float64).reshape(-1, 3)
-            fine = fine and bool(np.isfinite(array).all()) and (key != "segment_length" or bool((array >= 0).all()))
+            fine = (
+                fine
+                and bool(np.isfinite(array).all())
+                and (key != "segment_length" or bool((array >= 0).all()))
+            )
         radius = np.array(radii, dtype=np.float64)
         fine = fine and bool(np.isfinite(radius).all() and (radius > 0).all())
     except (KeyError, TypeError, ValueError):
@@ -201,7 +227,9 @@ def load_map_json(path: Path) -> dict[str, Any]:
     return data
 
 
-def _records(data: Mapping[str, Any], layer: str, path: Path, fields: Sequence[str]) -> list[dict[str, Any]]:
+def _records(
+    data: Mapping[str, Any], layer: str, path: Path, fields: Sequence[str]
+) -> list[dict[str, Any]]:
     records = data[layer]
     if not isinstance(records, list):
         raise DataError(f"{path}: layer {layer!r} must be a list of records")
@@ -210,7 +238,9 @@ def _records(data: Mapping[str, Any], layer: str, path: Path, fields: Sequence[s
             raise DataError(f"{path}: {layer}[{i}] is not an object")
         for key in fields:
             if key not in record:
-                raise DataError(f"{path}: {layer}[{i}] (token {record.get('token', '?')!r}) lacks field {key!r}")
+                raise DataError(
+                    f"{path}: {layer}[{i}] (token {record.get('token', '?')!r}) lacks field {key!r}"
+                )
     return records
 
 
@@ -224,7 +254,9 @@ def build_lanes(data: Mapping[str, Any], path: Path, resolution: float) -> list[
     arclines_of = data["arcline_path_3"]
     connectivity = data["connectivity"]
     if not isinstance(arclines_of, dict) or not isinstance(connectivity, dict):
-        raise DataError(f"{path}: arcline_path_3 and connectivity must be objects keyed by lane token")
+        raise DataError(
+            f"{path}: arcline_path_3 and connectivity must be objects keyed by lane token"
+        )
     wanted: list[tuple[str, bool, int]] = []  # token, is connector, number of arclines
     arclines: list[tuple[str, int, Any]] = []
     for layer, is_connector in (("lane", False), ("lane_connector", True)):
@@ -250,8 +282,14 @@ def build_lanes(data: Mapping[str, Any], path: Path, resolution: float) -> list[
         incoming = links.get("incoming", []) if isinstance(links, dict) else None
         if not isinstance(incoming, list):
             raise DataError(f"{path}: connectivity[{token!r}].incoming must be a list of tokens")
-        lanes.append(LaneInput(token=token, points=poses[start:stop, :2], is_connector=is_connector,
-                               predecessors=tuple(str(t) for t in incoming)))
+        lanes.append(
+            LaneInput(
+                token=token,
+                points=poses[start:stop, :2],
+                is_connector=is_connector,
+                predecessors=tuple(str(t) for t in incoming),
+            )
+        )
     return lanes
 
 
@@ -263,21 +301,29 @@ def build_drivable_area(data: Mapping[str, Any], path: Path) -> shapely.Geometry
     coordinates = np.array([xs, ys], dtype=np.float64).T if numeric else np.zeros((len(records), 2))
     finite = np.isfinite(coordinates).all(axis=1) if numeric else np.zeros(len(records), bool)
     if not finite.all():
-        i = int(np.flatnonzero(~finite)[0]) if numeric else next(
-            i for i, n in enumerate(records) if not _finite([n["x"], n["y"]], 2))
+        i = (
+            int(np.flatnonzero(~finite)[0])
+            if numeric
+            else next(i for i, n in enumerate(records) if not _finite([n["x"], n["y"]], 2))
+        )
         node = records[i]
         raise DataError(
             f"{path}: node[{i}] (token {node['token']!r}) has a non-finite coordinate ({node['x']!r}, {node['y']!r})"
         )
-    nodes: dict[str, tuple[float, float]] = dict(zip((n["token"] for n in records), map(tuple, coordinates.tolist()),
-                                                     strict=True))
-    polygons = {p["token"]: p for p in _records(data, "polygon", path, ("token", "exterior_node_tokens"))}
+    nodes: dict[str, tuple[float, float]] = dict(
+        zip((n["token"] for n in records), map(tuple, coordinates.tolist()), strict=True)
+    )
+    polygons = {
+        p["token"]: p for p in _records(data, "polygon", path, ("token", "exterior_node_tokens"))
+    }
 
     def ring(tokens: Sequence[str], polygon_token: str) -> list[tuple[float, float]]:
         points = []
         for token in tokens:
             if token not in nodes:
-                raise DataError(f"{path}: polygon {polygon_token!r} names node {token!r}, which does not exist")
+                raise DataError(
+                    f"{path}: polygon {polygon_token!r} names node {token!r}, which does not exist"
+                )
             points.append(nodes[token])
         return points
 
@@ -293,7 +339,9 @@ def build_drivable_area(data: Mapping[str, Any], path: Path) -> shapely.Geometry
             holes = [ring(h.get("node_tokens", []), polygon_token) for h in record.get("holes", [])]
             holes = [h for h in holes if len(h) >= 3]
             if len(shell) < 3:
-                raise DataError(f"{path}: polygon {polygon_token!r} has fewer than 3 exterior nodes")
+                raise DataError(
+                    f"{path}: polygon {polygon_token!r} has fewer than 3 exterior nodes"
+                )
             polygon = shapely.Polygon(shell, holes)
             if not polygon.is_valid:  # self-touching rings occur in real maps; repair, keep area
                 polygon = shapely.make_valid(polygon)
@@ -311,4 +359,6 @@ def load_location_map(dataroot: Path, location: str, resolution: float) -> Locat
     for lane in lanes:
         if not np.all(np.isfinite(lane.points)):
             raise DataError(f"{path}: lane {lane.token!r} discretises to non-finite points")
-    return LocationMap(location=location, path=path, lanes=lanes, drivable_area=build_drivable_area(data, path))
+    return LocationMap(
+        location=location, path=path, lanes=lanes, drivable_area=build_drivable_area(data, path)
+    )

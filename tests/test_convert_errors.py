@@ -59,17 +59,25 @@ def first_entry(root: Path) -> tuple[str, str]:
 def target_annotation(root: Path) -> int:
     instance, sample = first_entry(root)
     anns = table(root, "sample_annotation")
-    return next(i for i, a in enumerate(anns) if a["instance_token"] == instance and a["sample_token"] == sample)
+    return next(
+        i
+        for i, a in enumerate(anns)
+        if a["instance_token"] == instance and a["sample_token"] == sample
+    )
 
 
-def edit(root: Path, name: str, change: Callable[[list[dict[str, Any]]], None]) -> list[dict[str, Any]]:
+def edit(
+    root: Path, name: str, change: Callable[[list[dict[str, Any]]], None]
+) -> list[dict[str, Any]]:
     records = table(root, name)
     change(records)
     save(root, name, records)
     return records
 
 
-def assert_fails(root: Path, tmp_path: Path, error: type[Exception], pattern: str, split: str = SPLIT) -> None:
+def assert_fails(
+    root: Path, tmp_path: Path, error: type[Exception], pattern: str, split: str = SPLIT
+) -> None:
     out = tmp_path / "out"
     with pytest.raises(error, match=pattern):
         convert_nuscenes(root, out, version=VERSION, splits=[split], progress=False)
@@ -79,7 +87,9 @@ def assert_fails(root: Path, tmp_path: Path, error: type[Exception], pattern: st
 
 
 def test_the_unbroken_copy_converts(root: Path, tmp_path: Path) -> None:
-    manifest = convert_nuscenes(root, tmp_path / "out", version=VERSION, splits=[SPLIT], progress=False)
+    manifest = convert_nuscenes(
+        root, tmp_path / "out", version=VERSION, splits=[SPLIT], progress=False
+    )
     assert manifest["splits"][SPLIT]["samples"] > 0
 
 
@@ -110,8 +120,12 @@ def test_table_that_is_not_a_list(root: Path, tmp_path: Path) -> None:
 def test_record_missing_a_field(root: Path, tmp_path: Path) -> None:
     records = edit(root, "sample_annotation", lambda r: r[5].pop("translation"))
     token = records[5]["token"]
-    assert_fails(root, tmp_path, DataError,
-                 rf"sample_annotation\.json: record 5 \(token '{token}'\) lacks the field 'translation'")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"sample_annotation\.json: record 5 \(token '{token}'\) lacks the field 'translation'",
+    )
 
 
 def test_record_with_a_malformed_field(root: Path, tmp_path: Path) -> None:
@@ -121,12 +135,16 @@ def test_record_with_a_malformed_field(root: Path, tmp_path: Path) -> None:
 
 def test_timestamp_that_is_not_an_integer(root: Path, tmp_path: Path) -> None:
     edit(root, "sample", lambda r: r[2].update(timestamp="soon"))
-    assert_fails(root, tmp_path, DataError, r"sample\.json: record 2 .*'timestamp' must be an integer")
+    assert_fails(
+        root, tmp_path, DataError, r"sample\.json: record 2 .*'timestamp' must be an integer"
+    )
 
 
 def test_duplicate_token(root: Path, tmp_path: Path) -> None:
     records = edit(root, "sample", lambda r: r.append(dict(r[0])))
-    assert_fails(root, tmp_path, DataError, rf"sample\.json: record {len(records) - 1}: duplicate token")
+    assert_fails(
+        root, tmp_path, DataError, rf"sample\.json: record {len(records) - 1}: duplicate token"
+    )
 
 
 @pytest.mark.parametrize(
@@ -142,16 +160,24 @@ def test_duplicate_token(root: Path, tmp_path: Path) -> None:
 def test_dangling_reference(root: Path, tmp_path: Path, name: str, field: str, target: str) -> None:
     records = edit(root, name, lambda r: r[0].update({field: "nowhere"}))
     token = records[0]["token"]
-    assert_fails(root, tmp_path, DataError,
-                 rf"{name}\.json: record 0 \(token '{token}'\): {field} names no record of {target}")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"{name}\.json: record 0 \(token '{token}'\): {field} names no record of {target}",
+    )
 
 
 @pytest.mark.parametrize("pointer", ["prev", "next"])
 def test_dangling_prev_or_next(root: Path, tmp_path: Path, pointer: str) -> None:
     records = edit(root, "sample_annotation", lambda r: r[7].update({pointer: "f" * 32}))
     token = records[7]["token"]
-    assert_fails(root, tmp_path, DataError,
-                 rf"record 7 \(token '{token}'\): {pointer} '{'f' * 32}' names no record of sample_annotation\.json")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"record 7 \(token '{token}'\): {pointer} '{'f' * 32}' names no record of sample_annotation\.json",
+    )
 
 
 def test_instance_annotated_twice_in_a_sample(root: Path, tmp_path: Path) -> None:
@@ -168,12 +194,16 @@ def test_instance_annotated_twice_in_a_sample(root: Path, tmp_path: Path) -> Non
 
 def test_missing_split_file(root: Path, tmp_path: Path) -> None:
     prediction_path(root).unlink()
-    assert_fails(root, tmp_path, DataError, r"prediction_scenes\.json: prediction split file not found")
+    assert_fails(
+        root, tmp_path, DataError, r"prediction_scenes\.json: prediction split file not found"
+    )
 
 
 def test_malformed_split_file(root: Path, tmp_path: Path) -> None:
     prediction_path(root).write_text('{"scene-0061": "not a list"}')
-    assert_fails(root, tmp_path, DataError, r"prediction_scenes\.json: scene 'scene-0061': expected a list")
+    assert_fails(
+        root, tmp_path, DataError, r"prediction_scenes\.json: scene 'scene-0061': expected a list"
+    )
 
 
 @pytest.mark.parametrize("part", ["instance", "sample"])
@@ -181,7 +211,12 @@ def test_split_entry_naming_an_unknown_token(root: Path, tmp_path: Path, part: s
     instance, sample = first_entry(root)
     entry = f"{'0' * 32}_{sample}" if part == "instance" else f"{instance}_{'0' * 32}"
     prediction_path(root).write_text(json.dumps({"scene-0061": [entry]}))
-    assert_fails(root, tmp_path, DataError, rf"entry '{entry}' names {part} '{'0' * 32}', which is not in .*{part}\.json")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"entry '{entry}' names {part} '{'0' * 32}', which is not in .*{part}\.json",
+    )
 
 
 def test_split_entry_without_an_annotation(root: Path, tmp_path: Path) -> None:
@@ -193,19 +228,30 @@ def test_split_entry_without_an_annotation(root: Path, tmp_path: Path) -> None:
     instance = next(i for i, seen in annotated.items() if len(seen) < len(samples))
     other = next(s for s in samples if s not in annotated[instance])
     prediction_path(root).write_text(json.dumps({"scene-0061": [f"{instance}_{other}"]}))
-    assert_fails(root, tmp_path, DataError, rf"entry '{instance}_{other}': the instance has no annotation")
+    assert_fails(
+        root, tmp_path, DataError, rf"entry '{instance}_{other}': the instance has no annotation"
+    )
 
 
 def test_malformed_split_entry(root: Path, tmp_path: Path) -> None:
     prediction_path(root).write_text(json.dumps({"scene-0061": ["no-underscore-here"]}))
-    assert_fails(root, tmp_path, DataError, r"entry 'no-underscore-here' is not '<instance>_<sample>'")
+    assert_fails(
+        root, tmp_path, DataError, r"entry 'no-underscore-here' is not '<instance>_<sample>'"
+    )
 
 
 def test_split_scene_missing_from_the_version(root: Path, tmp_path: Path) -> None:
     prediction = json.loads(prediction_path(root).read_text())
-    prediction["scene-0001"] = prediction["scene-0061"][:1]  # scene-0001 is in train_val, not in this dataroot
+    prediction["scene-0001"] = prediction["scene-0061"][
+        :1
+    ]  # scene-0001 is in train_val, not in this dataroot
     prediction_path(root).write_text(json.dumps(prediction))
-    assert_fails(root, tmp_path, DataError, r"scene 'scene-0001' of split 'train_val' is not in .*scene\.json")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        r"scene 'scene-0001' of split 'train_val' is not in .*scene\.json",
+    )
 
 
 def test_unknown_split_name(root: Path, tmp_path: Path) -> None:
@@ -220,27 +266,47 @@ def test_empty_result(root: Path, tmp_path: Path) -> None:
 # ----------------------------------------------------------------------------- coordinates
 
 
-@pytest.mark.parametrize(("field", "value"), [("translation", [float("nan"), 1.0, 0.0]),
-                                             ("translation", [1.0, float("inf"), 0.0]),
-                                             ("rotation", [float("nan"), 0.0, 0.0, 1.0])])
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("translation", [float("nan"), 1.0, 0.0]),
+        ("translation", [1.0, float("inf"), 0.0]),
+        ("rotation", [float("nan"), 0.0, 0.0, 1.0]),
+    ],
+)
 def test_non_finite_target(root: Path, tmp_path: Path, field: str, value: list[float]) -> None:
     index = target_annotation(root)
     records = edit(root, "sample_annotation", lambda r: r[index].update({field: value}))
     token = records[index]["token"]
-    assert_fails(root, tmp_path, DataError,
-                 rf"sample_annotation\.json: record {index} \(token '{token}'\): non-finite translation or rotation")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"sample_annotation\.json: record {index} \(token '{token}'\): non-finite translation or rotation",
+    )
 
 
 def test_non_finite_neighbour(root: Path, tmp_path: Path) -> None:
     instance, sample = first_entry(root)
-    agents = {c["token"] for c in table(root, "category") if c["name"].split(".")[0] in ("vehicle", "human")}
+    agents = {
+        c["token"]
+        for c in table(root, "category")
+        if c["name"].split(".")[0] in ("vehicle", "human")
+    }
     agent_instances = {i["token"] for i in table(root, "instance") if i["category_token"] in agents}
     anns = table(root, "sample_annotation")
-    index = next(i for i, a in enumerate(anns) if a["sample_token"] == sample and a["instance_token"] != instance
-                 and a["instance_token"] in agent_instances)
+    index = next(
+        i
+        for i, a in enumerate(anns)
+        if a["sample_token"] == sample
+        and a["instance_token"] != instance
+        and a["instance_token"] in agent_instances
+    )
     anns[index]["translation"] = [float("nan")] * 3
     save(root, "sample_annotation", anns)
-    assert_fails(root, tmp_path, DataError, rf"record {index} \(token '{anns[index]['token']}'\): non-finite")
+    assert_fails(
+        root, tmp_path, DataError, rf"record {index} \(token '{anns[index]['token']}'\): non-finite"
+    )
 
 
 # ----------------------------------------------------------------------------- maps
@@ -252,8 +318,12 @@ def map_file(root: Path) -> Path:
 
 def test_missing_map_location(root: Path, tmp_path: Path) -> None:
     map_file(root).unlink()
-    assert_fails(root, tmp_path, DataError,
-                 rf"{LOCATION}\.json: map expansion file of location '{LOCATION}' not found .*log\.json")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"{LOCATION}\.json: map expansion file of location '{LOCATION}' not found .*log\.json",
+    )
 
 
 def test_invalid_map_json(root: Path, tmp_path: Path) -> None:
@@ -273,7 +343,12 @@ def test_non_finite_map_node(root: Path, tmp_path: Path) -> None:
     data["node"][4]["x"] = float("nan")
     map_file(root).write_text(json.dumps(data))
     token = data["node"][4]["token"]
-    assert_fails(root, tmp_path, DataError, rf"{LOCATION}\.json: node\[4\] \(token '{token}'\) has a non-finite coordinate")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"{LOCATION}\.json: node\[4\] \(token '{token}'\) has a non-finite coordinate",
+    )
 
 
 def test_non_finite_arcline(root: Path, tmp_path: Path) -> None:
@@ -281,7 +356,12 @@ def test_non_finite_arcline(root: Path, tmp_path: Path) -> None:
     lane = data["lane"][2]["token"]
     data["arcline_path_3"][lane][0]["start_pose"][1] = float("inf")
     map_file(root).write_text(json.dumps(data))
-    assert_fails(root, tmp_path, DataError, rf"arcline_path_3\['{lane}'\]\[0\]: start_pose must be 3 finite numbers")
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"arcline_path_3\['{lane}'\]\[0\]: start_pose must be 3 finite numbers",
+    )
 
 
 def test_unknown_arcline_shape(root: Path, tmp_path: Path) -> None:
@@ -289,30 +369,42 @@ def test_unknown_arcline_shape(root: Path, tmp_path: Path) -> None:
     lane = data["lane_connector"][0]["token"]
     data["arcline_path_3"][lane][0]["shape"] = "SSS"
     map_file(root).write_text(json.dumps(data))
-    assert_fails(root, tmp_path, DataError, rf"arcline_path_3\['{lane}'\]\[0\]: unknown shape 'SSS'")
+    assert_fails(
+        root, tmp_path, DataError, rf"arcline_path_3\['{lane}'\]\[0\]: unknown shape 'SSS'"
+    )
 
 
 # ----------------------------------------------------------------------------- CLI
 
 
-def test_cli_reports_the_error_and_exits_non_zero(root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                                  capsys: pytest.CaptureFixture[str]) -> None:
+def test_cli_reports_the_error_and_exits_non_zero(
+    root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     records = edit(root, "sample_annotation", lambda r: r[0].update(sample_token="nowhere"))
     out = tmp_path / "out"
-    monkeypatch.setattr(sys, "argv", ["trajbench", "convert", str(root), "--split", SPLIT, "--out", str(out),
-                                      "--no-progress"])
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["trajbench", "convert", str(root), "--split", SPLIT, "--out", str(out), "--no-progress"],
+    )
     with pytest.raises(SystemExit) as done:
         app()
     assert done.value.code == 2
     err = " ".join(capsys.readouterr().err.split())
-    assert "error:" in err and "sample_annotation.json: record 0" in err and records[0]["token"] in err
+    assert (
+        "error:" in err and "sample_annotation.json: record 0" in err and records[0]["token"] in err
+    )
     assert not out.exists()
 
 
-def test_cli_unknown_split_exits_non_zero(root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                          capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.setattr(sys, "argv", ["trajbench", "convert", str(root), "--split", "testing", "--out",
-                                      str(tmp_path / "out")])
+def test_cli_unknown_split_exits_non_zero(
+    root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setattr(
+        sys,
+        "argv",
+        ["trajbench", "convert", str(root), "--split", "testing", "--out", str(tmp_path / "out")],
+    )
     with pytest.raises(SystemExit) as done:
         app()
     assert done.value.code == 2

@@ -43,8 +43,12 @@ def run_cli(*args: str | Path, monkeypatch: pytest.MonkeyPatch) -> int:
 
 def split_sizes(dataroot: Path, splits: tuple[str, ...]) -> dict[str, int]:
     """Entries of each split, counted from the split file and the official scene lists."""
-    prediction = json.loads((dataroot / "maps" / "prediction" / "prediction_scenes.json").read_text())
-    return {s: sum(len(prediction.get(name, [])) for name in official_split_scenes(s)) for s in splits}
+    prediction = json.loads(
+        (dataroot / "maps" / "prediction" / "prediction_scenes.json").read_text()
+    )
+    return {
+        s: sum(len(prediction.get(name, [])) for name in official_split_scenes(s)) for s in splits
+    }
 
 
 def shard_bytes(out: Path) -> dict[str, bytes]:
@@ -53,15 +57,31 @@ def shard_bytes(out: Path) -> dict[str, bytes]:
 
 @pytest.fixture(scope="module")
 def dataroot(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    return write_dataroot(tmp_path_factory.mktemp("synthetic-trainval"), SynthConfig(scenes=4, seed=3))
+    return write_dataroot(
+        tmp_path_factory.mktemp("synthetic-trainval"), SynthConfig(scenes=4, seed=3)
+    )
 
 
 @pytest.fixture(scope="module")
 def converted(dataroot: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("converted") / "shards"
     with pytest.MonkeyPatch.context() as monkeypatch:
-        code = run_cli("convert", dataroot, "--version", "v1.0-trainval", "--split", "all", "--out", out,
-                       "--scenes-per-shard", "1", "--workers", "1", "--no-progress", monkeypatch=monkeypatch)
+        code = run_cli(
+            "convert",
+            dataroot,
+            "--version",
+            "v1.0-trainval",
+            "--split",
+            "all",
+            "--out",
+            out,
+            "--scenes-per-shard",
+            "1",
+            "--workers",
+            "1",
+            "--no-progress",
+            monkeypatch=monkeypatch,
+        )
     assert code == 0
     return out
 
@@ -74,7 +94,9 @@ def test_manifest_counts_match_the_split_sizes(dataroot: Path, converted: Path) 
     assert {s: marker["prediction_entries"][s] for s in TRAINVAL_SPLITS} == expected
     for split in TRAINVAL_SPLITS:
         assert schema.read_split(converted, split).num_rows == expected[split]
-        assert manifest["splits"][split]["shards"] == len(list((converted / split).glob("shard-*.parquet")))
+        assert manifest["splits"][split]["shards"] == len(
+            list((converted / split).glob("shard-*.parquet"))
+        )
     assert manifest["schema_version"] == schema.SCHEMA_VERSION
     assert manifest["source"] == "nuscenes"
     assert manifest["data_source"] == "synthetic nuScenes-format dataroot"
@@ -127,8 +149,24 @@ def test_drivable_area_holds_the_targets(converted: Path) -> None:
     for location in locations:
         area = shapely.from_wkb((converted / "maps" / f"{location}.drivable.wkb").read_bytes())
         assert area.area > 0
-        ox = [x for x, loc in zip(table.column("origin_x").to_pylist(), table.column("location").to_pylist(), strict=True) if loc == location]
-        oy = [y for y, loc in zip(table.column("origin_y").to_pylist(), table.column("location").to_pylist(), strict=True) if loc == location]
+        ox = [
+            x
+            for x, loc in zip(
+                table.column("origin_x").to_pylist(),
+                table.column("location").to_pylist(),
+                strict=True,
+            )
+            if loc == location
+        ]
+        oy = [
+            y
+            for y, loc in zip(
+                table.column("origin_y").to_pylist(),
+                table.column("location").to_pylist(),
+                strict=True,
+            )
+            if loc == location
+        ]
         inside = shapely.contains_xy(area, np.array(ox), np.array(oy))
         assert inside.mean() > 0.95
 
@@ -138,7 +176,17 @@ def test_rerun_skips_and_a_deleted_shard_is_rebuilt_identically(
 ) -> None:
     before = shard_bytes(converted)
     stamps = {p: p.stat().st_mtime_ns for p in converted.glob("*/shard-*.parquet")}
-    args = ("convert", dataroot, "--split", "all", "--out", converted, "--scenes-per-shard", "1", "--no-progress")
+    args = (
+        "convert",
+        dataroot,
+        "--split",
+        "all",
+        "--out",
+        converted,
+        "--scenes-per-shard",
+        "1",
+        "--no-progress",
+    )
     assert run_cli(*args, monkeypatch=monkeypatch) == 0
     assert {p: p.stat().st_mtime_ns for p in converted.glob("*/shard-*.parquet")} == stamps
     victim = sorted(converted.glob("train/shard-*.parquet"))[-1]
@@ -150,19 +198,46 @@ def test_rerun_skips_and_a_deleted_shard_is_rebuilt_identically(
     assert {p: p.stat().st_mtime_ns for p in others} == others
 
 
-def test_rerun_with_other_settings_is_refused(dataroot: Path, converted: Path, monkeypatch: pytest.MonkeyPatch,
-                                              capsys: pytest.CaptureFixture[str]) -> None:
-    code = run_cli("convert", dataroot, "--split", "all", "--out", converted, "--lane-resolution", "0.5",
-                   "--no-progress", monkeypatch=monkeypatch)
+def test_rerun_with_other_settings_is_refused(
+    dataroot: Path,
+    converted: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    code = run_cli(
+        "convert",
+        dataroot,
+        "--split",
+        "all",
+        "--out",
+        converted,
+        "--lane-resolution",
+        "0.5",
+        "--no-progress",
+        monkeypatch=monkeypatch,
+    )
     assert code == 2
     assert "other settings" in capsys.readouterr().err
 
 
-def test_two_workers_write_the_same_shards(dataroot: Path, converted: Path, tmp_path: Path,
-                                           monkeypatch: pytest.MonkeyPatch) -> None:
+def test_two_workers_write_the_same_shards(
+    dataroot: Path, converted: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "parallel"
-    code = run_cli("convert", dataroot, "--split", "all", "--out", out, "--scenes-per-shard", "1",
-                   "--workers", "2", "--no-progress", monkeypatch=monkeypatch)
+    code = run_cli(
+        "convert",
+        dataroot,
+        "--split",
+        "all",
+        "--out",
+        out,
+        "--scenes-per-shard",
+        "1",
+        "--workers",
+        "2",
+        "--no-progress",
+        monkeypatch=monkeypatch,
+    )
     assert code == 0
     assert shard_bytes(out) == shard_bytes(converted)
     assert len(shard_bytes(out)) >= 4
@@ -170,11 +245,22 @@ def test_two_workers_write_the_same_shards(dataroot: Path, converted: Path, tmp_
     assert manifest == reference
 
 
-def test_translate_frame_only_shifts(dataroot: Path, converted: Path, tmp_path: Path,
-                                     monkeypatch: pytest.MonkeyPatch) -> None:
+def test_translate_frame_only_shifts(
+    dataroot: Path, converted: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "translate"
-    code = run_cli("convert", dataroot, "--split", "val", "--out", out, "--frame", "translate",
-                   "--no-progress", monkeypatch=monkeypatch)
+    code = run_cli(
+        "convert",
+        dataroot,
+        "--split",
+        "val",
+        "--out",
+        out,
+        "--frame",
+        "translate",
+        "--no-progress",
+        monkeypatch=monkeypatch,
+    )
     assert code == 0
     agent = list(schema.iter_samples(schema.read_split(converted, "val")))
     shifted = list(schema.iter_samples(schema.read_split(out, "val")))
@@ -182,17 +268,33 @@ def test_translate_frame_only_shifts(dataroot: Path, converted: Path, tmp_path: 
     for a, t in zip(agent, shifted, strict=True):
         assert t["frame"] == "translate" and t["rotation"] == 0.0
         origin = (a["origin_x"], a["origin_y"])
-        np.testing.assert_allclose(schema.to_global(t["target_future"], origin, 0.0),
-                                   schema.to_global(a["target_future"], origin, a["rotation"]), atol=1e-3)
+        np.testing.assert_allclose(
+            schema.to_global(t["target_future"], origin, 0.0),
+            schema.to_global(a["target_future"], origin, a["rotation"]),
+            atol=1e-3,
+        )
         assert t["neighbor_id"] == a["neighbor_id"]
 
 
-def test_mini_version_and_its_splits(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
-                                     capsys: pytest.CaptureFixture[str]) -> None:
+def test_mini_version_and_its_splits(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     root = write_dataroot(tmp_path / "mini", SynthConfig(scenes=3, seed=5, version="v1.0-mini"))
     out = tmp_path / "out"
-    code = run_cli("convert", root, "--version", "v1.0-mini", "--split", "all", "--out", out,
-                   "--lane-resolution", "0.5", "--no-progress", monkeypatch=monkeypatch)
+    code = run_cli(
+        "convert",
+        root,
+        "--version",
+        "v1.0-mini",
+        "--split",
+        "all",
+        "--out",
+        out,
+        "--lane-resolution",
+        "0.5",
+        "--no-progress",
+        monkeypatch=monkeypatch,
+    )
     assert code == 0
     summary = json.loads(capsys.readouterr().out)
     expected = split_sizes(root, ("mini_train", "mini_val"))
@@ -205,14 +307,26 @@ def test_mini_version_and_its_splits(tmp_path: Path, monkeypatch: pytest.MonkeyP
     assert gaps.max() <= 0.5 + 1e-3
 
 
-def test_a_split_partly_outside_the_version_keeps_its_scenes_here(dataroot: Path, tmp_path: Path,
-                                                                   monkeypatch: pytest.MonkeyPatch) -> None:
+def test_a_split_partly_outside_the_version_keeps_its_scenes_here(
+    dataroot: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "mini-of-trainval"
-    code = run_cli("convert", dataroot, "--split", "mini_train", "--out", out, "--no-progress",
-                   monkeypatch=monkeypatch)
+    code = run_cli(
+        "convert",
+        dataroot,
+        "--split",
+        "mini_train",
+        "--out",
+        out,
+        "--no-progress",
+        monkeypatch=monkeypatch,
+    )
     assert code == 0
     manifest = json.loads((out / "manifest.json").read_text())
-    assert manifest["splits"]["mini_train"]["samples"] == split_sizes(dataroot, ("mini_train",))["mini_train"]
+    assert (
+        manifest["splits"]["mini_train"]["samples"]
+        == split_sizes(dataroot, ("mini_train",))["mini_train"]
+    )
     assert pq.ParquetFile(next((out / "mini_train").glob("*.parquet"))).metadata.num_rows > 0
 
 
@@ -247,23 +361,43 @@ def test_follow_chain_applies_the_devkit_window() -> None:
     np.testing.assert_array_equal(follow_chain(np.array([4]), prev, times, 2.0), [[3, 2, 1, 0]])
     # gaps: chain 2 <- 1 <- 0; from t = 2.5 s, a record at 0.5 s (dt 2.0) is kept, one at 0.1 s is not
     chain = np.array([-1, 0, 1])
-    np.testing.assert_array_equal(follow_chain(np.array([2]), chain, np.array([0, 500_000, 2_500_000]), 2.0),
-                                  [[1, -1, -1, -1]])
-    np.testing.assert_array_equal(follow_chain(np.array([2]), chain, np.array([0, 100_000, 2_500_000]), 2.0),
-                                  [[-1, -1, -1, -1]])
+    np.testing.assert_array_equal(
+        follow_chain(np.array([2]), chain, np.array([0, 500_000, 2_500_000]), 2.0),
+        [[1, -1, -1, -1]],
+    )
+    np.testing.assert_array_equal(
+        follow_chain(np.array([2]), chain, np.array([0, 100_000, 2_500_000]), 2.0),
+        [[-1, -1, -1, -1]],
+    )
     np.testing.assert_array_equal(follow_chain(np.array([0]), prev, times, 2.0), [[-1, -1, -1, -1]])
 
 
-def test_splits_converted_one_at_a_time_share_a_folder(dataroot: Path, tmp_path: Path,
-                                                       monkeypatch: pytest.MonkeyPatch) -> None:
+def test_splits_converted_one_at_a_time_share_a_folder(
+    dataroot: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     out = tmp_path / "incremental"
     for split in ("val", "train_val"):
-        assert run_cli("convert", dataroot, "--split", split, "--out", out, "--no-progress",
-                       monkeypatch=monkeypatch) == 0
+        assert (
+            run_cli(
+                "convert",
+                dataroot,
+                "--split",
+                split,
+                "--out",
+                out,
+                "--no-progress",
+                monkeypatch=monkeypatch,
+            )
+            == 0
+        )
     manifest = json.loads((out / "manifest.json").read_text())
     expected = split_sizes(dataroot, ("val", "train_val"))
     assert {s: v["samples"] for s, v in manifest["splits"].items()} == expected
     assert set(manifest["scenes"]) == {"val", "train_val"}
-    locations = {row for split in expected for row in schema.read_split(out, split).column("location").to_pylist()}
+    locations = {
+        row
+        for split in expected
+        for row in schema.read_split(out, split).column("location").to_pylist()
+    }
     assert set(manifest["locations"]) == locations
     assert all((out / "maps" / f"{loc}.drivable.wkb").is_file() for loc in locations)

@@ -1,6 +1,6 @@
 """Parity of the nuScenes converter with the official devkit, sample by sample.
 
-On a synthetic dataroot (converters.synthetic) of several scenes, for every sample of
+On the shared synthetic dataroot (converters.synthetic, six scenes), for every sample of
 every prediction split: the sample set equals ``get_prediction_challenge_split``; the
 history and future in the agent frame equal ``PredictHelper.get_past_for_agent`` /
 ``get_future_for_agent`` (the devkit's past is most recent first); neighbour histories
@@ -27,7 +27,6 @@ from pyquaternion import Quaternion  # noqa: E402
 from converters.common import ConvertConfig  # noqa: E402
 from converters.nuscenes import convert_nuscenes  # noqa: E402
 from converters.nuscenes_map import discretize_lane_poses, load_map_json, map_path  # noqa: E402
-from converters.synthetic import SynthConfig, write_dataroot  # noqa: E402
 from trajbench import schema  # noqa: E402
 
 SPLITS = list(schema.PREDICTION_SPLITS)
@@ -35,9 +34,9 @@ TOLERANCE_M = 1e-4
 
 
 @pytest.fixture(scope="module")
-def dataroot(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    root = tmp_path_factory.mktemp("nuscenes-parity")
-    return write_dataroot(root, SynthConfig(scenes=5, seed=7))
+def dataroot(synthetic_dataroot: Path) -> Path:
+    """The session's shared synthetic dataroot (tests/conftest.py): 6 scenes, 4 locations."""
+    return synthetic_dataroot
 
 
 @pytest.fixture(scope="module")
@@ -66,7 +65,9 @@ def test_sample_set_equals_the_devkit_split(dataroot: Path, converted: Path, spl
 
 
 @pytest.mark.parametrize("split", SPLITS)
-def test_history_and_future_equal_the_devkit(converted: Path, helper: PredictHelper, split: str) -> None:
+def test_history_and_future_equal_the_devkit(
+    converted: Path, helper: PredictHelper, split: str
+) -> None:
     rows = _rows(converted, split)
     assert rows
     for row in rows:
@@ -76,24 +77,33 @@ def test_history_and_future_equal_the_devkit(converted: Path, helper: PredictHel
         n = len(past)
         h = schema.HISTORY_STEPS
         expected_mask = np.arange(h) >= h - 1 - n
-        np.testing.assert_array_equal(row["target_history_mask"], expected_mask, err_msg=row["sample_id"])
+        np.testing.assert_array_equal(
+            row["target_history_mask"], expected_mask, err_msg=row["sample_id"]
+        )
         np.testing.assert_allclose(row["target_history"][-1], [0.0, 0.0], atol=TOLERANCE_M)
         if n:
             # ours: oldest first, current last; the devkit's: most recent first
             ours = row["target_history"][h - 1 - n : h - 1][::-1]
             np.testing.assert_allclose(ours, past, atol=TOLERANCE_M, err_msg=row["sample_id"])
-        np.testing.assert_array_equal(row["target_future_mask"], np.arange(schema.FUTURE_STEPS) < len(future))
-        np.testing.assert_allclose(row["target_future"][: len(future)], future, atol=TOLERANCE_M,
-                                   err_msg=row["sample_id"])
+        np.testing.assert_array_equal(
+            row["target_future_mask"], np.arange(schema.FUTURE_STEPS) < len(future)
+        )
+        np.testing.assert_allclose(
+            row["target_future"][: len(future)], future, atol=TOLERANCE_M, err_msg=row["sample_id"]
+        )
         # the stored transform is the devkit's agent frame
         ann = helper.get_sample_annotation(instance, sample)
-        np.testing.assert_allclose([row["origin_x"], row["origin_y"]], ann["translation"][:2], atol=1e-9)
+        np.testing.assert_allclose(
+            [row["origin_x"], row["origin_y"]], ann["translation"][:2], atol=1e-9
+        )
         yaw = quaternion_yaw(Quaternion(ann["rotation"]))
         assert row["rotation"] == pytest.approx(np.pi / 2 - yaw, abs=1e-9)
 
 
 def test_some_samples_have_short_histories(converted: Path) -> None:
-    masks = np.stack([row["target_history_mask"] for split in SPLITS for row in _rows(converted, split)])
+    masks = np.stack(
+        [row["target_history_mask"] for split in SPLITS for row in _rows(converted, split)]
+    )
     assert (~masks).any(), "the parity check should cover padded histories"
 
 
@@ -105,9 +115,13 @@ def test_neighbour_histories_equal_the_devkit(converted: Path, helper: PredictHe
             mask = row["neighbor_history_mask"][k]
             points = schema.to_global(row["neighbor_history"][k], origin, rotation)
             current = helper.get_sample_annotation(token, row["sample_token"])["translation"][:2]
-            past = helper.get_past_for_agent(token, row["sample_token"], seconds=2, in_agent_frame=False)
+            past = helper.get_past_for_agent(
+                token, row["sample_token"], seconds=2, in_agent_frame=False
+            )
             n = len(past)
-            np.testing.assert_array_equal(mask, np.arange(schema.HISTORY_STEPS) >= schema.HISTORY_STEPS - 1 - n)
+            np.testing.assert_array_equal(
+                mask, np.arange(schema.HISTORY_STEPS) >= schema.HISTORY_STEPS - 1 - n
+            )
             np.testing.assert_allclose(points[-1], current, atol=1e-3)  # float32 local coordinates
             if n:
                 np.testing.assert_allclose(points[-1 - n : -1][::-1], past, atol=1e-3)
@@ -131,7 +145,9 @@ def test_lane_centrelines_equal_discretize_lanes(dataroot: Path, resolution: flo
             np.testing.assert_allclose(dyaw, 0.0, atol=1e-9)
 
 
-def test_stored_lane_segments_are_pieces_of_the_devkit_lanes(dataroot: Path, converted: Path) -> None:
+def test_stored_lane_segments_are_pieces_of_the_devkit_lanes(
+    dataroot: Path, converted: Path
+) -> None:
     config = ConvertConfig()
     lanes: dict[str, np.ndarray] = {}
     connectors: dict[str, set[str]] = {}

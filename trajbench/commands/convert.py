@@ -48,13 +48,26 @@ def convert_source(
     if source == "nuscenes":
         from converters.nuscenes import convert_nuscenes
 
-        return convert_nuscenes(source_path, out, version=version, splits=splits, config=config,
-                                progress=progress, log=log)
+        return convert_nuscenes(
+            source_path,
+            out,
+            version=version,
+            splits=splits,
+            config=config,
+            progress=progress,
+            log=log,
+        )
     if source == "scenarionet":
         from converters.scenarionet import convert_scenarionet
 
-        return convert_scenarionet(source_path, out, splits=splits, config=config, progress=progress,
-                                   **(scenarionet_options or {}))
+        return convert_scenarionet(
+            source_path,
+            out,
+            splits=splits,
+            config=config,
+            progress=progress,
+            **(scenarionet_options or {}),
+        )
     raise ConfigError(f"unknown source {source!r}; use one of {list(SOURCES)}")
 
 
@@ -63,32 +76,57 @@ def register(app: typer.Typer) -> None:
 
     @app.command("convert")
     def convert_command(
-        dataroot: Path = typer.Argument(..., help="nuScenes dataroot (or ScenarioNet folder with --source scenarionet)."),
-        out: Path = typer.Option(..., "--out", help="Output folder for shards, maps and manifest.json."),
-        version: str = typer.Option("v1.0-trainval", "--version", help="nuScenes version folder: v1.0-trainval | v1.0-mini."),
+        dataroot: Path = typer.Argument(
+            ..., help="nuScenes dataroot (or ScenarioNet folder with --source scenarionet)."
+        ),
+        out: Path = typer.Option(
+            ..., "--out", help="Output folder for shards, maps and manifest.json."
+        ),
+        version: str = typer.Option(
+            "v1.0-trainval", "--version", help="nuScenes version folder: v1.0-trainval | v1.0-mini."
+        ),
         split: list[str] = typer.Option(
-            ["all"], "--split",
+            ["all"],
+            "--split",
             help="mini_train | mini_val | train | train_val | val | all (the version's splits); repeatable.",
         ),
         source: str = typer.Option("nuscenes", "--source", help="nuscenes | scenarionet."),
-        frame: str = typer.Option("agent", "--frame", help="agent (heading along +y, as the devkit) | translate."),
-        lane_resolution: float = typer.Option(1.0, "--lane-resolution", help="Metres between centreline points."),
-        lane_segment_points: int = typer.Option(10, "--lane-segment-points", help="Points per lane segment."),
-        neighbor_radius: float = typer.Option(50.0, "--neighbor-radius", help="Neighbours within this many metres."),
-        scenes_per_shard: int = typer.Option(16, "--scenes-per-shard", help="Scenes per Parquet shard."),
-        workers: int = typer.Option(1, "--workers", help="Worker processes (shards are written in parallel)."),
+        frame: str = typer.Option(
+            "agent", "--frame", help="agent (heading along +y, as the devkit) | translate."
+        ),
+        lane_resolution: float = typer.Option(
+            1.0, "--lane-resolution", help="Metres between centreline points."
+        ),
+        lane_segment_points: int = typer.Option(
+            10, "--lane-segment-points", help="Points per lane segment."
+        ),
+        neighbor_radius: float = typer.Option(
+            50.0, "--neighbor-radius", help="Neighbours within this many metres."
+        ),
+        scenes_per_shard: int = typer.Option(
+            16, "--scenes-per-shard", help="Scenes per Parquet shard."
+        ),
+        workers: int = typer.Option(
+            1, "--workers", help="Worker processes (shards are written in parallel)."
+        ),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress output."),
         split_mode: str = typer.Option(
-            "auto", "--split-mode",
+            "auto",
+            "--split-mode",
             help="ScenarioNet: auto (official nuScenes split for nuScenes scenes, else seeded) | official | seeded.",
         ),
-        val_fraction: float = typer.Option(0.25, "--val-fraction", help="ScenarioNet seeded split: share of scenes in val."),
+        val_fraction: float = typer.Option(
+            0.25, "--val-fraction", help="ScenarioNet seeded split: share of scenes in val."
+        ),
         split_seed: int = typer.Option(0, "--split-seed", help="ScenarioNet seeded split: seed."),
         min_displacement: float = typer.Option(
-            DEFAULT_MIN_DISPLACEMENT, "--min-displacement",
+            DEFAULT_MIN_DISPLACEMENT,
+            "--min-displacement",
             help="ScenarioNet: a target must move this many metres over history + future (parked cars are left out).",
         ),
-        include_sdc: bool = typer.Option(False, "--include-sdc", help="ScenarioNet: the ego as target and neighbour."),
+        include_sdc: bool = typer.Option(
+            False, "--include-sdc", help="ScenarioNet: the ego as target and neighbour."
+        ),
     ) -> None:
         """Convert prediction samples to trajbench Parquet shards; print the per-split counts."""
         config = ConvertConfig(
@@ -99,10 +137,31 @@ def register(app: typer.Typer) -> None:
             scenes_per_shard=scenes_per_shard,
             workers=workers,
         )
-        scenarionet_options = {"split_mode": split_mode, "val_fraction": val_fraction, "split_seed": split_seed,
-                               "min_displacement": min_displacement, "include_sdc": include_sdc}
-        manifest = convert_source(dataroot, out, source=source, version=version, splits=list(split),
-                                  config=config, progress=not no_progress,
-                                  scenarionet_options=scenarionet_options if source == "scenarionet" else None)
-        typer.echo(json.dumps({"out": str(out), "splits": manifest["splits"],
-                               "data_source": manifest.get("data_source")}, indent=2, sort_keys=True))
+        scenarionet_options = {
+            "split_mode": split_mode,
+            "val_fraction": val_fraction,
+            "split_seed": split_seed,
+            "min_displacement": min_displacement,
+            "include_sdc": include_sdc,
+        }
+        manifest = convert_source(
+            dataroot,
+            out,
+            source=source,
+            version=version,
+            splits=list(split),
+            config=config,
+            progress=not no_progress,
+            scenarionet_options=scenarionet_options if source == "scenarionet" else None,
+        )
+        typer.echo(
+            json.dumps(
+                {
+                    "out": str(out),
+                    "splits": manifest["splits"],
+                    "data_source": manifest.get("data_source"),
+                },
+                indent=2,
+                sort_keys=True,
+            )
+        )
