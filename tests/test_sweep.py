@@ -369,3 +369,23 @@ def test_cli_ablate_passes_ks_and_seeds(
     assert settings.ks == (5, 10) and settings.seeds == (0, 1, 2) and settings.jobs == 2
     assert settings.epochs == 1 and settings.backbone == "minilm"
     assert seen["config"].learned_baselines == ()
+
+
+def test_demo_orchestration_with_a_stand_in_trainer(tmp_path: Path) -> None:
+    """synth -> convert -> ablation -> few-shot -> summary (runs faked; data, baselines,
+    tables and curves real); a rerun reuses the data and every run."""
+    FakeRunner.calls = []
+    config = sweep.DemoConfig(out=tmp_path, ks=(5,), jobs=1, plots=0, progress=False)
+    outcome = sweep.run_demo(config, runner=FakeRunner())
+    assert (tmp_path / "data" / "shards" / "manifest.json").is_file()
+    # 4 variants + LSTM at 100 %, then 2 few-shot ratios (100 % reused from the ablation)
+    assert len(FakeRunner.calls) == 7
+    assert sorted(outcome.ablation.tables) == ["ablation_k5"]
+    assert sorted(outcome.fewshot.tables) == ["fewshot_k5"]
+    data = json.loads(outcome.ablation.tables["ablation_k5"]["json"].read_text())
+    assert data["provenance"]["data_source"] == "synthetic"
+    assert any(r["model"].startswith("constant velocity") for r in data["rows"])
+    assert "tables/fewshot_k5.tex" in outcome.summary.read_text()
+    FakeRunner.calls = []
+    sweep.run_demo(config, runner=FakeRunner())
+    assert FakeRunner.calls == []

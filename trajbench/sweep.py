@@ -1020,3 +1020,132 @@ def print_outcome(outcome: SweepOutcome, console: Console, out: Path) -> None:
     console.print(f"{len(outcome.runs)} runs ({reused} reused from earlier). Results in {out}:")
     for path in outcome.paths():
         console.print(f"  {path}", markup=False, highlight=False, soft_wrap=True)
+
+
+# ---------------------------------------------------------------------------- demo
+
+
+@dataclass
+class DemoConfig:
+    """`trajbench demo`: small enough for a few minutes on a laptop CPU.
+
+    Synthetic dataroot (``scenes``, ``seed``) -> nuScenes converter (train, val) ->
+    ablation (4 variants + LSTM + baselines, one seed) and few-shot (``ratios``, the
+    100 % point reused from the ablation's full model) with the ``tiny`` preset and the
+    offline pretrained MiniLM backbone -> tables, curves, a few qualitative figures.
+    """
+
+    out: Path
+    scenes: int = 3
+    seed: int = 0
+    ks: tuple[int, ...] = (5, 10)
+    epochs: int = 2
+    ratios: tuple[float, ...] = (0.25, 0.5)
+    preset: str = "tiny"
+    backbone: str = "minilm"
+    jobs: int | None = None  # None: min(4, CPU count) processes of one thread each
+    max_agents: int = 16
+    max_lanes: int = 48
+    plots: int = 3
+    progress: bool = True
+
+
+@dataclass
+class DemoOutcome:
+    shards: Path
+    ablation: SweepOutcome
+    fewshot: SweepOutcome
+    figures: list[Path]
+    summary: Path
+
+
+def demo_data(config: DemoConfig, console: Console) -> Path:
+    """The demo's synthetic dataroot and shards (kept, and reused when rerun)."""
+    from converters.common import ConvertConfig
+    from converters.nuscenes import convert_nuscenes
+    from converters.synthetic import MARKER_FILE, SynthConfig, write_dataroot
+
+    dataroot = Path(config.out) / "data" / "dataroot"
+    shards = Path(config.out) / "data" / "shards"
+    synth = SynthConfig(scenes=config.scenes, seed=config.seed)
+    marker = dataroot / MARKER_FILE
+    if marker.is_file():
+        written = json.loads(marker.read_text())
+        if (written.get("scenes"), written.get("seed")) != (config.scenes, config.seed):
+            raise ConfigError(
+                f"{dataroot} holds a synthetic dataroot with other settings ({marker}); "
+                "use another --out or delete it"
+            )
+    else:
+        console.print(
+            f"[bold]1/4[/] synthesizing {config.scenes} scenes (seed {config.seed}) -> {dataroot}"
+        )
+        write_dataroot(dataroot, synth)
+    if not (shards / "manifest.json").is_file():
+        console.print(f"[bold]2/4[/] converting train and val -> {shards}")
+        convert_nuscenes(
+            dataroot,
+            shards,
+            version=synth.version,
+            splits=("train", "val"),
+            config=ConvertConfig(),
+            progress=config.progress,
+        )
+    return shards
+
+
+def run_demo(
+    config: DemoConfig, runner: Runner | None = None, console: Console | None = None
+) -> DemoOutcome:
+    """The whole pipeline on a synthetic default; returns where everything is."""
+    console = console or Console()
+    out = Path(config.out)
+    shards = demo_data(config, console)
+    jobs = config.jobs or max(1, min(4, os.cpu_count() or 1))
+    settings = SweepSettings(
+        shards=shards,
+        out=out,
+        preset=config.preset,
+        ks=config.ks,
+        seeds=(config.seed,),
+        jobs=jobs,
+        epochs=config.epochs,
+        backbone=config.backbone,
+        max_agents=config.max_agents,
+        max_lanes=config.max_lanes,
+        progress=config.progress,
+    )
+    console.print(
+        f"[bold]3/4[/] ablation: 4 variants + LSTM x K={list(config.ks)}, {config.epochs} epochs, "
+        f"{jobs} parallel jobs; baselines on val"
+    )
+    ablation = run_ablation(AblationConfig(settings=settings), runner, console)
+    console.print(f"[bold]4/4[/] few-shot: ratios {list(config.ratios)} (+ 100 % reused)")
+    fewshot = run_fewshot(FewshotConfig(settings=settings, ratios=config.ratios), runner, console)
+
+    figures: list[Path] = []
+    full = [r for r in ablation.runs if r.spec.model == "trajllm" and r.spec.variant == "full"]
+    if config.plots and full:
+        run_dir = Path(full[0].run_dir)
+        split = str(settings.val_split or resolve_splits(settings)[1])
+        if (run_dir / f"predictions_{split}.parquet").is_file():
+            for scene in report.qualitative_scenes(run_dir, split, config.plots, seed=config.seed):
+                stem = out / "figures" / "qualitative" / report.safe_file_name(scene.sample_id)
+                figures += report.sample_figure(scene, stem)
+    summary = out / "README.md"
+    lines = [
+        "# trajbench demo results",
+        "",
+        f"Synthetic data ({config.scenes} scenes, seed {config.seed}), preset {config.preset}, "
+        f"backbone {config.backbone}, {config.epochs} epochs, K = {list(config.ks)}. These numbers "
+        "show the pipeline working; they are not the paper's (see the published columns).",
+        "",
+        f"Reproduce: `trajbench demo --out {out}` (finished runs are reused).",
+        "",
+        "## Files",
+        "",
+    ]
+    for path in [*ablation.paths(), *fewshot.paths(), *figures]:
+        lines.append(f"- `{path.relative_to(out) if path.is_relative_to(out) else path}`")
+    atomic_write_bytes(summary, ("\n".join(lines) + "\n").encode())
+    return DemoOutcome(shards, ablation, fewshot, figures, summary)

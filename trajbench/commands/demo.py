@@ -1,9 +1,47 @@
-"""`trajbench demo` (not yet implemented: registers nothing)."""
+"""`trajbench demo`: the whole pipeline on an embedded synthetic default."""
 
 from __future__ import annotations
 
+import time
+from pathlib import Path
+
 import typer
+from rich.console import Console
 
 
 def register(app: typer.Typer) -> None:
-    """Add the command to the app. Placeholder until the command is built."""
+    """Add ``trajbench demo``."""
+
+    @app.command("demo")
+    def demo(
+        out: Path = typer.Option(
+            Path("results/demo"), "--out", help="Folder for data, runs and results."
+        ),
+        scenes: int = typer.Option(3, "--scenes", help="Synthetic scenes to generate."),
+        epochs: int = typer.Option(2, "--epochs", help="Epochs per run."),
+        jobs: int | None = typer.Option(
+            None, "--jobs", help="Parallel runs (default: min(4, CPU count))."
+        ),
+        no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+    ) -> None:
+        """Synthesize a small nuScenes-format dataroot, convert it, run a short ablation and
+        few-shot sweep (tiny preset, offline pretrained MiniLM), and write the tables,
+        curves and a few qualitative figures. A rerun reuses what is finished."""
+        from trajbench.sweep import DemoConfig, run_demo
+
+        console = Console()
+        start = time.perf_counter()
+        config = DemoConfig(
+            out=out, scenes=scenes, epochs=epochs, jobs=jobs, progress=not no_progress
+        )
+        outcome = run_demo(config, console=console)
+        for formats in [*outcome.ablation.tables.values(), *outcome.fewshot.tables.values()]:
+            console.print(formats["md"].read_text(), markup=False, highlight=False, soft_wrap=True)
+        console.print(
+            f"demo finished in {time.perf_counter() - start:.0f} s. Results in {out}:",
+            highlight=False,
+        )
+        console.print(f"  tables:  {out / 'tables'} (Markdown, CSV, JSON, LaTeX)", highlight=False)
+        console.print(f"  curves:  {out / 'figures'} (PNG, SVG)", highlight=False)
+        console.print(f"  runs:    {out / 'runs'}", highlight=False)
+        console.print(f"  summary: {outcome.summary}", highlight=False)
