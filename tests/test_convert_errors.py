@@ -309,6 +309,53 @@ def test_non_finite_neighbour(root: Path, tmp_path: Path) -> None:
     )
 
 
+def _category_token(root: Path, name: str) -> str:
+    return next(c["token"] for c in table(root, "category") if c["name"] == name)
+
+
+def test_split_entry_naming_a_non_agent(root: Path, tmp_path: Path) -> None:
+    instance, _ = first_entry(root)
+    barrier = _category_token(root, "movable_object.barrier")
+    edit(
+        root,
+        "instance",
+        lambda r: next(i for i in r if i["token"] == instance).update(category_token=barrier),
+    )
+    assert_fails(
+        root,
+        tmp_path,
+        DataError,
+        rf"instance '{instance}' is a 'movable_object.barrier', not an agent",
+    )
+
+
+def test_non_finite_non_agent_is_not_used_and_not_an_error(root: Path, tmp_path: Path) -> None:
+    # a barrier is neither target nor neighbour: its coordinates are never read
+    instance, _ = first_entry(root)
+    other = next(
+        a["instance_token"]
+        for a in table(root, "sample_annotation")
+        if a["instance_token"] != instance
+    )
+    barrier = _category_token(root, "movable_object.barrier")
+    edit(
+        root,
+        "instance",
+        lambda r: next(i for i in r if i["token"] == other).update(category_token=barrier),
+    )
+
+    def poison(records: list[dict[str, Any]]) -> None:
+        for a in records:
+            if a["instance_token"] == other:
+                a["translation"] = [float("nan")] * 3
+
+    edit(root, "sample_annotation", poison)
+    manifest = convert_nuscenes(
+        root, tmp_path / "out", version=VERSION, splits=[SPLIT], progress=False
+    )
+    assert manifest["splits"][SPLIT]["samples"] > 0
+
+
 # ----------------------------------------------------------------------------- maps
 
 
