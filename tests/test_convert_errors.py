@@ -331,11 +331,11 @@ def test_split_entry_naming_a_non_agent(root: Path, tmp_path: Path) -> None:
 
 def test_non_finite_non_agent_is_not_used_and_not_an_error(root: Path, tmp_path: Path) -> None:
     # a barrier is neither target nor neighbour: its coordinates are never read
-    instance, _ = first_entry(root)
+    targets = {e.split("_")[0] for e in json.loads(prediction_path(root).read_text())["scene-0061"]}
     other = next(
         a["instance_token"]
         for a in table(root, "sample_annotation")
-        if a["instance_token"] != instance
+        if a["instance_token"] not in targets
     )
     barrier = _category_token(root, "movable_object.barrier")
     edit(
