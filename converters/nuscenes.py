@@ -17,7 +17,13 @@ Split
 the scenes of the split, in the order of the official scene list
 (``converters/nuscenes_scene_splits.json``): ``train_val`` is the first 200 scenes of
 the official ``train`` list and the prediction ``train`` split the rest, as the devkit's
-``get_prediction_challenge_split`` does.
+``get_prediction_challenge_split`` does. ``all`` means the version's own splits
+(``mini_train``, ``mini_val`` for v1.0-mini; ``train``, ``train_val``, ``val`` otherwise).
+A scene that the split file lists for one of those splits must be in the version's
+scene table; for another split (e.g. ``mini_train`` from a v1.0-trainval dataroot, or
+``val`` from v1.0-mini) scenes outside the version are left out and counted in the
+manifest (``scenes_outside_version``). Every entry must name a known instance and
+sample of that scene, with an annotation there, of an agent category.
 
 Past and future (the devkit's ``PredictHelper`` rule)
 -----------------------------------------------------
@@ -37,7 +43,17 @@ Categories -> agent types
 ``vehicle.bicycle`` and ``vehicle.motorcycle`` -> ``cyclist`` (nuScenes boxes a
 two-wheeler together with its rider, so the box is the cyclist); every other
 ``vehicle.*`` -> ``vehicle``; ``human.pedestrian.*`` -> ``pedestrian``; ``animal``,
-``movable_object.*`` and ``static_object.*`` are not agents and are dropped.
+``movable_object.*`` and ``static_object.*`` are not agents and are dropped. Only the
+coordinates of agents in the converted scenes are read, so only those must be finite.
+
+Manifest
+--------
+Besides the core's fields: ``data_source`` ("synthetic nuScenes-format dataroot" when
+the dataroot holds the generator's ``SYNTHETIC.json``, else "nuScenes <version>"),
+``nuscenes_version``, ``locations``, scenes per split and the category rule. The source
+fingerprint covers the six tables read, the split file and the map file of every
+location the version's logs name (not just this run's), so splits converted one at a
+time into one folder agree.
 """
 
 from __future__ import annotations
