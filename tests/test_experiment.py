@@ -165,6 +165,7 @@ def test_evaluate_writes_predictions_that_invert_to_the_agent_frame(
     )
     assert result["provenance"]["preset"] == "tiny" and "minilm" in result["provenance"]["backbone"]
     assert result["offroad_rate"] is not None and 0.0 <= result["offroad_rate"] <= 1.0
+    assert result["provenance"]["run_finished"] is True
     assert json.loads((straight / "metrics_mini_val.json").read_text()) == result
 
     table = pq.read_table(straight / "predictions_mini_val.parquet").to_pandas()
@@ -197,12 +198,27 @@ def test_evaluate_without_maps_says_so(straight: Path, tmp_path: Path) -> None:
         evaluate(straight, split="val", shards=bare)
 
 
-def test_lstm_beats_constant_velocity(tmp_path: Path) -> None:
+@pytest.fixture(scope="module")
+def larger_shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_shard_folder(tmp_path_factory.mktemp("larger"), {"mini_train": 64, "mini_val": 24})
+
+
+def _constant_velocity_ade(root: Path) -> float:
+    """minADE of one mode that repeats the last history displacement, on mini_val."""
+    val = ShardDataset(root, "mini_val")
+    history_xy = np.stack([s["target_history"] for s in val.samples]).astype(np.float64)
+    future = np.stack([s["target_future"] for s in val.samples]).astype(np.float64)
+    velocity = history_xy[:, -1] - history_xy[:, -2]
+    steps = np.arange(1, schema.FUTURE_STEPS + 1, dtype=np.float64)
+    cv = history_xy[:, -1, None] + steps[None, :, None] * velocity[:, None]
+    return float(np.linalg.norm(cv - future, axis=-1).mean())
+
+
+def test_lstm_beats_constant_velocity(larger_shards: Path, tmp_path: Path) -> None:
     """The trainer makes a learned model better than extrapolating the last displacement."""
-    root = write_shard_folder(tmp_path / "shards", {"mini_train": 64, "mini_val": 24}, seed=0)
     run = train(
         RunConfig(
-            shards=str(root),
+            shards=str(larger_shards),
             out=str(tmp_path / "lstm"),
             model="lstm",
             epochs=10,
@@ -213,16 +229,42 @@ def test_lstm_beats_constant_velocity(tmp_path: Path) -> None:
     )
     history = _history(run)
     assert history[-1]["train"]["total"] < history[0]["train"]["total"]
-    val = ShardDataset(root, "mini_val")
-    history_xy = np.stack([s["target_history"] for s in val.samples]).astype(np.float64)
-    future = np.stack([s["target_future"] for s in val.samples]).astype(np.float64)
-    velocity = history_xy[:, -1] - history_xy[:, -2]
-    steps = np.arange(1, schema.FUTURE_STEPS + 1, dtype=np.float64)
-    cv = history_xy[:, -1, None] + steps[None, :, None] * velocity[:, None]
-    cv_ade = float(np.linalg.norm(cv - future, axis=-1).mean())
     best = min(r["val"]["minADE_5"] for r in history)
-    assert best < cv_ade, (best, cv_ade)
+    assert best < _constant_velocity_ade(larger_shards)
     assert evaluate(run, split="mini_val")["metrics"]["minADE_5"] == pytest.approx(best)
+
+
+@pytest.mark.slow
+def test_trajllm_beats_constant_velocity(larger_shards: Path, tmp_path: Path) -> None:
+    """Traj-LLM (tiny, pretrained MiniLM) learns the fixture: its best val minADE_5
+    (the epoch best.pt keeps) beats constant velocity within 12 epochs (about 20 s)."""
+    run = train(
+        RunConfig(
+            shards=str(larger_shards), out=str(tmp_path / "trajllm"), epochs=12, lr=3e-3, threads=1
+        ),
+        progress=False,
+    )
+    history = _history(run)
+    assert history[-1]["train"]["total"] < history[0]["train"]["total"]
+    best = min(r["val"]["minADE_5"] for r in history)
+    cv = _constant_velocity_ade(larger_shards)
+    assert best < cv, (best, cv)
+
+
+def test_rng_state_round_trips_through_a_weights_only_checkpoint(tmp_path: Path) -> None:
+    import random
+
+    from trajbench.experiment import _rng_state, _set_rng_state
+
+    torch.manual_seed(1)
+    np.random.seed(2)
+    random.seed(3)
+    torch.save({"rng": _rng_state()}, tmp_path / "rng.pt")
+    first = (torch.rand(3), np.random.rand(3), [random.random() for _ in range(3)])
+    _set_rng_state(torch.load(tmp_path / "rng.pt", weights_only=True)["rng"])
+    second = (torch.rand(3), np.random.rand(3), [random.random() for _ in range(3)])
+    assert torch.equal(first[0], second[0])
+    assert np.array_equal(first[1], second[1]) and first[2] == second[2]
 
 
 def test_epoch_indices_partition_a_seeded_permutation() -> None:

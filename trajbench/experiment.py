@@ -714,7 +714,8 @@ def _check_out_dir(out: Path, resume: bool) -> str:
         raise ConfigError(
             f"{out} holds an unfinished run ({state}); pass --resume to continue it or choose another --out"
         )
-    if any(out.iterdir()):
+    # a run killed while writing its first file leaves only hidden temporaries behind
+    if any(not (p.name.startswith(".") and p.name.endswith(".tmp")) for p in out.iterdir()):
         raise ConfigError(f"--out {out} exists, is not empty and is not a trajbench run directory")
     return "new"
 
@@ -754,6 +755,8 @@ def train(
         return out
 
     device = _check_device(config.device)
+    if device.type == "cuda":  # deterministic cuBLAS; must be set before its first use
+        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
     dist = _dist_from_env(config.device)
     if dist.active and device.type == "cuda":
         device = torch.device("cuda", dist.local_rank)
@@ -783,6 +786,110 @@ def train(
     return out
 
 
+@dataclass
+class _Training:
+    """What one epoch of training needs (built once per run)."""
+
+    resolved: RunConfig
+    train_set: ShardDataset
+    network: nn.Module  # the loss module, DDP-wrapped under torchrun
+    optimizer: torch.optim.Optimizer
+    trainable: list[nn.Parameter]
+    per_rank_batch: int
+    device: torch.device
+    dist: _Dist
+
+
+def _run_record(
+    resolved: RunConfig,
+    built: BuiltModel,
+    manifest: Mapping[str, Any],
+    counts: Mapping[str, int],
+    lane_segment_points: int,
+    dist: _Dist,
+    per_rank_batch: int,
+) -> dict[str, Any]:
+    """The content of config.json."""
+    model = built.module
+    source = provenance.data_source(Path(resolved.shards))
+    return {
+        "run": resolved.to_dict(),
+        "model": {
+            "name": resolved.model,
+            "config": _json_ready(built.config),
+            "backbone": built.backbone,
+            "trainable_parameters": int(
+                sum(p.numel() for p in model.parameters() if p.requires_grad)
+            ),
+            "total_parameters": int(sum(p.numel() for p in model.parameters())),
+        },
+        "data": {
+            "shards": resolved.shards,
+            "source": source.label,
+            "source_kind": source.kind,
+            "manifest": _json_ready(manifest),
+            "train_split": resolved.train_split,
+            "val_split": resolved.val_split,
+            "fraction": resolved.fraction,
+            **counts,
+            "lane_segment_points": lane_segment_points,
+        },
+        "training": {
+            "optimizer": "AdamW",
+            "lr_schedule": resolved.lr_schedule,
+            "world_size": dist.world,
+            "per_rank_batch_size": per_rank_batch,
+            "global_batch_size": per_rank_batch * dist.world,
+            "selection": f"lowest val minADE_{resolved.k}",
+        },
+        "git_commit": provenance.git_commit(),
+        "trajbench_version": _trajbench_version(),
+    }
+
+
+def _train_epoch(t: _Training, epoch: int, bar: Any) -> tuple[dict[str, float], int, float]:
+    """One pass over this rank's share of the epoch's order.
+
+    Returns (sample-weighted mean of each loss term over all ranks, samples seen by this
+    rank, seconds)."""
+    started = time.perf_counter()
+    _seed_epoch(t.resolved.seed, epoch)
+    order = epoch_indices(len(t.train_set), t.resolved.seed, epoch, t.dist.rank, t.dist.world)
+    steps = math.ceil(len(order) / t.per_rank_batch)
+    task = bar.add_task(f"epoch {epoch + 1}/{t.resolved.epochs}", total=steps, loss="-", rate="-")
+    t.network.train()
+    sums: dict[str, float] = {}
+    seen = 0
+    for step in range(steps):
+        chunk = [
+            t.train_set.samples[i]
+            for i in order[step * t.per_rank_batch : (step + 1) * t.per_rank_batch]
+        ]
+        batch = t.train_set.collate(chunk).to(t.device)
+        losses = t.network(batch)
+        if "total" not in losses:
+            raise TrajbenchError(
+                f"model {t.resolved.model!r}: loss() returned no 'total' ({sorted(losses)})"
+            )
+        if not bool(torch.isfinite(losses["total"])):
+            raise TrajbenchError(
+                f"non-finite training loss {float(losses['total'])} at epoch {epoch + 1}, step {step + 1} "
+                f"(samples {batch.sample_id[:4]}...); try a lower lr or --grad-clip"
+            )
+        t.optimizer.zero_grad(set_to_none=True)
+        losses["total"].backward()
+        if t.resolved.grad_clip is not None:
+            torch.nn.utils.clip_grad_norm_(t.trainable, t.resolved.grad_clip)
+        t.optimizer.step()
+        for name, value in losses.items():
+            sums[name] = sums.get(name, 0.0) + float(value.detach()) * len(chunk)
+        seen += len(chunk)
+        rate = seen * t.dist.world / max(time.perf_counter() - started, 1e-9)
+        bar.update(task, advance=1, loss=f"{sums['total'] / seen:.3f}", rate=f"{rate:.0f}")
+    bar.remove_task(task)
+    return _reduce_means(sums, seen, t.dist, t.device), seen, time.perf_counter() - started
+
+
 def _train(
     config: RunConfig,
     manifest: dict[str, Any],
@@ -799,8 +906,7 @@ def _train(
     torch.manual_seed(config.seed)
     np.random.seed(config.seed)
     random.seed(config.seed)
-    factory = _factory(config.model)
-    built = factory.build(config)
+    built = _factory(config.model).build(config)
     resolved = _resolve(config, built, train_split, val_split)
     assert (
         resolved.epochs is not None and resolved.batch_size is not None and resolved.lr is not None
@@ -829,46 +935,20 @@ def _train(
         if resolved.lr_schedule == "cosine"
         else None
     )
-    source = provenance.data_source(root)
-    run_record = {
-        "run": resolved.to_dict(),
-        "model": {
-            "name": resolved.model,
-            "config": _json_ready(built.config),
-            "backbone": built.backbone,
-            "trainable_parameters": int(sum(p.numel() for p in trainable)),
-            "total_parameters": int(sum(p.numel() for p in model.parameters())),
-        },
-        "data": {
-            "shards": resolved.shards,
-            "source": source.label,
-            "source_kind": source.kind,
-            "manifest": _json_ready(manifest),
-            "train_split": train_split,
-            "val_split": val_split,
-            "fraction": resolved.fraction,
-            "train_samples_total": len(full_train),
-            "train_samples_used": len(train_set),
-            "val_samples": len(val_set),
-            "lane_segment_points": full_train.lane_segment_points,
-        },
-        "training": {
-            "optimizer": "AdamW",
-            "lr_schedule": resolved.lr_schedule,
-            "world_size": dist.world,
-            "per_rank_batch_size": per_rank_batch,
-            "global_batch_size": per_rank_batch * dist.world,
-            "selection": f"lowest val minADE_{resolved.k}",
-        },
-        "git_commit": provenance.git_commit(),
-        "trajbench_version": _trajbench_version(),
+    counts = {
+        "train_samples_total": len(full_train),
+        "train_samples_used": len(train_set),
+        "val_samples": len(val_set),
     }
+    record = _run_record(
+        resolved, built, manifest, counts, full_train.lane_segment_points, dist, per_rank_batch
+    )
 
     state = _RunState()
     start_epoch = 0
     last_path = out / "checkpoints" / "last.pt"
     if mode == "resume":
-        _check_resumable(out, run_record)
+        _check_resumable(out, record)
         if last_path.is_file():
             payload = load_checkpoint(last_path)
             load_weights(model, payload, last_path)
@@ -884,72 +964,42 @@ def _train(
     if dist.main:
         out.mkdir(parents=True, exist_ok=True)
         if mode == "new":
-            schema.atomic_write_json(out / "config.json", run_record)
+            schema.atomic_write_json(out / "config.json", record)
         schema.atomic_write_json(out / "env.json", _env_info(device, dist.world))
 
     network: nn.Module = _LossModule(model)
     if dist.active:
+        # unused parameters can be data dependent (e.g. a batch without lanes)
         network = nn.parallel.DistributedDataParallel(
             network,
             device_ids=[device.index] if device.type == "cuda" else None,
             find_unused_parameters=True,
         )
-    k = resolved.k
-    selection_key = f"minADE_{k}"
-    bar = _progress(progress and dist.main)
-    with bar:
+    training = _Training(
+        resolved, train_set, network, optimizer, trainable, per_rank_batch, device, dist
+    )
+    selection_key = f"minADE_{resolved.k}"
+    with _progress(progress and dist.main) as bar:
         for epoch in range(start_epoch, resolved.epochs):
             started = time.perf_counter()
-            _seed_epoch(resolved.seed, epoch)
-            order = epoch_indices(len(train_set), resolved.seed, epoch, dist.rank, dist.world)
-            steps = math.ceil(len(order) / per_rank_batch)
-            task = bar.add_task(
-                f"epoch {epoch + 1}/{resolved.epochs}", total=steps, loss="-", rate="-"
-            )
-            model.train()
-            sums: dict[str, float] = {}
-            seen = 0
-            for step in range(steps):
-                chunk = order[step * per_rank_batch : (step + 1) * per_rank_batch]
-                batch = train_set.collate([train_set.samples[i] for i in chunk]).to(device)
-                losses = network(batch)
-                if "total" not in losses:
-                    raise TrajbenchError(
-                        f"model {resolved.model!r}: loss() returned no 'total' ({sorted(losses)})"
-                    )
-                optimizer.zero_grad(set_to_none=True)
-                losses["total"].backward()
-                if resolved.grad_clip is not None:
-                    torch.nn.utils.clip_grad_norm_(trainable, resolved.grad_clip)
-                optimizer.step()
-                for name, value in losses.items():
-                    sums[name] = sums.get(name, 0.0) + float(value.detach()) * len(chunk)
-                seen += len(chunk)
-                elapsed = time.perf_counter() - started
-                bar.update(
-                    task,
-                    advance=1,
-                    loss=f"{sums['total'] / seen:.3f}",
-                    rate=f"{seen * dist.world / max(elapsed, 1e-9):.0f}",
-                )
             lr = float(optimizer.param_groups[0]["lr"])
+            train_losses, seen, train_seconds = _train_epoch(training, epoch, bar)
             if scheduler is not None:
                 scheduler.step()
-            train_losses = _reduce_means(sums, seen, dist, device)
-            train_seconds = time.perf_counter() - started
             if dist.main:
-                val = _validate(model, val_set, k, per_rank_batch, device)
+                val = _validate(model, val_set, resolved.k, per_rank_batch, device)
                 if selection_key not in val:
                     raise TrajbenchError(f"compute_metrics gave no {selection_key} ({sorted(val)})")
-                row = {
-                    "epoch": epoch + 1,
-                    "lr": lr,
-                    "seconds": time.perf_counter() - started,
-                    "train_samples_per_second": len(order) * dist.world / max(train_seconds, 1e-9),
-                    "train": train_losses,
-                    "val": val,
-                }
-                state.history.append(row)
+                state.history.append(
+                    {
+                        "epoch": epoch + 1,
+                        "lr": lr,
+                        "seconds": time.perf_counter() - started,
+                        "train_samples_per_second": seen * dist.world / max(train_seconds, 1e-9),
+                        "train": train_losses,
+                        "val": val,
+                    }
+                )
                 improved = (
                     math.isfinite(val[selection_key]) and val[selection_key] < state.best_value
                 )
@@ -988,15 +1038,10 @@ def _train(
                         + (" (best)" if improved else ""),
                         highlight=False,
                     )
-            bar.remove_task(task)
             dist.barrier()
             if on_epoch_end is not None:
                 on_epoch_end(epoch + 1, model)
-            if (
-                stop_after_epoch is not None
-                and epoch + 1 >= stop_after_epoch
-                and epoch + 1 < resolved.epochs
-            ):
+            if stop_after_epoch is not None and stop_after_epoch <= epoch + 1 < resolved.epochs:
                 return
     if dist.main:
         if state.best_epoch is None:
@@ -1228,6 +1273,7 @@ def evaluate(
             "commit": provenance.git_commit(),
             "checkpoint": checkpoint,
             "checkpoint_epoch": int(payload["epoch"]),
+            "run_finished": (run_dir / DONE_FILE).is_file(),
             "run_dir": str(run_dir.resolve()),
             "date": provenance.utc_now(),
         },

@@ -5,6 +5,7 @@ Under ``torchrun --nproc_per_node N -m trajbench train ...`` it trains with DDP.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import typer
@@ -38,6 +39,15 @@ def register(app: typer.Typer) -> None:
         ),
         lr: float | None = typer.Option(
             None, "--lr", help="AdamW learning rate (default: the preset's)."
+        ),
+        weight_decay: float | None = typer.Option(
+            None, "--weight-decay", help="AdamW weight decay (default: the preset's)."
+        ),
+        lr_schedule: str = typer.Option(
+            "constant", "--lr-schedule", help="constant | cosine (per epoch)."
+        ),
+        grad_clip: float | None = typer.Option(
+            None, "--grad-clip", help="Clip the gradient norm to this value."
         ),
         backbone: str | None = typer.Option(
             None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: the preset's)."
@@ -83,6 +93,9 @@ def register(app: typer.Typer) -> None:
             epochs=epochs,
             batch_size=batch_size,
             lr=lr,
+            weight_decay=weight_decay,
+            lr_schedule=lr_schedule,
+            grad_clip=grad_clip,
             backbone=backbone,
             backbone_path=backbone_path,
             model=model,
@@ -92,4 +105,5 @@ def register(app: typer.Typer) -> None:
             threads=threads,
         )
         run_dir = train(config, resume=resume, progress=not quiet)
-        typer.echo(str(run_dir))
+        if os.environ.get("RANK", "0") == "0":  # under torchrun only rank 0 reports
+            typer.echo(str(run_dir))
