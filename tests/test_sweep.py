@@ -389,3 +389,52 @@ def test_demo_orchestration_with_a_stand_in_trainer(tmp_path: Path) -> None:
     FakeRunner.calls = []
     sweep.run_demo(config, runner=FakeRunner())
     assert FakeRunner.calls == []
+
+
+@pytest.mark.slow
+def test_ablate_and_fewshot_cli_with_the_real_trainer(tmp_path: Path) -> None:
+    """The real thing, as small as it gets: tiny preset, 1 epoch, one seed, K=5."""
+    from trajbench.cli import _app
+
+    data = write_shard_folder(tmp_path / "shards", {"mini_train": 8, "mini_val": 4})
+    out = tmp_path / "results"
+    common = [
+        "--shards",
+        str(data),
+        "--out",
+        str(out),
+        "--k",
+        "5",
+        "--seeds",
+        "0",
+        "--epochs",
+        "1",
+        "--max-agents",
+        "4",
+        "--max-lanes",
+        "16",
+        "--no-progress",
+    ]
+    result = CliRunner().invoke(_app, ["ablate", *common, "--baselines", "constant_velocity"])
+    assert result.exit_code == 0, result.output
+    table = json.loads((out / "tables" / "ablation_k5.json").read_text())
+    models = [r["model"] for r in table["rows"]]
+    assert models[:4] == ["w/o LLM", "w/o LoRA", "w/o Lane", "Traj-LLM"]
+    assert "LSTM (baseline, learned)" in models and "constant velocity (baseline)" in models
+    full = table["rows"][3]
+    assert full["minADE"]["n"] == 1 and full["minADE"]["mean"] > 0 and full["params"] > 0
+    assert table["rows"][0]["params"] < full["params"]  # w/o LLM has no LoRA adapters
+    for fmt in ("md", "csv", "json", "tex"):
+        assert (out / "tables" / f"ablation_k5.{fmt}").stat().st_size > 0
+    assert len(list(out.glob("runs/*/*/DONE"))) == 5
+
+    result = CliRunner().invoke(_app, ["fewshot", *common, "--ratios", "0.5"])
+    assert result.exit_code == 0, result.output
+    assert "(1 reused from earlier)" in result.output  # the 100 % run of the ablation
+    fewshot = json.loads((out / "tables" / "fewshot_k5.json").read_text())
+    assert [r["train_samples"] for r in fewshot["rows"]] == [4, 8]
+    for name in ("fewshot_k5.md", "fewshot_k5.csv", "fewshot_k5.tex"):
+        assert (out / "tables" / name).is_file()
+    assert (out / "figures" / "fewshot_k5.png").is_file() and (
+        out / "figures" / "fewshot_k5.svg"
+    ).is_file()
