@@ -126,6 +126,7 @@ ARROW_SCHEMA = pa.schema(
 )
 
 COLUMNS = tuple(ARROW_SCHEMA.names)
+_DICTIONARY_COLUMNS = [*_STRING_COLUMNS, "neighbor_id", "lane_token"]
 _LIST_DTYPES: dict[str, Any] = {
     "target_history": np.float32,
     "target_history_mask": np.bool_,
@@ -269,7 +270,9 @@ def write_shard(
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     os.close(fd)
     try:
-        pq.write_table(table, tmp, compression="zstd")
+        # dictionary-encode only the (repetitive) string columns: numeric lists gain
+        # nothing from it and it doubles the write time
+        pq.write_table(table, tmp, compression="zstd", use_dictionary=_DICTIONARY_COLUMNS)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
