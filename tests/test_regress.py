@@ -36,13 +36,12 @@ def test_the_committed_baseline_passes(
     assert any(c.name.startswith("baseline_constant_velocity/") for c in comparisons)
 
 
-def _with_metrics(
-    baseline: dict[str, Any], factor: float, prefix: str = "trajllm_"
+def _planted(
+    baseline: dict[str, Any], metrics: dict[str, float], factor: float, prefix: str
 ) -> dict[str, Any]:
+    """The baseline file with ``metrics`` (the measurement), those named ``prefix*`` scaled."""
     planted = json.loads(json.dumps(baseline))
-    planted["metrics"] = {
-        n: v * factor if n.startswith(prefix) else v for n, v in baseline["metrics"].items()
-    }
+    planted["metrics"] = {n: v * factor if n.startswith(prefix) else v for n, v in metrics.items()}
     return planted
 
 
@@ -63,7 +62,7 @@ def test_a_planted_regression_fails_with_a_table(
 ) -> None:
     # a baseline 20 % better than the model can do
     path = tmp_path / "better.json"
-    path.write_text(json.dumps(_with_metrics(committed, 0.8)))
+    path.write_text(json.dumps(_planted(committed, measured.metrics, 0.8, "trajllm_")))
     result = _invoke(["--baseline", str(path)], measured, monkeypatch)
     assert result.exit_code == 1, result.output
     assert "REGRESSION" in result.output and "trajllm_full/minADE_5" in result.output
@@ -74,12 +73,15 @@ def test_a_planted_regression_fails_with_a_table(
 def test_a_degraded_model_is_caught(
     measured: regress.Measurement, committed: dict[str, Any]
 ) -> None:
+    # the baseline is this very measurement; the model then loses 0.5 m of minFDE
+    baseline = _planted(committed, measured.metrics, 1.0, "")
     degraded = dict(measured.metrics)
     name = next(n for n in degraded if n.startswith("trajllm_full/minFDE_"))
     degraded[name] += 0.5
-    status = {c.name: c.status for c in regress.compare(degraded, committed)}
-    assert status[name] == "worse"
-    assert regress.failed(regress.compare(degraded, committed))
+    status = {c.name: c.status for c in regress.compare(degraded, baseline)}
+    assert status[name] == "worse" and {s for n, s in status.items() if n != name} == {"ok"}
+    assert regress.failed(regress.compare(degraded, baseline))
+    assert not regress.failed(regress.compare(measured.metrics, baseline))
 
 
 def test_improvement_passes_and_says_how_to_update(
@@ -89,7 +91,7 @@ def test_improvement_passes_and_says_how_to_update(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     path = tmp_path / "worse.json"
-    path.write_text(json.dumps(_with_metrics(committed, 1.2, prefix="baseline_")))
+    path.write_text(json.dumps(_planted(committed, measured.metrics, 1.2, "baseline_")))
     result = _invoke(["--baseline", str(path)], measured, monkeypatch)
     assert result.exit_code == 0, result.output
     assert (
