@@ -99,7 +99,8 @@ def fake_baselines(monkeypatch: pytest.MonkeyPatch) -> None:
         "cv": FakeBaseline("constant velocity", False, 3.0),
         "oracle": FakeBaseline("physics oracle", True, 0.0),
     }
-    monkeypatch.setattr(baselines, "get_baseline", registry.__getitem__, raising=False)
+    monkeypatch.setattr(baselines, "get_baseline", registry.__getitem__)
+    monkeypatch.setattr(baselines, "BASELINES", registry)
 
 
 def _settings(shards: Path, out: Path, **kw: Any) -> sweep.SweepSettings:
@@ -438,3 +439,22 @@ def test_ablate_and_fewshot_cli_with_the_real_trainer(tmp_path: Path) -> None:
     assert (out / "figures" / "fewshot_k5.png").is_file() and (
         out / "figures" / "fewshot_k5.svg"
     ).is_file()
+
+
+def test_bad_names_fail_before_any_run(shards: Path, tmp_path: Path) -> None:
+    FakeRunner.calls = []
+    with pytest.raises(ConfigError, match="unknown baselines"):
+        sweep.run_ablation(
+            sweep.AblationConfig(_settings(shards, tmp_path), baselines=("nope",)),
+            runner=FakeRunner(),
+        )
+    with pytest.raises(ConfigError, match="preset"):
+        sweep.run_ablation(
+            sweep.AblationConfig(_settings(shards, tmp_path, preset="huge")), runner=FakeRunner()
+        )
+    with pytest.raises(ConfigError, match="variants"):
+        sweep.run_ablation(
+            sweep.AblationConfig(_settings(shards, tmp_path), variants=("no_mamba",)),
+            runner=FakeRunner(),
+        )
+    assert FakeRunner.calls == []

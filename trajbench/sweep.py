@@ -454,6 +454,18 @@ def default_baselines() -> tuple[str, ...]:
     return tuple(str(n) for n in registry if n not in LEARNED_BASELINES)
 
 
+def _check_baselines(names: Sequence[str]) -> None:
+    """Fail before training when a named baseline is not registered."""
+    import baselines
+
+    registry = getattr(baselines, "BASELINES", None)
+    if isinstance(registry, Mapping):
+        unknown = [n for n in names if n not in registry or n in LEARNED_BASELINES]
+        if unknown:
+            known = sorted(n for n in registry if n not in LEARNED_BASELINES)
+            raise ConfigError(f"unknown baselines {unknown}; known: {', '.join(known)}")
+
+
 def is_oracle(name: str, predictor: Any) -> bool:
     """A baseline that reads the ground truth (``baselines.ORACLES`` or its own flag)."""
     import baselines
@@ -890,6 +902,7 @@ class SweepOutcome:
 
 def _prepare(settings: SweepSettings) -> tuple[SweepSettings, str, str]:
     settings.validate()
+    backbone_text(settings)  # an unknown preset or backbone fails here, before any run
     train_split, val_split = resolve_splits(settings)
     # pin the resolved splits so every run and every baseline sees the same ones
     settings = replace(settings, train_split=train_split, val_split=val_split)
@@ -911,6 +924,7 @@ def run_ablation(
     if unknown:
         raise ConfigError(f"unknown learned baselines {unknown}; known: {LEARNED_BASELINES}")
     baseline_names = default_baselines() if config.baselines is None else tuple(config.baselines)
+    _check_baselines(baseline_names)
     specs = [
         RunSpec("trajllm", v, k, 1.0, s)
         for v in VARIANTS
