@@ -9,7 +9,8 @@ Cases (each runs in its own subprocess so that its peak RSS is its own):
   architecture, LoRA 64, 3 Mamba layers), eval mode, a batch of 12 samples, median
   latency of one forward pass. GPT-2 weights are not on this machine, so the backbone
   is ``random-gpt2`` (the GPT-2 small architecture with random weights: latency does not
-  depend on weight values). Both lane-scan modes are timed. Paper reference: 98 ms per
+  depend on weight values). All three lane-scan modes are timed (``concat`` is the
+  default). Paper reference: 98 ms per
   batch of 12 on one RTX 4090 (PGP 215 ms, LAformer 115 ms).
 - ``train-<preset>-cpu``: forward + backward + AdamW step for ``tiny`` and ``small`` at
   their preset batch size; training samples per second and the process' peak RSS
@@ -167,9 +168,10 @@ def run_case(case: str, quick: bool) -> dict[str, Any]:
 
 
 def cases() -> list[str]:
-    out = ["infer:paper:cpu:per_step", "infer:paper:cpu:shared"]
+    scans = ("concat", "per_step", "shared")
+    out = [f"infer:paper:cpu:{scan}" for scan in scans]
     if torch.cuda.is_available():
-        out += ["infer:paper:cuda:per_step", "infer:paper:cuda:shared"]
+        out += [f"infer:paper:cuda:{scan}" for scan in scans]
     out += ["train:tiny:cpu", "train:small:cpu"]
     return out
 
@@ -217,13 +219,18 @@ def main() -> None:
     parser.add_argument("--quick", action="store_true", help="fewer repetitions")
     parser.add_argument("--case", help="run one case in this process and print its JSON")
     parser.add_argument("--output", type=Path, default=RESULTS)
+    parser.add_argument("--threads", type=int, help="torch threads (default: torch's choice)")
     args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
     if args.case:
         print(json.dumps(run_case(args.case, args.quick)))
         return
     results = []
     for case in cases():
         command = [sys.executable, __file__, "--case", case] + (["--quick"] if args.quick else [])
+        if args.threads:
+            command += ["--threads", str(args.threads)]
         print(f"running {case} ...", file=sys.stderr, flush=True)
         done = subprocess.run(command, capture_output=True, text=True, check=False)
         if done.returncode != 0:
@@ -238,11 +245,13 @@ def main() -> None:
             "torch": torch.__version__,
             "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
             "load_average_at_start": os.getloadavg(),
+            "load_average_at_end": None,
         },
         "quick": args.quick,
         "paper_reference": "98 ms per batch of 12 on one RTX 4090 (Traj-LLM); PGP 215 ms, LAformer 115 ms",
         "results": results,
     }
+    payload["machine"]["load_average_at_end"] = os.getloadavg()
     write_atomic(args.output, payload)
     print_table(results)
     print(f"wrote {args.output}")

@@ -149,6 +149,19 @@ def test_per_step_lane_scan_trains(checkpointed: bool, batch: Batch) -> None:
     assert float((out.lane_logits[:, 0] - out.lane_logits[:, -1]).detach().abs().max()) > 0
 
 
+@pytest.mark.parametrize(
+    "variant,scan",
+    [("full", "concat"), ("full", "per_step"), ("full", "shared"), ("no_lane", "concat"),
+     ("no_llm", "concat"), ("no_lora", "shared")],
+)  # fmt: skip
+def test_every_trainable_parameter_gets_a_gradient(variant: str, scan: str, batch: Batch) -> None:
+    """No unused parameters: DDP runs without find_unused_parameters."""
+    model = build_model(preset("tiny", variant=variant, lane_scan=scan)).train()
+    model.loss(batch)["total"].backward()
+    unused = [n for n, p in model.named_parameters() if p.requires_grad and p.grad is None]
+    assert unused == []
+
+
 def test_names_and_labels() -> None:
     assert build_model(preset("tiny", variant="no_llm")).name == "traj-llm w/o LLM"
     assert "pretrained" in backbone_label(preset("tiny")) and "minilm" in backbone_label(
@@ -289,7 +302,7 @@ def test_missing_gpt2_weights_raise_helpful_error(tmp_path) -> None:
 
 
 def test_padding_and_masked_values_do_not_change_output(batch: Batch) -> None:
-    for variant, scan in (("full", "shared"), ("no_llm", "per_step")):
+    for variant, scan in (("full", "concat"), ("no_llm", "per_step"), ("no_lora", "shared")):
         model = build_model(preset("tiny", variant=variant, lane_scan=scan)).eval()
         with torch.no_grad():
             a = model(batch)
@@ -323,12 +336,20 @@ def test_no_lanes_gives_finite_outputs_and_gradients(batch: Batch) -> None:
         lane_has_predecessor=torch.zeros(3, 1),
         lane_label=torch.full((3, 12), -1),
     )
+    no_slots = dataclasses.replace(
+        empty,
+        lane_points=torch.zeros(3, 0, 5, 2),
+        lane_point_mask=torch.zeros(3, 0, 5, dtype=torch.bool),
+        lane_mask=torch.zeros(3, 0, dtype=torch.bool),
+        lane_is_connector=torch.zeros(3, 0),
+        lane_has_predecessor=torch.zeros(3, 0),
+    )
     mixed = pad_batch(batch, 0, 0)
     mixed.lane_point_mask[1] = False
     mixed.lane_mask[1] = False
     mixed.lane_label[1] = -1
     model = build_model(preset("tiny"))
-    for case in (empty, mixed):
+    for case in (empty, no_slots, mixed):
         model.zero_grad()
         out = model(case)
         assert bool(torch.isfinite(out.loc).all() and torch.isfinite(out.mode_logits).all())

@@ -15,7 +15,7 @@ from trajbench.errors import ConfigError
 
 BACKBONES = ("gpt2", "minilm", "random-gpt2")
 VARIANTS = ("full", "no_llm", "no_lora", "no_lane")
-LANE_SCANS = ("per_step", "shared")
+LANE_SCANS = ("concat", "per_step", "shared")
 VARIANT_NAMES = {
     "full": "traj-llm",
     "no_llm": "traj-llm w/o LLM",
@@ -29,17 +29,19 @@ class TrajLLMConfig:
     """Every knob of the model and of its training, with the paper's values by default.
 
     LoRA scaling is ``lora_alpha / lora_rank`` (1.0 for the defaults). ``lane_scan``
-    chooses how the lane module is conditioned on the future step t:
+    chooses how the lane module (Mamba) reads the target and the lanes and how its
+    scores depend on the future step t (details in :mod:`trajllm.lane`):
 
-    - ``per_step`` (paper-faithful, default): for every step t one Mamba sequence
-      ``[s_target + step_embedding[t], lane_1, ..., lane_L]``; cost grows with F.
-    - ``shared``: one sequence ``[s_target, lane_1, ..., lane_L]`` per sample and the
-      step embedding enters only the scoring MLP; about F times less compute and memory.
+    - ``concat`` (default, paper): tokens ``[s_target ; f~_l]`` of width 2D, one scan per
+      sample, F logits per lane from the scoring MLP. Matches Table III's sizes.
+    - ``per_step``: one sequence ``[s_target + step_embedding[t], lanes...]`` per step t;
+      F times the compute and memory.
+    - ``shared``: one sequence ``[s_target, lanes...]``; the step embedding enters the
+      scoring MLP. About the cost of ``concat`` (its L+1 scan pads to the next power of 2).
 
-    The pure-PyTorch scan (mambapy) materialises [sequences, npo2(L+1), E*D, N] tensors:
-    ``per_step`` at batch 132 with 128 lanes needs tens of GB per Mamba layer, hence
-    ``lane_checkpoint`` (recompute each Mamba layer in backward; on by default) and the
-    ``shared`` scan in the CPU presets ``tiny`` and ``small``.
+    The pure-PyTorch scan (mambapy) materialises [sequences, npo2(length), E*width, N]
+    tensors; ``lane_checkpoint`` recomputes each Mamba layer in backward (on by
+    default) so that training keeps one layer's scan tensors at a time.
     """
 
     # encoder
@@ -61,7 +63,7 @@ class TrajLLMConfig:
     mamba_expand: int = 2
     mamba_state: int = 16
     mamba_conv: int = 4
-    lane_scan: str = "per_step"
+    lane_scan: str = "concat"
     lane_checkpoint: bool = True
     top_c: int = 2
     # decoder
@@ -151,19 +153,19 @@ _PRESETS: dict[str, dict[str, Any]] = {
     # seconds on CPU; real pretrained MiniLM weights (first 2 layers), shipped offline
     "tiny": dict(
         hidden=32, num_heads=4, backbone="minilm", backbone_layers=2, lora_rank=4,
-        lora_alpha=4.0, mamba_layers=1, mamba_state=8, lane_scan="shared", latent_dim=8,
+        lora_alpha=4.0, mamba_layers=1, mamba_state=8, latent_dim=8,
         dropout=0.0, batch_size=8, epochs=2,
     ),
     # minutes on a laptop: all 6 MiniLM layers
     "small": dict(
         hidden=64, num_heads=4, backbone="minilm", backbone_layers=None, lora_rank=16,
-        lora_alpha=16.0, mamba_layers=2, mamba_state=16, lane_scan="shared", latent_dim=16,
+        lora_alpha=16.0, mamba_layers=2, mamba_state=16, latent_dim=16,
         dropout=0.1, batch_size=32, epochs=10,
     ),
     # the published setting
     "paper": dict(
         hidden=128, num_heads=8, encoder_layers=1, backbone="gpt2", backbone_layers=None,
-        lora_rank=64, lora_alpha=64.0, mamba_layers=3, mamba_state=16, lane_scan="per_step",
+        lora_rank=64, lora_alpha=64.0, mamba_layers=3, mamba_state=16, lane_scan="concat",
         latent_dim=16,
         dropout=0.1, lr=1e-3, weight_decay=0.01, batch_size=132, epochs=50,
     ),

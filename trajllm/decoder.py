@@ -31,11 +31,13 @@ class LaplaceDecoder(nn.Module):
         self.num_modes = config.num_modes
         self.future_steps = config.future_steps
         self.latent_dim = config.latent_dim
-        self.candidate_embed = MLP(d + 1, d)
-        self.candidate_step = nn.Parameter(torch.randn(config.future_steps, d) * 0.02)
-        self.lane_attention = nn.MultiheadAttention(
-            d, config.num_heads, dropout=config.dropout, batch_first=True
-        )
+        self.uses_lanes = config.uses_lane
+        if self.uses_lanes:  # built only when used: no unused parameters in w/o Lane
+            self.candidate_embed = MLP(d + 1, d)
+            self.candidate_step = nn.Parameter(torch.randn(config.future_steps, d) * 0.02)
+            self.lane_attention = nn.MultiheadAttention(
+                d, config.num_heads, dropout=config.dropout, batch_first=True
+            )
         self.lane_norm = nn.LayerNorm(d)
         self.mode_queries = nn.Parameter(torch.randn(config.num_modes, d))
         self.mode_mlp = MLP(3 * d + config.latent_dim, d, hidden=2 * d)
@@ -55,7 +57,8 @@ class LaplaceDecoder(nn.Module):
         """Returns ``(loc [B,K,F,2], scale [B,K,F,2], mode_logits [B,K])``."""
         b, d = s_target.shape
         if (
-            lanes is not None
+            self.uses_lanes
+            and lanes is not None
             and cand_index is not None
             and cand_prob is not None
             and cand_mask is not None

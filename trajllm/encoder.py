@@ -65,6 +65,8 @@ def masked_attention(
 
     Rows of a sample with no valid key return zeros (not NaN).
     """
+    if keys.shape[1] == 0:  # no key slots at all (a batch collated with zero lanes)
+        return torch.zeros_like(query)
     has_key = key_mask.any(dim=-1)  # [B]
     safe_mask = key_mask.clone()
     safe_mask[:, 0] |= ~has_key  # one dummy key keeps the softmax finite; zeroed below
@@ -169,6 +171,7 @@ class SparseContextEncoder(nn.Module):
     ) -> None:
         super().__init__()
         self.num_agent_types = num_agent_types
+        self.hidden = hidden
         agent_in = AGENT_STEP_FEATURES + num_agent_types + 1
         self.agent_gru = MaskedGRU(agent_in, hidden)
         self.agent_mlp = MLP(hidden + num_agent_types + 1, hidden)
@@ -187,7 +190,7 @@ class SparseContextEncoder(nn.Module):
         attributes = torch.cat([one_hot.to(history.dtype), is_target], -1)  # [B, N, T+1]
         steps = feats.shape[2]
         per_step = torch.cat([feats, attributes[:, :, None].expand(-1, -1, steps, -1)], -1)
-        state = self.agent_gru(per_step.flatten(0, 1), valid.flatten(0, 1)).view(b, n, -1)
+        state = self.agent_gru(per_step.flatten(0, 1), valid.flatten(0, 1)).view(b, n, self.hidden)
         return self.agent_mlp(torch.cat([state, attributes], -1))
 
     def embed_lanes(
@@ -199,7 +202,7 @@ class SparseContextEncoder(nn.Module):
     ) -> torch.Tensor:
         b, lanes = points.shape[:2]
         feats, valid = lane_vectors(points, point_mask, connector, predecessor)
-        state = self.lane_gru(feats.flatten(0, 1), valid.flatten(0, 1)).view(b, lanes, -1)
+        state = self.lane_gru(feats.flatten(0, 1), valid.flatten(0, 1)).view(b, lanes, self.hidden)
         flags = torch.stack([connector, predecessor], -1).to(points.dtype)
         return self.lane_mlp(torch.cat([state, flags], -1))
 

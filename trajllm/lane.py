@@ -15,11 +15,18 @@ Mamba block is :class:`mambapy.mamba.MambaBlock` (pure PyTorch parallel scan); w
 
 Sequence and step conditioning (design choice, see ``TrajLLMConfig.lane_scan``):
 
+- ``concat`` (default, every preset): ``F_l = [s_target ; f~_l]`` (feature concatenation,
+  width 2D), one Mamba sequence over the L lanes per sample, and the scoring MLP gives F
+  logits per lane: ``p_{l,t} = softmax_l(MLP(S_l)_t)``. It reads Algorithm 1's shapes
+  literally (input (B, L, D), no time axis) and is the only reading whose size matches
+  the paper's Table III (w/o Lane removes 2.71M parameters; Mamba layers at width 2D
+  hold about 2.9M, at width D about 0.75M).
 - ``per_step``: for each future step t, ``X_t = [s_target + e_t, f~_1, ..., f~_L]``
   with a learned step embedding e_t; the scan is causal, so each lane token is read
   after the step-conditioned target token. Scores come from lane positions of S_t.
-- ``shared``: one ``X = [s_target, f~_1, ..., f~_L]``; the score of lane l at step t is
-  ``MLP(S_l + e_t)``.
+  F times the compute and memory of the others.
+- ``shared``: one ``X = [s_target, f~_1, ..., f~_L]``;
+  the score of lane l at step t is ``MLP(S_l + e_t)``.
 
 Valid lanes are packed to the front (in their given order, nearest first from the
 converters) before the scan, so padding never precedes a valid lane in the causal
@@ -100,14 +107,20 @@ class LaneAwareModule(nn.Module):
         self.top_c = config.top_c
         self.scan = config.lane_scan
         self.checkpoint = config.lane_checkpoint
-        self.step_embedding = nn.Parameter(torch.randn(config.future_steps, d) * 0.02)
+        width = 2 * d if self.scan == "concat" else d
+        # every parameter is used in every forward (DDP needs no find_unused_parameters)
+        self.step_embedding: nn.Parameter | None = (
+            None
+            if self.scan == "concat"
+            else nn.Parameter(torch.randn(config.future_steps, d) * 0.02)
+        )
         self.layers = nn.ModuleList(
             MambaLayer(
-                d, config.mamba_expand, config.mamba_state, config.mamba_conv, config.dropout
+                width, config.mamba_expand, config.mamba_state, config.mamba_conv, config.dropout
             )
             for _ in range(config.mamba_layers)
         )
-        self.score = MLP(d, 1)
+        self.score = MLP(width, config.future_steps if self.scan == "concat" else 1)
 
     def _scan(self, seq: torch.Tensor) -> torch.Tensor:
         """The Mamba layers; recomputed in backward when ``lane_checkpoint`` is set."""
@@ -126,16 +139,23 @@ class LaneAwareModule(nn.Module):
         steps = self.future_steps
         order = pack_valid(lane_mask)
         packed = torch.gather(lanes, 1, order[..., None].expand(-1, -1, d))
-        if self.scan == "per_step":
-            first = target[:, None, :] + self.step_embedding[None]  # [B, F, D]
-            seq = torch.cat([first[:, :, None], packed[:, None].expand(-1, steps, -1, -1)], 2)
-            seq = seq.reshape(b * steps, num_lanes + 1, d)
-            seq = self._scan(seq)
-            lane_states = seq[:, 1:].reshape(b, steps, num_lanes, d)
+        if self.scan == "concat":
+            if num_lanes == 0:
+                packed_logits = lanes.new_zeros(b, steps, 0).float()
+            else:
+                seq = torch.cat([target[:, None].expand(-1, num_lanes, -1), packed], -1)
+                packed_logits = self.score(self._scan(seq)).transpose(1, 2).float()  # [B, F, L]
         else:
-            seq = self._scan(torch.cat([target[:, None], packed], 1))
-            lane_states = seq[:, None, 1:] + self.step_embedding[None, :, None]  # [B, F, L, D]
-        packed_logits = self.score(lane_states).squeeze(-1).float()  # [B, F, L]
+            assert self.step_embedding is not None
+            if self.scan == "per_step":
+                first = target[:, None, :] + self.step_embedding[None]  # [B, F, D]
+                seq = torch.cat([first[:, :, None], packed[:, None].expand(-1, steps, -1, -1)], 2)
+                seq = self._scan(seq.reshape(b * steps, num_lanes + 1, d))
+                lane_states = seq[:, 1:].reshape(b, steps, num_lanes, d)
+            else:
+                seq = self._scan(torch.cat([target[:, None], packed], 1))
+                lane_states = seq[:, None, 1:] + self.step_embedding[None, :, None]  # [B,F,L,D]
+            packed_logits = self.score(lane_states).squeeze(-1).float()  # [B, F, L]
         logits = torch.empty_like(packed_logits)
         logits.scatter_(2, order[:, None].expand(-1, steps, -1), packed_logits)
         logits = logits.masked_fill(~lane_mask[:, None], MASKED_LOGIT)
