@@ -28,9 +28,11 @@ def register(app: typer.Typer) -> None:
         ),
         svg: bool = typer.Option(False, "--svg", help="Also write SVG."),
     ) -> None:
-        """Per sample: lane segments (grey), other agents (dark grey), the target's history
-        (blue), the ground truth (green) and the K predictions (red) with their
-        probabilities. Evaluates the run on the split first if it has no predictions."""
+        """Qualitative figures of a run's predictions, one PNG per sample (paper Figs. 9-10).
+
+        Lane segments (grey), other agents (dark grey), the target's history (blue), the
+        ground truth (green) and the K predictions (red) with their probabilities.
+        Evaluates the run on the split first if it has no predictions."""
         from trajbench import report
 
         record = report.run_record(run)
