@@ -434,6 +434,8 @@ def test_ablate_and_fewshot_cli_with_the_real_trainer(tmp_path: Path) -> None:
     assert "(1 reused from earlier)" in result.output  # the 100 % run of the ablation
     fewshot = json.loads((out / "tables" / "fewshot_k5.json").read_text())
     assert [r["train_samples"] for r in fewshot["rows"]] == [4, 8]
+    half = next(out.glob("runs/*/trajllm-full-k5-f0.5-s0/config.json"))
+    assert json.loads(half.read_text())["data"]["train_samples_used"] == 4  # as the trainer drew it
     for name in ("fewshot_k5.md", "fewshot_k5.csv", "fewshot_k5.tex"):
         assert (out / "tables" / name).is_file()
     assert (out / "figures" / "fewshot_k5.png").is_file() and (
