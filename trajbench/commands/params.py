@@ -98,6 +98,9 @@ def register(app: typer.Typer) -> None:
         backbone_layers: int | None = typer.Option(
             None, "--backbone-layers", help="use the first n blocks"
         ),
+        lane_scan: str | None = typer.Option(
+            None, "--lane-scan", help="concat (default) | per_step | shared"
+        ),
         as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
     ) -> None:
         """Count trainable and total parameters for full, no_llm, no_lora, no_lane."""
@@ -109,12 +112,20 @@ def register(app: typer.Typer) -> None:
             backbone=backbone,
             backbone_path=backbone_path,
             backbone_layers=backbone_layers,
+            lane_scan=lane_scan,
         )
         rows, label = count_variants(config)
         if as_json:
             typer.echo(
                 json.dumps(
-                    {"preset": preset_name, "k": k, "backbone": label, "variants": rows}, indent=2
+                    {
+                        "preset": preset_name,
+                        "k": k,
+                        "backbone": label,
+                        "lane_scan": config.lane_scan,
+                        "variants": rows,
+                    },
+                    indent=2,
                 )
             )
             return
@@ -137,4 +148,10 @@ def register(app: typer.Typer) -> None:
             )
         console = Console()
         console.print(table)
-        console.print(f"backbone: {label}", highlight=False)
+        console.print(f"backbone: {label}; lane scan: {config.lane_scan}", highlight=False)
+        console.print(
+            "Paper (Table III) reports trainable parameters only; its three numbers are not "
+            "additive (w/o LLM 1.69M is smaller than the 2.71M that w/o Lane removes), so no "
+            "one architecture reproduces all three. Frozen backbone weights count in 'total' only.",
+            highlight=False,
+        )
