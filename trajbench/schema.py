@@ -62,10 +62,11 @@ Global coordinates are recovered with ``global = R(-rotation) @ local + origin``
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import tempfile
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -233,17 +234,37 @@ def file_metadata(lane_segment_points: int, extra: Mapping[str, str] | None = No
     return {k.encode(): v.encode() for k, v in meta.items()}
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder + rename."""
+def default_file_mode() -> int:
+    """The mode a plainly created file gets (0o666 less the umask); mkstemp gives 0o600."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+@contextlib.contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success rename it into place.
+
+    The file appears under its final name only once complete; on any error the
+    temporary file is removed, so nothing half-written is ever left behind.
+    """
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "wb") as handle:
-            handle.write(data)
+        yield Path(tmp)
+        os.chmod(tmp, default_file_mode())
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder + rename."""
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
 
 
 def atomic_write_json(path: Path, payload: Any) -> None:
@@ -266,17 +287,10 @@ def write_shard(
         validate_row(row, lane_segment_points, where or str(path))
     table = rows_to_table(rows)
     table = table.replace_schema_metadata(file_metadata(lane_segment_points, extra_metadata))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        # dictionary-encode only the (repetitive) string columns: numeric lists gain
-        # nothing from it and it doubles the write time
+    # dictionary-encode only the (repetitive) string columns: numeric lists gain
+    # nothing from it and it doubles the write time
+    with atomic_path(path) as tmp:
         pq.write_table(table, tmp, compression="zstd", use_dictionary=_DICTIONARY_COLUMNS)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
     return table.num_rows
 
 
