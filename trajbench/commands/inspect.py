@@ -16,14 +16,21 @@ def register(app: typer.Typer) -> None:
     @app.command("inspect")
     def inspect_command(
         shards: Path = typer.Argument(..., help="Converted shard folder (with manifest.json)."),
-        split: list[str] = typer.Option(None, "--split", help="Split(s) to summarise (default: all); "
-                                        "the first one is plotted. Repeatable."),
+        split: list[str] = typer.Option(
+            None,
+            "--split",
+            help="Split(s) to summarise (default: all); the first one is plotted. Repeatable.",
+        ),
         plot: int = typer.Option(0, "--plot", help="Draw this many samples as PNG (needs --out)."),
         out: Path | None = typer.Option(None, "--out", help="Folder for the PNGs."),
-        seed: int | None = typer.Option(None, "--seed", help="Draw the plotted samples with this seed "
-                                        "(default: the first N in file order)."),
-        sample: list[str] = typer.Option(None, "--sample", help="Plot this sample id (repeatable; "
-                                         "instead of --plot N)."),
+        seed: int | None = typer.Option(
+            None,
+            "--seed",
+            help="Draw the plotted samples with this seed (default: the first N in file order).",
+        ),
+        sample: list[str] = typer.Option(
+            None, "--sample", help="Plot this sample id (repeatable; instead of --plot N)."
+        ),
     ) -> None:
         """Print samples per split, agents and lanes per sample, history lengths, speeds; draw samples."""
         from trajbench.inspect import plot_samples, summarize, summary_table
@@ -35,8 +42,9 @@ def register(app: typer.Typer) -> None:
         console = Console()
         console.print(summary_table(summarize(shards, splits or None)))
         if (plot or wanted) and out is not None:
-            paths = plot_samples(shards, splits[0] if splits else None, plot, out, seed=seed,
-                                 sample_ids=wanted)
+            paths = plot_samples(
+                shards, splits[0] if splits else None, plot, out, seed=seed, sample_ids=wanted
+            )
             console.print(f"wrote {len(paths)} plot(s) to {out}")
             for path in paths:
                 console.print(f"  {path}", highlight=False)
