@@ -226,6 +226,7 @@ def main() -> None:
     if args.case:
         print(json.dumps(run_case(args.case, args.quick)))
         return
+    load_at_start = os.getloadavg()
     results = []
     for case in cases():
         command = [sys.executable, __file__, "--case", case] + (["--quick"] if args.quick else [])
@@ -244,14 +245,13 @@ def main() -> None:
             "torch_threads": torch.get_num_threads(),
             "torch": torch.__version__,
             "cuda": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
-            "load_average_at_start": os.getloadavg(),
-            "load_average_at_end": None,
+            "load_average_at_start": load_at_start,
+            "load_average_at_end": os.getloadavg(),
         },
         "quick": args.quick,
         "paper_reference": "98 ms per batch of 12 on one RTX 4090 (Traj-LLM); PGP 215 ms, LAformer 115 ms",
         "results": results,
     }
-    payload["machine"]["load_average_at_end"] = os.getloadavg()
     write_atomic(args.output, payload)
     print_table(results)
     print(f"wrote {args.output}")
