@@ -1,12 +1,19 @@
-"""Shared dataroot fixtures (only dataroot fixtures live here)."""
+"""Suite-wide settings and the shared dataroot fixtures."""
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+import torch
 
 from converters.synthetic import SynthConfig, write_dataroot
+
+# Tiny models on a 2-core machine: one intra-op thread is faster and deterministic.
+torch.set_num_threads(1)
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 
 
 @pytest.fixture(scope="session")

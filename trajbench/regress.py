@@ -56,7 +56,7 @@ UPDATE_COMMAND = "trajbench regress --baseline {path} --update"
 class RegressConfig:
     """The fixed configuration of the regression run (kept small: < 2 min on 2 cores)."""
 
-    scenes: int = 3
+    scenes: int = 6
     synth_seed: int = 0
     synth_version: str = "v1.0-trainval"
     train_split: str = "train"
@@ -65,8 +65,8 @@ class RegressConfig:
     variant: str = "full"
     k: int = 5
     seed: int = 0
-    epochs: int = 2
-    fraction: float = 0.25
+    epochs: int = 8
+    fraction: float = 1.0
     batch_size: int = 8
     max_agents: int = 8
     max_lanes: int = 32
