@@ -1050,10 +1050,10 @@ class DemoConfig:
     """
 
     out: Path
-    scenes: int = 3
+    scenes: int = 6
     seed: int = 0
     ks: tuple[int, ...] = (5, 10)
-    epochs: int = 2
+    epochs: int = 8
     ratios: tuple[float, ...] = (0.25, 0.5)
     preset: str = "tiny"
     backbone: str = "minilm"

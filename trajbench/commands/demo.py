@@ -17,8 +17,8 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(
             Path("results/demo"), "--out", help="Folder for data, runs and results."
         ),
-        scenes: int = typer.Option(3, "--scenes", help="Synthetic scenes to generate."),
-        epochs: int = typer.Option(2, "--epochs", help="Epochs per run."),
+        scenes: int = typer.Option(6, "--scenes", help="Synthetic scenes to generate."),
+        epochs: int = typer.Option(8, "--epochs", help="Epochs per run."),
         jobs: int | None = typer.Option(
             None, "--jobs", help="Parallel runs (default: min(4, CPU count))."
         ),
