@@ -16,6 +16,7 @@ import typer
 from rich.console import Console
 from typer.core import TyperCommand
 
+from trajbench.commands import sweep_options as o
 from trajbench.errors import ConfigError
 
 MULTI_VALUE_OPTIONS = ("--k", "--seeds", "--variants", "--baselines")
@@ -114,44 +115,22 @@ def register(app: typer.Typer) -> None:
 
     @app.command("ablate", cls=MultiValueCommand)
     def ablate(
-        shards: Path = typer.Option(
-            ..., "--shards", help="Converted shard folder (trajbench convert / synth)."
-        ),
-        out: Path = typer.Option(
-            ..., "--out", help="Results folder (runs, tables); reruns reuse finished runs."
-        ),
-        preset: str = typer.Option("tiny", "--preset", help="Model preset: tiny | small | paper."),
-        k: list[str] = typer.Option(
-            None, "--k", help="Numbers of modes K, e.g. --k 5 10 (default 5 10)."
-        ),
-        seeds: list[str] = typer.Option(
-            None, "--seeds", help="Seeds, e.g. --seeds 0 1 2 (default 0)."
-        ),
-        jobs: int = typer.Option(1, "--jobs", help="Runs trained in parallel (processes)."),
-        epochs: int | None = typer.Option(None, "--epochs", help="Epochs (default: the preset's)."),
-        batch_size: int | None = typer.Option(
-            None, "--batch-size", help="Global batch size (default: preset)."
-        ),
-        lr: float | None = typer.Option(None, "--lr", help="Learning rate (default: preset)."),
-        backbone: str | None = typer.Option(
-            None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: preset)."
-        ),
-        backbone_path: Path | None = typer.Option(
-            None, "--backbone-path", help="Local pretrained GPT-2 directory."
-        ),
-        device: str = typer.Option("cpu", "--device", help="cpu | cuda | cuda:N."),
-        train_split: str | None = typer.Option(
-            None, "--train-split", help="Default: train, else mini_train."
-        ),
-        val_split: str | None = typer.Option(
-            None, "--val-split", help="Default: val, else mini_val."
-        ),
-        max_agents: int = typer.Option(
-            32, "--max-agents", help="Agents per sample, nearest first (incl. the target)."
-        ),
-        max_lanes: int = typer.Option(
-            128, "--max-lanes", help="Lane segments per sample, nearest first."
-        ),
+        shards: o.Shards,
+        out: o.Out,
+        preset: o.Preset = "tiny",
+        k: o.Ks = None,
+        seeds: o.Seeds = None,
+        jobs: o.Jobs = 1,
+        epochs: o.Epochs = None,
+        batch_size: o.BatchSize = None,
+        lr: o.LearningRate = None,
+        backbone: o.Backbone = None,
+        backbone_path: o.BackbonePath = None,
+        device: o.Device = "cpu",
+        train_split: o.TrainSplit = None,
+        val_split: o.ValSplit = None,
+        max_agents: o.MaxAgents = 32,
+        max_lanes: o.MaxLanes = 128,
         variants: list[str] = typer.Option(
             None, "--variants", help="Subset of full no_llm no_lora no_lane (default all)."
         ),
@@ -164,7 +143,7 @@ def register(app: typer.Typer) -> None:
         no_lstm: bool = typer.Option(
             False, "--no-lstm", help="Do not train the learned LSTM baseline."
         ),
-        no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+        no_progress: o.NoProgress = False,
     ) -> None:
         """Train and evaluate Traj-LLM and its ablations (w/o LLM, w/o LoRA, w/o Lane) on the
         same data and seeds, evaluate the baselines on the same val split, and write the

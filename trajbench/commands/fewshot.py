@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import typer
 from rich.console import Console
 
+from trajbench.commands import sweep_options as o
 from trajbench.commands.ablate import MultiValueCommand, settings_from_options
 
 
@@ -15,8 +14,8 @@ def register(app: typer.Typer) -> None:
 
     @app.command("fewshot", cls=MultiValueCommand)
     def fewshot(
-        shards: Path = typer.Option(..., "--shards", help="Converted shard folder."),
-        out: Path = typer.Option(..., "--out", help="Results folder (runs, tables, figures)."),
+        shards: o.Shards,
+        out: o.Out,
         ratios: str = typer.Option(
             "0.1..0.5",
             "--ratios",
@@ -25,41 +24,23 @@ def register(app: typer.Typer) -> None:
         step: float | None = typer.Option(
             None, "--step", help="Step of a --ratios range (default 0.1)."
         ),
-        preset: str = typer.Option("tiny", "--preset", help="Model preset: tiny | small | paper."),
-        k: list[str] = typer.Option(
-            None, "--k", help="Numbers of modes K, e.g. --k 5 10 (default 5 10)."
-        ),
-        seeds: list[str] = typer.Option(
-            None, "--seeds", help="Seeds, e.g. --seeds 0 1 2 (default 0)."
-        ),
-        jobs: int = typer.Option(1, "--jobs", help="Runs trained in parallel (processes)."),
-        epochs: int | None = typer.Option(None, "--epochs", help="Epochs (default: the preset's)."),
-        batch_size: int | None = typer.Option(
-            None, "--batch-size", help="Global batch size (default: preset)."
-        ),
-        lr: float | None = typer.Option(None, "--lr", help="Learning rate (default: preset)."),
-        backbone: str | None = typer.Option(
-            None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: preset)."
-        ),
-        backbone_path: Path | None = typer.Option(
-            None, "--backbone-path", help="Local pretrained GPT-2 directory."
-        ),
-        device: str = typer.Option("cpu", "--device", help="cpu | cuda | cuda:N."),
-        train_split: str | None = typer.Option(
-            None, "--train-split", help="Default: train, else mini_train."
-        ),
-        val_split: str | None = typer.Option(
-            None, "--val-split", help="Default: val, else mini_val."
-        ),
-        max_agents: int = typer.Option(
-            32, "--max-agents", help="Agents per sample, nearest first (incl. the target)."
-        ),
-        max_lanes: int = typer.Option(
-            128, "--max-lanes", help="Lane segments per sample, nearest first."
-        ),
+        preset: o.Preset = "tiny",
+        k: o.Ks = None,
+        seeds: o.Seeds = None,
+        jobs: o.Jobs = 1,
+        epochs: o.Epochs = None,
+        batch_size: o.BatchSize = None,
+        lr: o.LearningRate = None,
+        backbone: o.Backbone = None,
+        backbone_path: o.BackbonePath = None,
+        device: o.Device = "cpu",
+        train_split: o.TrainSplit = None,
+        val_split: o.ValSplit = None,
+        max_agents: o.MaxAgents = 32,
+        max_lanes: o.MaxLanes = 128,
         variant: str = typer.Option("full", "--variant", help="Which Traj-LLM variant to train."),
         no_full: bool = typer.Option(False, "--no-full", help="Skip the 100 % reference run."),
-        no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+        no_progress: o.NoProgress = False,
     ) -> None:
         """Train on nested seeded subsets of the training split (each ratio), always
         evaluate on the same full val split, and write Tables VII/VIII and the curves of
