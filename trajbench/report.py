@@ -779,7 +779,9 @@ def qualitative_scenes(
         future = place(sample["target_future"][sample["target_future_mask"]])
         title = (
             f"{sample_id} | {run.get('model', '?')} {run.get('variant', '')} K={len(probabilities)} | "
-            f"{split} | {frame} frame"
+            f"{split} | {frame} frame\n{record.get('data', {}).get('source', '?')} | "
+            f"{record.get('model', {}).get('backbone', '?')} | preset {run.get('preset', '?')} | "
+            f"seed {run.get('seed', '?')} | commit {record.get('git_commit', '?')}"
         )
         scenes.append(
             SampleScene(
