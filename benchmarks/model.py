@@ -83,14 +83,8 @@ def _sync(device: str) -> None:
         torch.cuda.synchronize()
 
 
-def run_inference(preset_name: str, device: str, lane_scan: str, repeats: int) -> dict[str, Any]:
-    from trajllm import backbone_label, build_model, count_trainable_parameters, preset
-
-    config = preset(preset_name, backbone="random-gpt2", lane_scan=lane_scan)
-    model = build_model(config).to(device).eval()
-    batch = synthetic_batch(12, agents=16, lanes=128, device=device)
-    if device == "cuda":
-        torch.cuda.reset_peak_memory_stats()
+def _forward_times(model: torch.nn.Module, batch: Any, repeats: int, device: str) -> list[float]:
+    """Seconds per forward pass, after two warm-up passes."""
     times = []
     with torch.no_grad():
         for i in range(repeats + 2):
@@ -98,8 +92,26 @@ def run_inference(preset_name: str, device: str, lane_scan: str, repeats: int) -
             start = time.perf_counter()
             model(batch)
             _sync(device)
-            if i >= 2:  # two warm-up passes
+            if i >= 2:
                 times.append(time.perf_counter() - start)
+    return times
+
+
+def run_inference(preset_name: str, device: str, lane_scan: str, repeats: int) -> dict[str, Any]:
+    """Latency of the full model and, as the same-run reference, of its w/o-LLM variant
+    on the same batch in the same process: their ratio is the backbone's share, which
+    carries over between machines better than the absolute time."""
+    from trajllm import backbone_label, build_model, count_trainable_parameters, preset
+
+    config = preset(preset_name, backbone="random-gpt2", lane_scan=lane_scan)
+    model = build_model(config).to(device).eval()
+    batch = synthetic_batch(12, agents=16, lanes=128, device=device)
+    if device == "cuda":
+        torch.cuda.reset_peak_memory_stats()
+    times = _forward_times(model, batch, repeats, device)
+    reference = build_model(preset(preset_name, backbone="random-gpt2", lane_scan=lane_scan,
+                                   variant="no_llm")).to(device).eval()
+    reference_times = _forward_times(reference, batch, repeats, device)
     result: dict[str, Any] = {
         "kind": "inference",
         "preset": preset_name,
@@ -113,6 +125,9 @@ def run_inference(preset_name: str, device: str, lane_scan: str, repeats: int) -
         "ms_per_batch_median": 1000 * statistics.median(times),
         "ms_per_batch_min": 1000 * min(times),
         "repeats": len(times),
+        "reference": "the same preset's no_llm variant, same batch, same process",
+        "reference_ms_per_batch_median": 1000 * statistics.median(reference_times),
+        "ratio_to_reference": statistics.median(times) / statistics.median(reference_times),
         "ratio_to_paper_98ms": statistics.median(times) * 1000 / PAPER_MS_PER_BATCH_OF_12,
     }
     if device == "cuda":
@@ -190,13 +205,16 @@ def print_table(results: list[dict[str, Any]]) -> None:
     from rich.table import Table
 
     table = Table(title="Traj-LLM model benchmark")
-    for column in ("case", "device", "batch", "trainable", "result", "vs paper", "memory"):
+    for column in ("case", "device", "batch", "trainable", "result", "ratios", "memory"):
         table.add_column(column)
     for r in results:
         name = f"{r['kind']} {r['preset']} ({r['lane_scan']})"
         if r["kind"] == "inference":
             value = f"{r['ms_per_batch_median']:.1f} ms/batch"
-            ratio = f"{r['ratio_to_paper_98ms']:.2f}x of 98 ms (RTX 4090)"
+            ratio = (
+                f"{r['ratio_to_reference']:.1f}x w/o LLM (same run); "
+                f"{r['ratio_to_paper_98ms']:.1f}x of 98 ms (RTX 4090)"
+            )
             memory = f"{r['cuda_peak_mb']:.0f} MB GPU" if "cuda_peak_mb" in r else "-"
         else:
             value = f"{r['samples_per_s']:.1f} samples/s"
