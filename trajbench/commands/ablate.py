@@ -16,7 +16,7 @@ import typer
 from rich.console import Console
 from typer.core import TyperCommand
 
-from trajbench.commands import sweep_options as o
+from trajbench.commands import options as o
 from trajbench.errors import ConfigError
 
 MULTI_VALUE_OPTIONS = ("--k", "--seeds", "--variants", "--baselines")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import typer
 from rich.console import Console
 
-from trajbench.commands import sweep_options as o
+from trajbench.commands import options as o
 from trajbench.commands.ablate import MultiValueCommand, settings_from_options
 
 

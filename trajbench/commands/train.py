@@ -10,6 +10,7 @@ from pathlib import Path
 
 import typer
 
+from trajbench.commands import options as o
 from trajbench.experiment import RunConfig, train
 
 
@@ -24,7 +25,7 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(
             ..., "--out", help="Run directory to create (or continue with --resume)."
         ),
-        preset: str = typer.Option("tiny", "--preset", help="Model preset: tiny | small | paper."),
+        preset: o.Preset = "tiny",
         variant: str = typer.Option("full", "--variant", help="full | no_llm | no_lora | no_lane."),
         k: int = typer.Option(5, "--k", help="Number of predicted modes K (5 or 10 in the paper)."),
         fraction: float = typer.Option(
@@ -33,13 +34,9 @@ def register(app: typer.Typer) -> None:
         seed: int = typer.Option(
             0, "--seed", help="Seed of the model init, data order and subset."
         ),
-        epochs: int | None = typer.Option(None, "--epochs", help="Epochs (default: the preset's)."),
-        batch_size: int | None = typer.Option(
-            None, "--batch-size", help="Global batch size (default: the preset's)."
-        ),
-        lr: float | None = typer.Option(
-            None, "--lr", help="AdamW learning rate (default: the preset's)."
-        ),
+        epochs: o.Epochs = None,
+        batch_size: o.BatchSize = None,
+        lr: o.LearningRate = None,
         weight_decay: float | None = typer.Option(
             None, "--weight-decay", help="AdamW weight decay (default: the preset's)."
         ),
@@ -49,28 +46,18 @@ def register(app: typer.Typer) -> None:
         grad_clip: float | None = typer.Option(
             None, "--grad-clip", help="Clip the gradient norm to this value."
         ),
-        backbone: str | None = typer.Option(
-            None, "--backbone", help="gpt2 | minilm | random-gpt2 (default: the preset's)."
-        ),
+        backbone: o.Backbone = None,
         backbone_path: str | None = typer.Option(
             None, "--backbone-path", help="Local folder of pretrained backbone weights."
         ),
         model: str = typer.Option(
             "trajllm", "--model", help="trajllm | lstm (the learned baseline)."
         ),
-        train_split: str | None = typer.Option(
-            None, "--train-split", help="Default: train, else mini_train."
-        ),
-        val_split: str | None = typer.Option(
-            None, "--val-split", help="Default: val, else mini_val."
-        ),
-        device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
-        max_agents: int = typer.Option(
-            32, "--max-agents", help="Agents per sample kept (target + nearest)."
-        ),
-        max_lanes: int = typer.Option(
-            128, "--max-lanes", help="Lane segments per sample kept (nearest)."
-        ),
+        train_split: o.TrainSplit = None,
+        val_split: o.ValSplit = None,
+        device: o.Device = "cpu",
+        max_agents: o.MaxAgents = 32,
+        max_lanes: o.MaxLanes = 128,
         threads: int | None = typer.Option(
             None, "--threads", help="torch CPU threads (default: torch's)."
         ),

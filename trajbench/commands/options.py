@@ -1,4 +1,4 @@
-"""Options shared by the sweep commands (`ablate`, `fewshot`), declared once.
+"""Options shared by the training commands (`train`, `ablate`, `fewshot`), declared once.
 
 Each alias is an ``Annotated`` type carrying its ``typer.Option``; a command writes
 ``preset: Preset = "tiny"`` and gets the same flag, help text and parsing everywhere.
