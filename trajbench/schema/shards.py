@@ -1,0 +1,326 @@
+"""Shard files of sample schema v1.0: writing, the manifest, checked reading, verification.
+
+A shard is one zstd Parquet file ``<root>/<split>/shard-NNNNN.parquet`` written
+atomically by :func:`write_shard`; ``<root>/manifest.json`` (the commit point of a
+conversion) lists every shard with its rows, bytes and sha256. Every reader goes
+through :func:`read_split_columns` / :func:`open_shard`, which refuse with a one-line
+:class:`~trajbench.errors.DataError` naming the file: a shard missing from or not listed
+in the manifest, a size or footer row count that differs from it, an unreadable
+(truncated, empty, foreign) Parquet file, a wrong schema version or missing columns, a
+total that differs from ``splits[split].samples``, and NaN / infinite coordinates
+(:func:`check_finite`). :func:`verify_split` (``trajbench inspect --verify``) also
+recomputes every sha256.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from trajbench.errors import DataError
+from trajbench.io import atomic_path, file_sha256, read_json
+from trajbench.schema.columns import (
+    _DICTIONARY_COLUMNS,
+    ARROW_SCHEMA,
+    COLUMNS,
+    FLOAT_COLUMNS,
+    SCHEMA_VERSION,
+    file_metadata,
+    rows_to_table,
+    validate_row,
+)
+
+
+def write_shard(
+    rows: Sequence[Mapping[str, Any]],
+    path: Path,
+    lane_segment_points: int,
+    where: str = "",
+    extra_metadata: Mapping[str, str] | None = None,
+) -> int:
+    """Validate ``rows`` and write them as one zstd Parquet shard, atomically.
+
+    The shard appears under its final name only once it is complete: it is written
+    to a hidden temporary file in the same directory and renamed. Returns the row count.
+    """
+    for row in rows:
+        validate_row(row, lane_segment_points, where or str(path))
+    table = rows_to_table(rows)
+    table = table.replace_schema_metadata(file_metadata(lane_segment_points, extra_metadata))
+    # dictionary-encode only the (repetitive) string columns: numeric lists gain
+    # nothing from it and it doubles the write time
+    try:
+        with atomic_path(path) as tmp:
+            pq.write_table(table, tmp, compression="zstd", use_dictionary=_DICTIONARY_COLUMNS)
+    except OSError as error:  # pyarrow's messages do not name the file
+        raise OSError(
+            error.errno, f"cannot write the shard ({error.strerror or error})", str(path)
+        ) from None
+    return table.num_rows
+
+
+def shard_paths(root: Path, split: str) -> list[Path]:
+    """The finished shards of one split (temporary files are never listed)."""
+    folder = Path(root) / split
+    if not folder.is_dir():
+        raise DataError(f"{root}: no split '{split}' (expected folder {folder})")
+    return sorted(p for p in folder.glob("shard-*.parquet"))
+
+
+def read_manifest(root: Path) -> dict[str, Any]:
+    """``ROOT/manifest.json``, checked to be a JSON object of this schema version."""
+    path = Path(root) / "manifest.json"
+    if not path.is_file():
+        raise DataError(f"{root}: no manifest.json; is this a trajbench shard folder?")
+    manifest = read_json(path, "manifest")
+    if not isinstance(manifest, dict):
+        raise DataError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
+    if manifest.get("schema_version") != SCHEMA_VERSION:
+        raise DataError(
+            f"{path}: schema version {manifest.get('schema_version')!r}, "
+            f"this trajbench reads {SCHEMA_VERSION!r}; convert the data again"
+        )
+    return manifest
+
+
+def shard_record(path: Path, sha256: str | None = None) -> dict[str, Any]:
+    """What the manifest stores per shard: file name, rows, bytes and sha256."""
+    path = Path(path)
+    return {
+        "file": path.name,
+        "rows": open_shard(path).metadata.num_rows,
+        "bytes": path.stat().st_size,
+        "sha256": sha256 or file_sha256(path),
+    }
+
+
+def open_shard(path: Path, expected: Mapping[str, Any] | None = None) -> pq.ParquetFile:
+    """Open a shard's footer and check it; every problem is a one-line DataError naming it.
+
+    Checked: the file is Parquet (not truncated), written by trajbench with this schema
+    version and with every schema column; and, given its manifest entry ``expected``
+    (``rows``, ``bytes``), that its size and footer row count still match (a cheap check
+    against truncation and replacement; the full sha256 is checked by :func:`verify_split`).
+    """
+    path = Path(path)
+    if expected is not None:
+        size = path.stat().st_size
+        if "bytes" in expected and size != int(expected["bytes"]):
+            raise DataError(
+                f"{path}: {size} bytes, the manifest says {expected['bytes']}; the shard was "
+                "truncated or replaced after conversion (convert again)"
+            )
+    try:
+        handle = pq.ParquetFile(path)
+    except (pa.ArrowException, OSError, ValueError) as error:
+        raise DataError(
+            f"{path}: not a readable Parquet shard, truncated or not written by trajbench "
+            f"({type(error).__name__}: {error})"
+        ) from None
+    meta = handle.schema_arrow.metadata or {}
+    version = meta.get(b"trajbench.schema_version", b"?").decode(errors="replace")
+    if version != SCHEMA_VERSION:
+        raise DataError(f"{path}: schema version {version!r}, expected {SCHEMA_VERSION!r}")
+    names = set(handle.schema_arrow.names)
+    missing = [c for c in COLUMNS if c not in names]
+    if missing:
+        raise DataError(f"{path}: not a trajbench shard: missing columns {missing}")
+    if (
+        expected is not None
+        and "rows" in expected
+        and handle.metadata.num_rows != int(expected["rows"])
+    ):
+        raise DataError(
+            f"{path}: {handle.metadata.num_rows} rows, the manifest says {expected['rows']}"
+        )
+    return handle
+
+
+def _expected_shards(
+    root: Path, split: str, manifest: Mapping[str, Any] | None
+) -> dict[str, dict[str, Any]] | None:
+    listed = (manifest or {}).get("shards", {})
+    entries = listed.get(split) if isinstance(listed, dict) else None
+    if not isinstance(entries, list):
+        return None
+    out: dict[str, dict[str, Any]] = {}
+    for entry in entries:
+        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
+            raise DataError(
+                f"{Path(root) / 'manifest.json'}: malformed shard entry {entry!r} of split {split!r}"
+            )
+        out[entry["file"]] = entry
+    return out
+
+
+def _manifest_count(manifest: Mapping[str, Any] | None, split: str, key: str) -> int | None:
+    entry = (
+        (manifest or {}).get("splits", {}).get(split)
+        if isinstance((manifest or {}).get("splits"), dict)
+        else None
+    )
+    if isinstance(entry, dict) and isinstance(entry.get(key), int):
+        return int(entry[key])
+    if key == "samples" and isinstance(entry, int) and not isinstance(entry, bool):
+        return entry
+    return None
+
+
+def split_shards(
+    root: Path, split: str, manifest: Mapping[str, Any] | None = None
+) -> list[tuple[Path, dict[str, Any] | None]]:
+    """The shards of a split with their manifest entries, checked against the manifest.
+
+    A shard the manifest lists but the folder lacks (or the other way round), or a
+    shard count that differs from ``splits[split].shards``, is a DataError: a deleted
+    shard must not silently shrink the data set.
+    """
+    root = Path(root)
+    paths = shard_paths(root, split)
+    manifest_path = root / "manifest.json"
+    expected = _expected_shards(root, split, manifest)
+    if expected is not None:
+        on_disk = {p.name for p in paths}
+        missing = sorted(set(expected) - on_disk)
+        if missing:
+            raise DataError(
+                f"{root / split}: shard(s) {missing} listed in {manifest_path} are missing"
+            )
+        extra = sorted(on_disk - set(expected))
+        if extra:
+            raise DataError(
+                f"{root / split}: shard(s) {extra} are not listed in {manifest_path}; "
+                "they belong to another conversion"
+            )
+    count = _manifest_count(manifest, split, "shards")
+    if count is not None and count != len(paths):
+        raise DataError(
+            f"{root / split}: {len(paths)} shard(s), {manifest_path} says {count}; "
+            "a shard was deleted or added after conversion"
+        )
+    if not paths:
+        raise DataError(f"{root}/{split}: no shards")
+    return [(p, expected.get(p.name) if expected is not None else None) for p in paths]
+
+
+def check_finite(table: pa.Table, where: str) -> None:
+    """Refuse NaN / infinite coordinates in the float columns present in ``table``."""
+    ids = table.column("sample_id") if "sample_id" in table.column_names else None
+    for name in FLOAT_COLUMNS:
+        if name not in table.column_names:
+            continue
+        column = table.column(name).combine_chunks()
+        if isinstance(column, pa.ListArray):
+            values = column.values.to_numpy(zero_copy_only=False)
+            start = int(column.offsets[0].as_py())
+            values = values[start : int(column.offsets[-1].as_py())]
+        else:
+            values = column.to_numpy(zero_copy_only=False)
+        finite = np.isfinite(values)
+        if finite.all():
+            continue
+        bad = int(np.flatnonzero(~finite)[0])
+        if isinstance(column, pa.ListArray):
+            offsets = column.offsets.to_numpy() - start
+            row = int(np.searchsorted(offsets, bad, side="right") - 1)
+        else:
+            row = bad
+        sample = f" (sample {ids[row].as_py()})" if ids is not None else ""
+        raise DataError(f"{where}: row {row}{sample}: non-finite value in {name}")
+
+
+def read_shard(
+    path: Path, columns: Sequence[str] | None = None, expected: Mapping[str, Any] | None = None
+) -> pa.Table:
+    """One checked shard (see :func:`open_shard`) as an Arrow table, finite coordinates."""
+    handle = open_shard(path, expected)
+    try:
+        table = handle.read(columns=list(columns) if columns is not None else None)
+    except (pa.ArrowException, OSError, ValueError) as error:
+        raise DataError(
+            f"{path}: cannot read the shard, corrupt? ({type(error).__name__}: {error})"
+        ) from None
+    check_finite(table, str(path))
+    return table
+
+
+def _manifest_if_any(root: Path) -> dict[str, Any] | None:
+    return read_manifest(root) if (Path(root) / "manifest.json").is_file() else None
+
+
+def read_split_columns(root: Path, split: str, columns: Sequence[str] | None = None) -> pa.Table:
+    """Checked shards of a split (all columns or the given ones) as one Arrow table.
+
+    Every shard is opened through :func:`read_shard`; the shard list and the total row
+    count are checked against ``manifest.json`` when the folder has one.
+    """
+    root = Path(root)
+    manifest = _manifest_if_any(root)
+    tables = []
+    for path, entry in split_shards(root, split, manifest):
+        table = read_shard(path, columns, entry)
+        if columns is None:
+            meta = table.schema.metadata or {}
+            try:
+                table = table.cast(ARROW_SCHEMA.with_metadata(meta))
+            except (pa.ArrowException, ValueError) as error:
+                raise DataError(
+                    f"{path}: columns do not match the trajbench schema ({error})"
+                ) from None
+        tables.append(table)
+    result = pa.concat_tables(tables, promote_options="none")
+    samples = _manifest_count(manifest, split, "samples")
+    if samples is not None and samples != result.num_rows:
+        raise DataError(
+            f"{root / split}: {result.num_rows} samples in the shards, "
+            f"{root / 'manifest.json'} says {samples}"
+        )
+    return result
+
+
+def split_row_count(root: Path, split: str) -> int:
+    """Samples of a split from the shard footers only (cheap), checked like :func:`read_split`:
+    the shard list and row counts against the manifest, every footer readable."""
+    root = Path(root)
+    manifest = _manifest_if_any(root)
+    total = sum(
+        open_shard(path, entry).metadata.num_rows
+        for path, entry in split_shards(root, split, manifest)
+    )
+    samples = _manifest_count(manifest, split, "samples")
+    if samples is not None and samples != total:
+        raise DataError(
+            f"{root / split}: {total} samples in the shards, {root / 'manifest.json'} says {samples}"
+        )
+    return total
+
+
+def read_split(root: Path, split: str) -> pa.Table:
+    """All shards of a split as one Arrow table, checked (see :func:`read_split_columns`)."""
+    return read_split_columns(root, split, None)
+
+
+def verify_split(root: Path, split: str) -> int:
+    """Check every shard of a split against its manifest sha256; returns the shard count."""
+    root = Path(root)
+    manifest = read_manifest(root)
+    pairs = split_shards(root, split, manifest)
+    for path, entry in pairs:
+        if entry is None or "sha256" not in entry:
+            raise DataError(
+                f"{root / 'manifest.json'}: no checksum for {path}; the folder was converted "
+                "by an older trajbench (convert again to get checksums)"
+            )
+        open_shard(path, entry)
+        digest = file_sha256(path)
+        if digest != entry["sha256"]:
+            raise DataError(
+                f"{path}: sha256 {digest[:16]}... differs from the manifest's "
+                f"{str(entry['sha256'])[:16]}...; the file changed after conversion"
+            )
+    return len(pairs)
