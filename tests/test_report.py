@@ -462,7 +462,10 @@ def test_fewshot_figure_draws_bands_and_the_reference_line(
     from trajbench.bootstrap import Interval
 
     drawn: list[object] = []
-    monkeypatch.setattr(report, "save_figure", lambda figure, stem, *a: drawn.append(figure) or [])
+    # fewshot_figure saves through its own module's save_figure
+    monkeypatch.setattr(
+        report.figures, "save_figure", lambda figure, stem, *a: drawn.append(figure) or []
+    )
     points = [
         report.CurvePoint(
             r,

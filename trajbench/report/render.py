@@ -1,0 +1,346 @@
+"""Render a :class:`~trajbench.report.table.Table` as Markdown, CSV, JSON or LaTeX, and
+write it (:func:`write_table`).
+
+Interval cells (:class:`~trajbench.bootstrap.Interval`, columns of kind ``interval``)
+print ``estimate [low, high]``; where the interval excludes zero the cell is marked with
+a dagger (``†`` in Markdown, ``$^\\dagger$`` in LaTeX) and the table carries a legend line.
+
+Every written table carries its :class:`~trajbench.provenance.Provenance` (data source,
+backbone, preset, seeds, commit, date, command): Markdown as a list under the table,
+CSV as leading ``# key: value`` comment lines (read with
+``pandas.read_csv(path, comment="#")``), JSON under ``"provenance"``, LaTeX as comment
+lines plus a footnote inside the table. All files are written atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Iterable, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from trajbench.bootstrap import Interval, format_interval
+from trajbench.errors import ConfigError
+from trajbench.io import atomic_write_bytes, atomic_write_json
+from trajbench.report.table import Column, Stat, Table, format_params, has_intervals
+
+TABLE_FORMATS = ("md", "csv", "json", "tex")
+
+DAGGER = "†"
+INTERVAL_LEGEND = (
+    "† the 95 % paired-bootstrap interval of the difference excludes zero "
+    "(resampling seeds and samples; see trajbench.bootstrap)."
+)
+
+
+# ----------------------------------------------------------------------------- cells
+
+
+def _plain(value: Any, column: Column) -> tuple[str, str | None]:
+    """(main text, spread text or None) for a cell, no highlighting, no escaping."""
+    if value is None:
+        return "-", None
+    if isinstance(value, Interval):  # differences carry a sign, a mean's interval none
+        return format_interval(value, column.decimals, signed=column.kind == "interval"), None
+    if column.kind == "check":
+        return ("yes" if value else "-"), None
+    if column.kind == "params":
+        return format_params(value), None
+    if column.kind == "int":
+        return f"{int(value)}", None
+    if column.kind == "text":
+        return str(value), None
+    if isinstance(value, Stat):
+        spread = None if value.std is None else f"{value.std:.{column.decimals}f}"
+        return f"{value.mean:.{column.decimals}f}", spread
+    return f"{float(value):.{column.decimals}f}", None
+
+
+_LATEX_SPECIAL = {
+    "\\": r"\textbackslash{}",
+    "&": r"\&",
+    "%": r"\%",
+    "$": r"\$",
+    "#": r"\#",
+    "_": r"\_",
+    "{": r"\{",
+    "}": r"\}",
+    "~": r"\textasciitilde{}",
+    "^": r"\textasciicircum{}",
+    # the non-ASCII signs the tables print, in math mode (plain pdflatex has no glyphs)
+    "±": r"$\pm$",
+    "Δ": r"$\Delta$",
+    "†": r"$^\dagger$",
+    "≥": r"$\geq$",
+}
+
+
+def latex_escape(text: str) -> str:
+    """Escape LaTeX's special characters in plain text."""
+    return "".join(_LATEX_SPECIAL.get(ch, ch) for ch in text)
+
+
+def _markdown_cell(value: Any, column: Column, mark: str | None) -> str:
+    main, spread = _plain(value, column)
+    if column.kind == "check":
+        main = "✓" if value else "-"
+    main = main.replace("|", r"\|")
+    if isinstance(value, Interval) and column.kind == "interval" and value.excludes_zero:
+        main = f"{main} {DAGGER}"
+    if mark == "best":
+        main = f"**{main}**"
+    elif mark == "second":
+        main = f"<u>{main}</u>"
+    return f"{main} ± {spread}" if spread is not None else main
+
+
+def _latex_cell(value: Any, column: Column, mark: str | None) -> str:
+    main, spread = _plain(value, column)
+    if column.kind == "check":
+        return r"$\checkmark$" if value else "-"
+    main = latex_escape(main)
+    if isinstance(value, Interval) and column.kind == "interval" and value.excludes_zero:
+        main = main + r"$^\dagger$"
+    if mark == "best":
+        main = rf"\textbf{{{main}}}"
+    elif mark == "second":
+        main = rf"\underline{{{main}}}"
+    return f"{main} $\\pm$ {spread}" if spread is not None else main
+
+
+def to_markdown(table: Table) -> str:
+    """GitHub Markdown: title, the table (best **bold**, second <u>underlined</u>), notes,
+    provenance."""
+    marks = table.highlights()
+    lines = [f"## {table.title}", ""]
+    headers = [c.header for c in table.columns]
+    lines.append("| " + " | ".join(headers) + " |")
+    aligns = [
+        ":---" if c.kind == "text" else ":---:" if c.kind == "check" else "---:"
+        for c in table.columns
+    ]
+    lines.append("| " + " | ".join(aligns) + " |")
+    for i, row in enumerate(table.rows):
+        cells = [
+            _markdown_cell(row.cells.get(c.key), c, marks.get(c.key, {}).get(i))
+            for c in table.columns
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append("")
+    lines.append(
+        "Lower is better for every metric; best in **bold**, second <u>underlined</u>"
+        " (ranked within each column; rows marked as not ranked are excluded)."
+    )
+    if has_intervals(table):
+        lines.append(INTERVAL_LEGEND)
+    if table.groups:
+        lines.append(
+            "Column groups: "
+            + "; ".join(
+                f"{heading}: {', '.join(c.header for c in table.columns if c.group == group)}"
+                for group, heading in table.groups.items()
+                if any(c.group == group for c in table.columns)
+            )
+            + "."
+        )
+    for note in table.notes:
+        lines.append(f"- {note}")
+    lines.append("")
+    lines.append("Produced by:")
+    lines.extend(f"- {line}" for line in table.provenance.lines())
+    return "\n".join(lines) + "\n"
+
+
+def to_csv(table: Table) -> str:
+    """CSV: ``# key: value`` provenance comments, then one header row and one row per
+    table row. Metric columns with a spread get a ``<key>_std`` and ``<key>_n`` column;
+    interval cells give ``<key>`` (the estimate), ``<key>_low``, ``<key>_high``."""
+    buffer = io.StringIO()
+    for line in table.provenance.lines():
+        buffer.write(f"# {line}\n")
+    writer = csv.writer(buffer, lineterminator="\n")
+    header: list[str] = []
+    with_spread = {
+        c.key
+        for c in table.columns
+        if any(isinstance(r.cells.get(c.key), Stat) for r in table.rows)
+    }
+    with_interval = {
+        c.key
+        for c in table.columns
+        if any(isinstance(r.cells.get(c.key), Interval) for r in table.rows)
+    }
+    for c in table.columns:
+        header.append(c.key)
+        if c.key in with_spread:
+            header.extend([f"{c.key}_std", f"{c.key}_n"])
+        if c.key in with_interval:
+            header.extend([f"{c.key}_low", f"{c.key}_high"])
+    header.append("ranked")
+    writer.writerow(header)
+    for row in table.rows:
+        out: list[str] = []
+        for c in table.columns:
+            value = row.cells.get(c.key)
+            if c.key in with_interval:
+                if isinstance(value, Interval):
+                    out.extend([repr(value.estimate), repr(value.low), repr(value.high)])
+                else:
+                    out.extend(["", "", ""])
+                continue
+            if isinstance(value, Stat):
+                out.extend(
+                    [repr(value.mean), "" if value.std is None else repr(value.std), str(value.n)]
+                )
+                continue
+            if value is None:
+                out.append("")
+            elif c.kind == "check":
+                out.append("true" if value else "false")
+            elif isinstance(value, float):
+                out.append(repr(value))
+            else:
+                out.append(str(value))
+            if c.key in with_spread:
+                out.extend(["", "1" if value is not None else ""])
+        out.append("true" if row.rank else "false")
+        writer.writerow(out)
+    return buffer.getvalue()
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, Interval):
+        return value.to_dict()
+    if isinstance(value, Stat):
+        return {"mean": value.mean, "std": value.std, "n": value.n}
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    return value
+
+
+def to_json(table: Table) -> dict[str, Any]:
+    """A self-describing dict: columns, rows, highlights, notes, provenance."""
+    marks = table.highlights()
+    return {
+        "status": "measured",
+        "name": table.name,
+        "title": table.title,
+        "lower_is_better": True,
+        "columns": [
+            {"key": c.key, "header": c.header, "kind": c.kind, "group": c.group, "ranked": c.ranked}
+            for c in table.columns
+        ],
+        "groups": dict(table.groups),
+        "rows": [
+            {**{c.key: _json_value(r.cells.get(c.key)) for c in table.columns}, "ranked": r.rank}
+            for r in table.rows
+        ],
+        "highlights": {key: {str(i): m for i, m in v.items()} for key, v in marks.items()},
+        "notes": list(table.notes),
+        "provenance": table.provenance.to_dict(),
+    }
+
+
+def to_latex(table: Table) -> str:
+    """A booktabs ``table`` environment as the paper typesets its tables.
+
+    Needs ``\\usepackage{booktabs}`` and ``amssymb`` (for ``\\checkmark``). Best values are
+    ``\\textbf``, second ``\\underline``; measured and published columns sit under their
+    own ``\\multicolumn`` heading.
+    """
+    marks = table.highlights()
+    lines = [f"% {line}" for line in table.provenance.lines()]
+    lines.append("% Requires \\usepackage{booktabs} and \\usepackage{amssymb}.")
+    # A rule between column blocks, as the paper's "l|cc|ccc": wherever the group or
+    # the kind of cell changes.
+    spec = ""
+    previous: tuple[str, str] | None = None
+    for index, c in enumerate(table.columns):
+        block = (
+            c.group,
+            "metric" if c.kind == "metric" else "check" if c.kind == "check" else "other",
+        )
+        if previous is not None and block != previous:
+            spec += "|"
+        spec += "l" if c.kind == "text" and index == 0 else "c"
+        previous = block
+    lines += [
+        r"\begin{table}[htpb]",
+        r"\centering",
+        rf"\caption{{{latex_escape(table.title)}}}",
+    ]
+    if table.label:
+        lines.append(rf"\label{{{table.label}}}")
+    lines += [rf"\begin{{tabular}}{{@{{}}{spec}@{{}}}}", r"\toprule"]
+    runs = _group_runs(table.columns)
+    if len({g for g, _, _ in runs}) > 1:
+        heads, rules = [], []
+        for group, start, length in runs:
+            heading = table.groups.get(group, "")
+            heads.append(
+                rf"\multicolumn{{{length}}}{{c}}{{{latex_escape(heading)}}}"
+                if heading
+                else " & ".join([""] * length)
+            )
+            if heading:
+                rules.append(rf"\cmidrule(lr){{{start + 1}-{start + length}}}")
+        lines.append(" & ".join(heads) + r" \\ " + " ".join(rules))
+    lines.append(
+        " & ".join(c.latex or latex_escape(c.header) for c in table.columns) + r" \\ \midrule"
+    )
+    for i, row in enumerate(table.rows):
+        cells = [
+            _latex_cell(row.cells.get(c.key), c, marks.get(c.key, {}).get(i)) for c in table.columns
+        ]
+        lines.append(" & ".join(cells) + r" \\")
+    lines += [r"\bottomrule", r"\end{tabular}"]
+    footer = [latex_escape(n) for n in table.notes]
+    if has_intervals(table):
+        footer.insert(
+            0, r"$^\dagger$ " + latex_escape(INTERVAL_LEGEND.removeprefix(DAGGER).strip())
+        )
+    footer += [
+        latex_escape(line) for line in table.provenance.lines() if not line.startswith("command:")
+    ]
+    lines.append(r"\par\smallskip{\footnotesize " + r" \\ ".join(footer) + "}")
+    lines.append(r"\end{table}")
+    return "\n".join(lines) + "\n"
+
+
+def _group_runs(columns: Sequence[Column]) -> list[tuple[str, int, int]]:
+    """Consecutive runs of columns with the same group: (group, first index, length)."""
+    runs: list[tuple[str, int, int]] = []
+    for index, c in enumerate(columns):
+        if runs and runs[-1][0] == c.group:
+            group, start, length = runs[-1]
+            runs[-1] = (group, start, length + 1)
+        else:
+            runs.append((c.group, index, 1))
+    return runs
+
+
+def write_table(
+    table: Table, out_dir: Path | str, formats: Iterable[str] = TABLE_FORMATS
+) -> dict[str, Path]:
+    """Write ``<out_dir>/<table.name>.{md,csv,json,tex}`` atomically; return the paths."""
+    out = Path(out_dir)
+    paths: dict[str, Path] = {}
+    for fmt in formats:
+        path = out / f"{table.name}.{fmt}"
+        if fmt == "md":
+            atomic_write_bytes(path, to_markdown(table).encode())
+        elif fmt == "csv":
+            atomic_write_bytes(path, to_csv(table).encode())
+        elif fmt == "json":
+            atomic_write_json(path, to_json(table))
+        elif fmt == "tex":
+            atomic_write_bytes(path, to_latex(table).encode())
+        else:
+            raise ConfigError(
+                f"unknown table format {fmt!r}; choose from {', '.join(TABLE_FORMATS)}"
+            )
+        paths[fmt] = path
+    return paths
