@@ -34,7 +34,6 @@ import resource
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,7 @@ from typing import Any
 import torch
 
 from trajbench.data import Batch
+from trajbench.io import atomic_write_bytes
 
 RESULTS = Path(__file__).resolve().parent / "results" / "model.json"
 PROFILE = Path(__file__).resolve().parent / "results" / "model-profile.json"
@@ -330,9 +330,7 @@ def write_profile(path: Path, steps: int) -> None:
                 f"| `{op['name']}` | {op['calls']} | {op['self_cpu_ms']:.1f} | {100 * op['share']:.0f} % |"
             )
         lines.append("")
-    tmp = path.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, path.with_suffix(".md"))
+    atomic_write_bytes(path.with_suffix(".md"), ("\n".join(lines) + "\n").encode())
 
 
 def run_case(case: str, quick: bool) -> dict[str, Any]:
@@ -356,12 +354,9 @@ def cases() -> list[str]:
 
 
 def write_atomic(path: Path, payload: dict[str, Any]) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".model-", suffix=".json")
-    with os.fdopen(fd, "w") as handle:
-        json.dump(payload, handle, indent=2)
-        handle.write("\n")
-    os.replace(tmp, path)
+    """``payload`` as indented JSON in its own key order (not sorted, as the committed
+    results are), written through :func:`trajbench.io.atomic_write_bytes`."""
+    atomic_write_bytes(path, (json.dumps(payload, indent=2) + "\n").encode())
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
