@@ -34,6 +34,7 @@ from scenarionet_fixtures import (  # noqa: E402
 from shard_fixtures import write_shard_folder  # noqa: E402
 
 from converters import common  # noqa: E402
+from converters.common import conversion as common_conversion  # noqa: E402
 from converters.scenarionet import load_pickle  # noqa: E402
 from converters.synthetic import SynthConfig, write_dataroot  # noqa: E402
 from trajbench import schema  # noqa: E402
@@ -682,7 +683,7 @@ def test_manifest_is_written_after_the_maps(
     def broken(*args: Any, **kwargs: Any) -> None:
         raise OSError(28, "No space left on device", "maps/x.drivable.wkb")
 
-    monkeypatch.setattr(common, "write_drivable_area", broken)
+    monkeypatch.setattr(common_conversion, "write_drivable_area", broken)
     out = tmp_path / "out"
     refused(convert_args(root, out), monkeypatch, capsys, "No space left on device")
     assert not (out / "manifest.json").exists()

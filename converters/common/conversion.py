@@ -1,0 +1,287 @@
+"""Running a conversion: shards in parallel, resumable and atomic, then the manifest.
+
+:func:`run_conversion` checks what is already in the output folder (pin file, earlier
+manifest, every shard's origin), writes the missing shards through the converter's
+extractor (in forked workers when ``config.workers > 1``), the drivable areas, and
+last the manifest, the commit point.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+from collections.abc import Callable, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import shapely
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+from converters.common.config import ConvertConfig
+from converters.common.shards import (
+    PIN_FILE,
+    SHARD_CONFIG_KEY,
+    SHARD_FINGERPRINT_KEY,
+    SHARD_SOURCE_KEY,
+    ShardJob,
+    config_text,
+    remove_stale_temporaries,
+    shard_origin,
+    write_drivable_area,
+)
+from trajbench import schema
+from trajbench.errors import ConfigError, DataError
+
+# The extractor runs in worker processes; it is set before the pool forks so large
+# read-only state (tables, lane maps) is shared copy-on-write instead of pickled.
+_EXTRACTOR: Callable[[ShardJob], list[dict[str, Any]]] | None = None
+_SHARD_CONTEXT: dict[str, Any] = {}
+
+
+def _write_job(job: ShardJob) -> tuple[ShardJob, int]:
+    assert _EXTRACTOR is not None
+    out: Path = _SHARD_CONTEXT["out"]
+    rows = _EXTRACTOR(job)
+    count = schema.write_shard(
+        rows,
+        job.path(out),
+        lane_segment_points=_SHARD_CONTEXT["lane_segment_points"],
+        where=f"{_SHARD_CONTEXT['source_label']} ({job.split}, scenes {job.scenes[0]}..{job.scenes[-1]})",
+        extra_metadata={
+            SHARD_SOURCE_KEY: _SHARD_CONTEXT["source"],
+            SHARD_FINGERPRINT_KEY: _SHARD_CONTEXT["fingerprint"],
+            SHARD_CONFIG_KEY: _SHARD_CONTEXT["config_text"],
+        },
+    )
+    return job, count
+
+
+def _earlier_entries(manifest: Mapping[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
+    found: dict[tuple[str, str], dict[str, Any]] = {}
+    shards = manifest.get("shards", {})
+    if not isinstance(shards, dict):
+        return found
+    for split, entries in shards.items():
+        for entry in entries if isinstance(entries, list) else []:
+            if isinstance(entry, dict) and isinstance(entry.get("file"), str):
+                found[(split, entry["file"])] = entry
+    return found
+
+
+def _cleanup_after_failure(out: Path, created: bool, pin_written: bool) -> None:
+    """After a failed first run nothing may stay: the pin, empty folders, ``out`` itself."""
+    if any(out.glob("*/shard-*.parquet")) or (out / "manifest.json").exists():
+        return
+    if pin_written:
+        (out / PIN_FILE).unlink(missing_ok=True)
+    for folder in sorted((p for p in out.iterdir() if p.is_dir()), reverse=True):
+        with contextlib.suppress(OSError):
+            folder.rmdir()  # only when empty
+    if created:
+        with contextlib.suppress(OSError):
+            out.rmdir()
+
+
+def run_conversion(
+    *,
+    out: Path,
+    source: str,
+    source_label: str,
+    jobs: Sequence[ShardJob],
+    extract: Callable[[ShardJob], list[dict[str, Any]]],
+    config: ConvertConfig,
+    fingerprint: str,
+    extra_manifest: Mapping[str, Any] | None = None,
+    progress: bool = True,
+    drivable_areas: Mapping[str, shapely.Geometry] | None = None,
+) -> dict[str, Any]:
+    """Write every planned shard (skipping finished ones), the maps, and then the manifest.
+
+    Every shard carries, as Parquet key-value metadata, the source fingerprint and the
+    converter config it was made from. Resumable: before anything is written, every
+    ``shard-*.parquet`` already in ``out`` is checked; one from another source or with
+    other settings (a copied folder, say) is refused, so two datasets never mix. A
+    planned shard is skipped only when it is complete (its footer reads, its metadata
+    matches and, when an earlier manifest lists it, its sha256 matches); otherwise it is
+    written again. Stale ``.tmp`` files of killed runs are removed. The settings are also
+    pinned in ``OUT/.trajbench-convert.json``. ``drivable_areas`` (location -> geometry)
+    go to ``maps/``; ``manifest.json`` (with rows, bytes and sha256 per shard) is written
+    last, as the commit point, and never holds NaN. After a failure on a fresh folder
+    nothing is left behind. Returns the manifest.
+    """
+    global _EXTRACTOR
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out}: the output path exists and is not a folder")
+    created = not out.exists()
+    cfg_text = config_text(config)
+    settings = {
+        "source": source,
+        "fingerprint": fingerprint,
+        "config": config.to_json(),
+        "schema_version": schema.SCHEMA_VERSION,
+    }
+    pin = out / PIN_FILE
+    manifest_path = out / "manifest.json"
+    mixing = "use a new --out folder or delete this one, so that two datasets never mix"
+    if pin.exists():
+        previous = schema.read_json(pin, "conversion pin file")
+        if previous != settings:
+            raise ConfigError(
+                f"{out} already holds a conversion with other settings or another source "
+                f"(see {pin}); {mixing}"
+            )
+    earlier: dict[str, Any] = (
+        schema.read_json(manifest_path, "manifest") if manifest_path.is_file() else {}
+    )
+    if not isinstance(earlier, dict):
+        raise DataError(f"{manifest_path}: expected a JSON object")
+    if earlier and (
+        earlier.get("fingerprint") != fingerprint
+        or earlier.get("source") != source
+        or earlier.get("config") != config.to_json()
+    ):
+        raise ConfigError(
+            f"{manifest_path} describes a conversion of another source or with other settings "
+            f"(fingerprint {str(earlier.get('fingerprint'))[:16]}, this one {fingerprint[:16]}); {mixing}"
+        )
+    planned = {job.path(out) for job in jobs}
+    earlier_entries = _earlier_entries(earlier)
+    done: dict[Path, str | None] = {}  # complete planned shards -> sha256 when computed
+    stale: list[Path] = []
+    if out.is_dir():
+        for path in sorted(out.glob("*/shard-*.parquet")):
+            state, why = shard_origin(path, source, fingerprint, cfg_text)
+            if state == "foreign":
+                raise ConfigError(f"{path} was not made by this conversion ({why}); {mixing}")
+            if path not in planned:
+                continue  # another split of this same conversion, converted earlier
+            if state == "unreadable":
+                stale.append(path)
+                continue
+            entry = earlier_entries.get((path.parent.name, path.name))
+            digest = None
+            if entry is not None and "sha256" in entry:
+                digest = schema.file_sha256(path)
+                if digest != entry["sha256"]:
+                    stale.append(path)
+                    continue
+            done[path] = digest
+
+    out.mkdir(parents=True, exist_ok=True)
+    pin_written = False
+    try:
+        remove_stale_temporaries(out)
+        for path in stale:  # a damaged shard under its final name is written again
+            path.unlink(missing_ok=True)
+        if not pin.exists():
+            schema.atomic_write_json(pin, settings, allow_nan=False)
+            pin_written = True
+        manifest = _convert_and_commit(
+            out=out,
+            source=source,
+            source_label=source_label,
+            jobs=jobs,
+            extract=extract,
+            config=config,
+            cfg_text=cfg_text,
+            fingerprint=fingerprint,
+            earlier=earlier,
+            done=done,
+            extra_manifest=extra_manifest,
+            progress=progress,
+            drivable_areas=drivable_areas or {},
+        )
+    except BaseException:
+        _cleanup_after_failure(out, created, pin_written)
+        raise
+    finally:
+        _EXTRACTOR = None
+    return manifest
+
+
+def _convert_and_commit(
+    *,
+    out: Path,
+    source: str,
+    source_label: str,
+    jobs: Sequence[ShardJob],
+    extract: Callable[[ShardJob], list[dict[str, Any]]],
+    config: ConvertConfig,
+    cfg_text: str,
+    fingerprint: str,
+    earlier: Mapping[str, Any],
+    done: Mapping[Path, str | None],
+    extra_manifest: Mapping[str, Any] | None,
+    progress: bool,
+    drivable_areas: Mapping[str, shapely.Geometry],
+) -> dict[str, Any]:
+    """The writing half of :func:`run_conversion`: shards, maps, then the manifest."""
+    global _EXTRACTOR
+    todo = [job for job in jobs if job.path(out) not in done]
+    _EXTRACTOR = extract
+    _SHARD_CONTEXT.update(
+        out=out,
+        lane_segment_points=config.lane_segment_points,
+        source=source,
+        source_label=source_label,
+        fingerprint=fingerprint,
+        config_text=cfg_text,
+    )
+    columns = [
+        TextColumn("[bold]convert"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("shards"),
+        TimeRemainingColumn(),
+    ]
+    with Progress(*columns, disable=not progress, transient=False) as bar:
+        task = bar.add_task("convert", total=len(jobs), completed=len(jobs) - len(todo))
+        if config.workers > 1 and len(todo) > 1:
+            context = multiprocessing.get_context("fork")
+            with context.Pool(min(config.workers, len(todo))) as pool:
+                for _ in pool.imap_unordered(_write_job, todo):
+                    bar.advance(task)
+        else:
+            for job in todo:
+                _write_job(job)
+                bar.advance(task)
+
+    counts: dict[str, int] = {}
+    records: dict[str, list[dict[str, Any]]] = {}
+    for job in jobs:
+        record = schema.shard_record(job.path(out), done.get(job.path(out)))
+        counts[job.split] = counts.get(job.split, 0) + int(record["rows"])
+        records.setdefault(job.split, []).append(record)
+    empty = [split for split, n in counts.items() if n == 0]
+    if empty:
+        for job in jobs:
+            if job.split in empty:
+                job.path(out).unlink(missing_ok=True)
+        raise DataError(f"{source_label}: the conversion produced no samples for split(s) {empty}")
+    for location, geometry in sorted(drivable_areas.items()):
+        write_drivable_area(out, location, geometry)
+    splits = dict(earlier.get("splits", {}))
+    shards = dict(earlier.get("shards", {})) if isinstance(earlier.get("shards"), dict) else {}
+    for split in counts:
+        splits[split] = {"samples": counts[split], "shards": len(records[split])}
+        shards[split] = sorted(records[split], key=lambda r: str(r["file"]))
+    manifest: dict[str, Any] = dict(earlier)
+    manifest.update(
+        {
+            "schema_version": schema.SCHEMA_VERSION,
+            "source": source,
+            "source_label": source_label,
+            "fingerprint": fingerprint,
+            "config": config.to_json(),
+            "splits": dict(sorted(splits.items())),
+            "shards": dict(sorted(shards.items())),
+            "history_steps": schema.HISTORY_STEPS,
+            "future_steps": schema.FUTURE_STEPS,
+            "sample_rate_hz": schema.SAMPLE_RATE_HZ,
+            "lane_segment_points": config.lane_segment_points,
+        }
+    )
+    manifest.update(extra_manifest or {})
+    schema.atomic_write_json(out / "manifest.json", manifest, allow_nan=False)
+    return manifest

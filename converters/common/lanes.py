@@ -1,0 +1,121 @@
+"""Lane inputs and the per-location lane map: segments of P points with a spatial index.
+
+A converter hands over each lane or connector as a :class:`LaneInput` (global metres);
+:meth:`LaneMap.build` cuts them into fixed-size segments, chains predecessors and
+builds one STRtree, so :meth:`LaneMap.query_box` finds the segments in a crop box.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import shapely
+
+from converters.common.config import ConvertConfig
+from converters.geometry import split_polyline
+from trajbench import schema
+
+
+@dataclass
+class LaneInput:
+    """One lane or lane connector as a converter hands it over (global metres)."""
+
+    token: str
+    points: np.ndarray  # [n, 2] discretised centreline in driving direction
+    is_connector: bool = False
+    predecessors: Sequence[str] = ()  # tokens of lanes that feed into this one
+
+
+@dataclass
+class LaneMap:
+    """All lane segments of one location with a spatial index, built once per location.
+
+    Segment arrays are padded to P points: ``points`` [S, P, 2], ``point_mask`` [S, P].
+    ``predecessor`` [S] is the segment that leads into each one: the previous segment of
+    the same lane, or the last segment of a predecessor lane (-1 when there is none).
+    """
+
+    points: np.ndarray
+    point_mask: np.ndarray
+    token: list[str]
+    is_connector: np.ndarray
+    predecessor: np.ndarray
+    tree: shapely.STRtree = field(repr=False)
+
+    @classmethod
+    def build(cls, lanes: Iterable[LaneInput], segment_points: int) -> LaneMap:
+        seg_points: list[np.ndarray] = []
+        seg_token: list[str] = []
+        seg_connector: list[bool] = []
+        seg_pred: list[int] = []
+        lane_first: dict[str, int] = {}
+        lane_last: dict[str, int] = {}
+        lane_inputs = list(lanes)
+        for lane in lane_inputs:
+            pts = np.asarray(lane.points, dtype=np.float64)
+            if len(pts) == 0:
+                continue
+            pieces = split_polyline(pts, segment_points)
+            first = len(seg_points)
+            for i, piece in enumerate(pieces):
+                seg_points.append(piece)
+                seg_token.append(lane.token)
+                seg_connector.append(bool(lane.is_connector))
+                seg_pred.append(first + i - 1 if i > 0 else -1)
+            lane_first[lane.token] = first
+            lane_last[lane.token] = len(seg_points) - 1
+        # first segment of each lane: chain to the last segment of a predecessor lane
+        for lane in lane_inputs:
+            if lane.token not in lane_first:
+                continue
+            for pred in lane.predecessors:
+                if pred in lane_last:
+                    seg_pred[lane_first[lane.token]] = lane_last[pred]
+                    break
+        count = len(seg_points)
+        # all segments at once (one NumPy fill, one shapely call per geometry type): a
+        # segment of n >= 2 points is a LineString of them, a single point a Point
+        lengths = np.array([len(piece) for piece in seg_points], dtype=np.int64)
+        points = np.zeros((count, segment_points, 2), dtype=np.float64)
+        mask = np.arange(segment_points)[None, :] < lengths[:, None]
+        if count:
+            points[mask] = np.concatenate(seg_points)  # row-major: segment by segment
+        geoms = np.empty(count, dtype=object)
+        lines = lengths >= 2
+        if lines.any():
+            geoms[lines] = shapely.linestrings(
+                points[mask & lines[:, None]],
+                indices=np.repeat(np.arange(int(lines.sum())), lengths[lines]),
+            )
+        if not lines.all():
+            geoms[~lines] = shapely.points(points[~lines, 0])
+        return cls(
+            points=points,
+            point_mask=mask,
+            token=seg_token,
+            is_connector=np.asarray(seg_connector, dtype=bool),
+            predecessor=np.asarray(seg_pred, dtype=np.int64),
+            tree=shapely.STRtree(geoms),
+        )
+
+    def __len__(self) -> int:
+        return len(self.token)
+
+    def query_box(self, origin: np.ndarray, yaw: float, config: ConvertConfig) -> np.ndarray:
+        """Indices of segments that intersect the crop box around ``origin`` (heading ``yaw``)."""
+        if len(self) == 0:
+            return np.zeros(0, dtype=np.int64)
+        theta = np.pi / 2 - yaw  # into the heading frame
+        corners_local = np.array(
+            [
+                [-config.crop_lateral, -config.crop_behind],
+                [config.crop_lateral, -config.crop_behind],
+                [config.crop_lateral, config.crop_ahead],
+                [-config.crop_lateral, config.crop_ahead],
+            ]
+        )
+        corners = schema.to_global(corners_local, origin, theta)
+        box = shapely.Polygon(corners)
+        return np.asarray(self.tree.query(box, predicate="intersects"), dtype=np.int64)
