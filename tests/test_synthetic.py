@@ -25,6 +25,7 @@ from converters.synthetic import (
     scene_priority,
     write_dataroot,
 )
+from converters.synthetic.traffic import _box_conflicts
 from trajbench.errors import ConfigError
 
 VERSION = "v1.0-trainval"
@@ -345,9 +346,7 @@ def test_moving_vehicles_drive_plausibly_and_never_overlap(busy: Tables) -> None
         b = np.array(items)
         xy, yaw, length, width = b[None, :, :2], b[None, :, 2], b[:, 3], b[:, 4]
         overlaps += int(
-            synthetic._box_conflicts(
-                xy, yaw, length, width, np.ones(yaw.shape, bool), margin=0.0
-            ).sum()
+            _box_conflicts(xy, yaw, length, width, np.ones(yaw.shape, bool), margin=0.0).sum()
         )
     assert overlaps == 0
 
