@@ -3,6 +3,8 @@ former copy gave (the references below are those copies as they were before the 
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -187,3 +189,32 @@ def test_schema_and_converters_reexport_the_one_copy() -> None:
     assert converter_geometry.wrap_angle is geometry.wrap_angle
     assert converter_geometry.polyline_length is geometry.polyline_length
     assert converter_geometry.point_to_polyline_distance is geometry.point_to_polyline_distance
+
+
+def test_metrics_to_global_on_shard_frames_equals_the_former_copy(tmp_path: Path) -> None:
+    """On the frames of written shard samples (origin, rotation as the converters store
+    them), metrics.to_global_trajectories (now geometry.to_global_batch) gives what the
+    former metrics copy gave, bit for bit, and maps each sample's own future back onto
+    schema.to_global's global points."""
+    from shard_fixtures import write_shard_folder
+
+    from trajbench import metrics
+
+    root = write_shard_folder(tmp_path / "shards", {"mini_val": 16}, with_maps=False)
+    samples = list(schema.iter_samples(schema.read_split(root, "mini_val")))
+    origin = np.array([[s["origin_x"], s["origin_y"]] for s in samples])
+    rotation = np.array([s["rotation"] for s in samples])
+    assert np.ptp(rotation) > 0.1  # the samples have their own, distinct frames
+    future = np.stack([s["target_future"] for s in samples]).astype(np.float64)
+    rng = np.random.default_rng(5)
+    local = future[:, None] + rng.normal(scale=2.0, size=(len(samples), 6, future.shape[1], 2))
+    out = metrics.to_global_trajectories(local, origin, rotation)
+    np.testing.assert_array_equal(out, _to_global_trajectories_metrics(local, origin, rotation))
+    for i, sample in enumerate(samples):
+        np.testing.assert_allclose(
+            metrics.to_global_trajectories(
+                future[i][None, None], origin[i][None], rotation[i : i + 1]
+            )[0, 0],
+            schema.to_global(sample["target_future"], origin[i], sample["rotation"]),
+            atol=1e-9,
+        )

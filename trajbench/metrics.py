@@ -122,6 +122,16 @@ def _check_k(k: int, num_modes: int) -> int:
     return k
 
 
+def _check_scored(
+    trajectories: Any, probabilities: Any, future: Any, future_mask: Any | None, k: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """The checked inputs of a per-sample top-k metric: (P, p, G, m, k), see :func:`_check`
+    and :func:`_check_k` (the inputs are checked first, then k)."""
+    traj, probs, gt, mask = _check(trajectories, probabilities, future, future_mask)
+    assert probs is not None and gt is not None and mask is not None
+    return traj, probs, gt, mask, _check_k(k, traj.shape[1])
+
+
 # --------------------------------------------------------------------------- ranking
 
 
@@ -200,9 +210,7 @@ def min_ade(
     trajectories: Any, probabilities: Any, future: Any, k: int, future_mask: Any | None = None
 ) -> np.ndarray:
     """minADE_k per sample [B]: min over the top-k modes of the masked mean error."""
-    traj, probs, gt, mask = _check(trajectories, probabilities, future, future_mask)
-    assert probs is not None
-    k = _check_k(k, traj.shape[1])
+    traj, probs, gt, mask, k = _check_scored(trajectories, probabilities, future, future_mask, k)
     return _ranked(ade_per_mode(traj, gt, mask), probs, k).min(axis=1)
 
 
@@ -210,9 +218,7 @@ def min_fde(
     trajectories: Any, probabilities: Any, future: Any, k: int, future_mask: Any | None = None
 ) -> np.ndarray:
     """minFDE_k per sample [B]: min over the top-k modes of the error at the last valid step."""
-    traj, probs, gt, mask = _check(trajectories, probabilities, future, future_mask)
-    assert probs is not None
-    k = _check_k(k, traj.shape[1])
+    traj, probs, gt, mask, k = _check_scored(trajectories, probabilities, future, future_mask, k)
     return _ranked(fde_per_mode(traj, gt, mask), probs, k).min(axis=1)
 
 
@@ -229,9 +235,7 @@ def miss_rate_nuscenes(
     miss = AND over the top-k modes of [max_t e[k', t] >= threshold]: a sample is a hit
     as soon as one top-k mode stays strictly within ``threshold`` at every valid step.
     """
-    traj, probs, gt, mask = _check(trajectories, probabilities, future, future_mask)
-    assert probs is not None
-    k = _check_k(k, traj.shape[1])
+    traj, probs, gt, mask, k = _check_scored(trajectories, probabilities, future, future_mask, k)
     mode_missed = max_error_per_mode(traj, gt, mask) >= threshold
     return _ranked(mode_missed.astype(np.float64), probs, k).min(axis=1)
 
@@ -259,9 +263,7 @@ def brier_min_fde(
     evaluation does); best = the top-k mode of least FDE, the most probable one on an
     exact tie. Raises if the top-k probabilities sum to 0.
     """
-    traj, probs, gt, mask = _check(trajectories, probabilities, future, future_mask)
-    assert probs is not None
-    k = _check_k(k, traj.shape[1])
+    traj, probs, gt, mask, k = _check_scored(trajectories, probabilities, future, future_mask, k)
     order = rank_modes(probs)[:, :k]
     fde = np.take_along_axis(fde_per_mode(traj, gt, mask), order, axis=1)
     top_p = np.take_along_axis(probs, order, axis=1)
