@@ -462,10 +462,13 @@ def test_fewshot_figure_draws_bands_and_the_reference_line(
     from trajbench.bootstrap import Interval
 
     drawn: list[object] = []
+
+    def keep(figure: object, stem: Path, *formats: object) -> list[Path]:
+        drawn.append(figure)
+        return []
+
     # fewshot_figure saves through its own module's save_figure
-    monkeypatch.setattr(
-        report.figures, "save_figure", lambda figure, stem, *a: drawn.append(figure) or []
-    )
+    monkeypatch.setattr(report.figures, "save_figure", keep)
     points = [
         report.CurvePoint(
             r,
