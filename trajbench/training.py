@@ -203,6 +203,55 @@ class TrainingOptions:
 TRAINING_OPTION_NAMES = tuple(f.name for f in fields(TrainingOptions))
 
 
+class TrainingViews:
+    """Read-only views of ``self.training`` (a :class:`TrainingOptions`), shared by the
+    configurations that hold one (a run's, a sweep's, the regression run's). Each is the
+    option as given: ``None`` = the preset's value, or not resolved yet."""
+
+    training: TrainingOptions
+
+    @property
+    def preset(self) -> str:
+        return self.training.preset
+
+    @property
+    def device(self) -> str:
+        return self.training.device
+
+    @property
+    def threads(self) -> int | None:
+        return self.training.threads
+
+    @property
+    def max_agents(self) -> int:
+        return self.training.max_agents
+
+    @property
+    def max_lanes(self) -> int:
+        return self.training.max_lanes
+
+    @property
+    def backbone(self) -> str | None:
+        return self.training.backbone
+
+    @property
+    def backbone_path(self) -> str | None:
+        return self.training.backbone_path
+
+    @property
+    def train_split(self) -> str | None:
+        return self.training.train_split
+
+    @property
+    def select_split(self) -> str | None:
+        """The selection split (``"none"``: no selection; None: not resolved yet)."""
+        return self.training.select_split
+
+    @property
+    def report_split(self) -> str | None:
+        return self.training.report_split
+
+
 def _finite(value: float) -> bool:
     return isinstance(value, (int, float)) and math.isfinite(float(value))
 

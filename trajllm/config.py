@@ -32,6 +32,22 @@ VARIANT_NAMES = {
     "no_lora": "traj-llm w/o LoRA",
     "no_lane": "traj-llm w/o Lane",
 }
+# The ablation variants as the paper's Tables V / VI list them (rows in this order).
+VARIANT_TABLE_ORDER = ("no_llm", "no_lora", "no_lane", "full")
+# The display names the paper's tables use.
+VARIANT_LABELS = {
+    "full": "Traj-LLM",
+    "no_llm": "w/o LLM",
+    "no_lora": "w/o LoRA",
+    "no_lane": "w/o Lane",
+}
+# Which components each variant keeps (what the model builds, not the paper's marks).
+VARIANT_PARTS = {
+    "full": {"llm": True, "lora": True, "lane": True},
+    "no_llm": {"llm": False, "lora": False, "lane": True},
+    "no_lora": {"llm": True, "lora": False, "lane": True},
+    "no_lane": {"llm": True, "lora": True, "lane": False},
+}
 
 
 @dataclass
@@ -165,15 +181,15 @@ class TrajLLMConfig:
 
     @property
     def uses_llm(self) -> bool:
-        return self.variant != "no_llm"
+        return VARIANT_PARTS[self.variant]["llm"]
 
     @property
     def uses_lora(self) -> bool:
-        return self.variant in ("full", "no_lane")
+        return VARIANT_PARTS[self.variant]["lora"]
 
     @property
     def uses_lane(self) -> bool:
-        return self.variant != "no_lane"
+        return VARIANT_PARTS[self.variant]["lane"]
 
     @property
     def effective_backbone_dropout(self) -> float:

@@ -23,6 +23,8 @@ import typer
 
 from trajbench.training import (
     LR_SCHEDULES,
+    MAX_AGENTS,
+    MAX_LANES,
     PRECISIONS,
     PRESETS,
     TRAINING_OPTION_NAMES,
@@ -147,12 +149,15 @@ Threads = Annotated[
 MaxAgents = Annotated[
     int | None,
     typer.Option(
-        "--max-agents", help=_help("Agents per sample, nearest first (incl. the target)", "32")
+        "--max-agents",
+        help=_help("Agents per sample, nearest first (incl. the target)", str(MAX_AGENTS)),
     ),
 ]
 MaxLanes = Annotated[
     int | None,
-    typer.Option("--max-lanes", help=_help("Lane segments per sample, nearest first", "128")),
+    typer.Option(
+        "--max-lanes", help=_help("Lane segments per sample, nearest first", str(MAX_LANES))
+    ),
 ]
 TrainSplit = Annotated[
     str | None,
