@@ -316,7 +316,7 @@ def test_trajllm_beats_constant_velocity(larger_shards: Path, tmp_path: Path) ->
 def test_rng_state_round_trips_through_a_weights_only_checkpoint(tmp_path: Path) -> None:
     import random
 
-    from trajbench.experiment import _rng_state, _set_rng_state
+    from trajbench.experiment.checkpoint import _rng_state, _set_rng_state
 
     torch.manual_seed(1)
     np.random.seed(2)

@@ -1,0 +1,146 @@
+"""How a run's process runs: deterministic kernels, the distributed group (torchrun),
+each epoch's seeded order and re-seeding, the loss module DDP wraps, the environment
+record and the progress bar."""
+
+from __future__ import annotations
+
+import math
+import os
+import platform
+import random
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TextColumn,
+    TimeElapsedColumn,
+    TimeRemainingColumn,
+)
+from torch import nn
+
+from trajbench.data import Batch
+
+
+@dataclass
+class _Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+    owns_group: bool = False
+
+    @property
+    def active(self) -> bool:
+        return self.world > 1
+
+    @property
+    def main(self) -> bool:
+        return self.rank == 0
+
+    def barrier(self) -> None:
+        if self.active:
+            torch.distributed.barrier()
+
+
+def _dist_from_env(device: str) -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    rank = int(os.environ["RANK"])
+    local_rank = int(os.environ.get("LOCAL_RANK", str(rank)))
+    owns = False
+    if not torch.distributed.is_initialized():
+        backend = "nccl" if torch.device(device).type == "cuda" else "gloo"
+        torch.distributed.init_process_group(backend=backend, init_method="env://")
+        owns = True
+    return _Dist(rank=rank, world=world, local_rank=local_rank, owns_group=owns)
+
+
+def epoch_indices(
+    num_samples: int, seed: int, epoch: int, rank: int = 0, world: int = 1
+) -> list[int]:
+    """This rank's sample order for ``epoch``: a permutation drawn from
+    ``SeedSequence([seed, epoch])``, padded by wrapping to a multiple of ``world``, then
+    every ``world``-th entry from ``rank`` (what DistributedSampler does, but seeded from
+    the pair so that seed s, epoch e+1 never replays seed s+1, epoch e)."""
+    order = np.random.default_rng(np.random.SeedSequence([seed, epoch, 0])).permutation(num_samples)
+    total = math.ceil(num_samples / world) * world
+    padded = np.concatenate([order, order[: total - num_samples]]) if total > num_samples else order
+    return [int(i) for i in padded[rank::world]]
+
+
+def _seed_epoch(seed: int, epoch: int) -> None:
+    """Re-seed torch, numpy and python for one epoch (see the module docstring)."""
+    state = np.random.SeedSequence([seed, epoch, 1]).generate_state(4, dtype=np.uint32)
+    torch.manual_seed(int(state[0]) << 32 | int(state[1]))
+    np.random.seed(int(state[2]))
+    random.seed(int(state[3]))
+
+
+@contextmanager
+def _deterministic() -> Iterator[None]:
+    """Deterministic kernels where torch has them (warn-only), restored afterwards."""
+    enabled = torch.are_deterministic_algorithms_enabled()
+    warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
+    cudnn_det, cudnn_bench = torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark
+    torch.use_deterministic_algorithms(True, warn_only=True)
+    torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+        torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = cudnn_det, cudnn_bench
+
+
+class _LossModule(nn.Module):
+    """Routes ``model.loss(batch)`` through ``forward`` so that DDP syncs gradients."""
+
+    def __init__(self, model: nn.Module) -> None:
+        super().__init__()
+        self.model = model
+
+    def forward(self, batch: Batch) -> dict[str, torch.Tensor]:
+        losses: dict[str, torch.Tensor] = self.model.loss(batch)  # type: ignore[operator]
+        return losses
+
+
+def _env_info(device: torch.device, world: int) -> dict[str, Any]:
+    info: dict[str, Any] = {
+        "python": sys.version.split()[0],
+        "torch": torch.__version__,
+        "numpy": np.__version__,
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "device": str(device),
+        "torch_threads": torch.get_num_threads(),
+        "cpu_count": os.cpu_count(),
+        "world_size": world,
+        "cuda_available": torch.cuda.is_available(),
+    }
+    if device.type == "cuda":
+        info["cuda_device"] = torch.cuda.get_device_name(device)
+        info["cuda_version"] = torch.version.cuda
+    return info
+
+
+def _progress(enabled: bool) -> Any:
+    return Progress(
+        TextColumn("{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("loss {task.fields[loss]}"),
+        TextColumn("{task.fields[rate]} samples/s"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        disable=not enabled,
+    )
