@@ -41,10 +41,14 @@ from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from trajbench import provenance
+import torch
+
+from trajbench import experiment, provenance
 from trajbench.errors import ConfigError, DataError
+from trajbench.run_record import RunRecord
 from trajbench.schema import atomic_write_json
-from trajbench.training import NO_SELECTION, TrainingOptions
+from trajbench.sweep import evaluate_predictor, synthetic_shards
+from trajbench.training import NO_SELECTION, TrainingOptions, TrainingViews
 
 BASELINE_FORMAT = 1
 DEFAULT_BASELINE = provenance.REPO_ROOT / "leaderboards" / "regression.json"
@@ -85,9 +89,10 @@ _LEGACY_TRAINING_KEYS = {
 
 
 @dataclass(frozen=True)
-class RegressConfig:
+class RegressConfig(TrainingViews):
     """The fixed configuration of the regression run (kept small: < 2 min on 2 cores):
-    the data and the run, plus the :class:`TrainingOptions` it trains with."""
+    the data and the run, plus the :class:`TrainingOptions` it trains with (``preset``,
+    ``threads`` and the caps read through :class:`~trajbench.training.TrainingViews`)."""
 
     scenes: int = 6
     synth_seed: int = 0
@@ -100,10 +105,6 @@ class RegressConfig:
     training: TrainingOptions = field(default_factory=regress_training)
 
     @property
-    def preset(self) -> str:
-        return self.training.preset
-
-    @property
     def train_split(self) -> str:
         return str(self.training.train_split or "train")
 
@@ -111,10 +112,6 @@ class RegressConfig:
     def val_split(self) -> str:
         """The evaluated split (the training options' report split)."""
         return str(self.training.report_split or "val")
-
-    @property
-    def threads(self) -> int | None:
-        return self.training.threads
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> RegressConfig:
@@ -155,26 +152,15 @@ class Measurement:
 
 
 def make_data(config: RegressConfig, folder: Path) -> Path:
-    """Synthesize the dataroot and convert the two splits; returns the shard folder."""
-    from converters.common import ConvertConfig
-    from converters.nuscenes import convert_nuscenes
-    from converters.synthetic import SynthConfig, write_dataroot
+    """Synthesize the dataroot and convert the two splits; returns the shard folder
+    (:func:`trajbench.sweep.synthetic_shards`)."""
+    from converters.synthetic import SynthConfig
 
-    dataroot = folder / "dataroot"
-    shards = folder / "shards"
-    write_dataroot(
-        dataroot,
+    return synthetic_shards(
+        folder,
         SynthConfig(scenes=config.scenes, seed=config.synth_seed, version=config.synth_version),
+        (config.train_split, config.val_split),
     )
-    convert_nuscenes(
-        dataroot,
-        shards,
-        version=config.synth_version,
-        splits=(config.train_split, config.val_split),
-        config=ConvertConfig(),
-        progress=False,
-    )
-    return shards
 
 
 def measure(
@@ -182,11 +168,6 @@ def measure(
 ) -> Measurement:
     """Run the fixed configuration (in ``workdir``, else a temporary folder) and return
     every metric by name."""
-    import torch
-
-    from trajbench import experiment
-    from trajbench.sweep import evaluate_predictor
-
     start = time.perf_counter()
     previous_threads = torch.get_num_threads()
     if config.threads is not None:
@@ -223,33 +204,17 @@ def measure(
                     max_agents=config.training.max_agents,
                     max_lanes=config.training.max_lanes,
                 )
-                for metric, value in values.items():
-                    metrics[f"baseline_{name}/{_metric_name(metric, config.k)}"] = float(value)
+                for metric, value in values.items():  # the names of metrics.METRIC_NAMES
+                    metrics[f"baseline_{name}/{metric}_{config.k}"] = float(value)
             details = {
                 "val_samples": int(result["num_samples"]),
-                "train_samples": json.loads((Path(run_dir) / "config.json").read_text())["data"][
-                    "train_samples_used"
-                ],
+                "train_samples": RunRecord.read(run_dir).data["train_samples_used"],
             }
     finally:
         torch.set_num_threads(previous_threads)
     return Measurement(
         metrics, str(manifest.get("fingerprint", "")), time.perf_counter() - start, details
     )
-
-
-_SWEEP_TO_METRIC = {
-    "minADE": "minADE",
-    "minFDE": "minFDE",
-    "MR": "MR_endpoint",
-    "MR_endpoint": "MR_endpoint",  # sweep.evaluate_predictor's name since the K=1 tables
-    "MR_nuscenes": "MR_nuscenes",
-    "brier_minFDE": "brier_minFDE",
-}
-
-
-def _metric_name(sweep_name: str, k: int) -> str:
-    return f"{_SWEEP_TO_METRIC[sweep_name]}_{k}"
 
 
 @dataclass
@@ -317,8 +282,6 @@ def baseline_payload(
 ) -> dict[str, Any]:
     """The JSON written by ``--update``: config, tolerance (kept from the previous file),
     metrics and where they came from."""
-    import torch
-
     tolerance = (
         dict(previous.get("tolerance", DEFAULT_TOLERANCE)) if previous else dict(DEFAULT_TOLERANCE)
     )

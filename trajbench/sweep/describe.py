@@ -1,0 +1,99 @@
+"""What a sweep's tables state about their runs: the trainable parameters of each
+variant, the backbone (and whether it is pretrained) and the provenance block."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from trajbench import provenance as prov
+from trajbench import tables
+from trajbench.sweep.baseline_eval import sweep_caps
+from trajbench.sweep.settings import RunResult, RunSpec, SweepSettings, split_size
+from trajllm.config import preset as make_preset
+from trajllm.llm import backbone_label
+from trajllm.model import build_model, count_trainable_parameters
+
+
+def trainable_parameters(spec: RunSpec, settings: SweepSettings) -> int | None:
+    """Trainable parameters of a Traj-LLM variant as built for these settings (the
+    model is built, not trained); ``None`` for other models."""
+    if spec.model != "trajllm":
+        return None
+    return _trajllm_parameters(
+        settings.preset,
+        spec.variant,
+        spec.k,
+        settings.backbone,
+        None if settings.backbone_path is None else str(settings.backbone_path),
+    )
+
+
+_PARAMETER_CACHE: dict[tuple[Any, ...], int] = {}
+
+
+def _trajllm_parameters(
+    preset: str, variant: str, k: int, backbone: str | None, backbone_path: str | None
+) -> int:
+    key = (preset, variant, k, backbone, backbone_path)
+    if key not in _PARAMETER_CACHE:
+        config = make_preset(
+            preset, variant=variant, num_modes=k, backbone=backbone, backbone_path=backbone_path
+        )
+        _PARAMETER_CACHE[key] = count_trainable_parameters(build_model(config))
+    return _PARAMETER_CACHE[key]
+
+
+def backbone_text(settings: SweepSettings) -> str:
+    """The backbone of the LLM variants, with whether its weights are pretrained."""
+    config = make_preset(
+        settings.preset,
+        backbone=settings.backbone,
+        backbone_path=None if settings.backbone_path is None else str(settings.backbone_path),
+    )
+    return backbone_label(config)
+
+
+def make_provenance(
+    settings: SweepSettings,
+    train_split: str,
+    val_split: str,
+    extra: Mapping[str, str] | None = None,
+    runs: Sequence[RunResult] = (),
+) -> prov.Provenance:
+    """Data source, backbone (and whether pretrained), preset, seeds, commit, plus the
+    splits: ``val_split`` is the reported split; ``runs`` say which split selected
+    their checkpoints ("last checkpoint, no selection split" where none did)."""
+    source = prov.data_source(settings.shards)
+    max_agents, max_lanes = sweep_caps(settings)
+    training = getattr(settings, "training", None)
+    budget = getattr(training, "steps", None) if training is not None else None
+    epochs = getattr(settings, "epochs", None)
+    details = {
+        "data folder": str(settings.shards),
+        "train split": f"{train_split} ({split_size(Path(settings.shards), train_split)} samples)",
+        "reported split": f"{val_split} ({split_size(Path(settings.shards), val_split)} samples)",
+        "checkpoint selection": tables.selection_text(runs, val_split)
+        if runs
+        else "not recorded (no runs)",
+        "training budget": (
+            f"{budget} steps"
+            if budget is not None
+            else f"{epochs} epochs"
+            if epochs is not None
+            else "preset default"
+        ),
+        "caps": f"{max_agents} agents, {max_lanes} lane segments per sample (models and baselines)",
+    }
+    details.update(extra or {})
+    return prov.Provenance(
+        data_source=source.label,
+        backbone=backbone_text(settings),
+        preset=settings.preset,
+        seeds=list(settings.seeds),
+        commit=prov.git_commit(),
+        date=prov.utc_now(),
+        command=prov.command_line(),
+        extra=details,
+    )

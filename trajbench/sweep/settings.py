@@ -1,0 +1,214 @@
+"""What a sweep is made of: its settings (:class:`SweepSettings`), the runs it plans
+(:class:`RunSpec`) and their results (:class:`RunResult`), the few-shot ratio parser,
+and the names its tables use (variants from :mod:`trajllm.config`, metrics from
+:mod:`trajbench.metrics`)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from trajbench.errors import ConfigError
+from trajbench.metrics import METRIC_NAMES
+from trajbench.schema import split_row_count
+from trajbench.training import Splits, TrainingOptions, TrainingViews
+from trajbench.training import resolve_splits as _resolve_run_splits
+from trajllm.config import VARIANT_LABELS, VARIANT_PARTS, VARIANT_TABLE_ORDER
+
+# Paper order of Tables V / VI (the labels and parts are trajllm.config's).
+VARIANTS = VARIANT_TABLE_ORDER
+LEARNED_BASELINES = ("lstm",)
+# Metric names as trajbench.metrics writes them, each at k = 1 and k = K ("{name}_{k}");
+# the two miss rates always under their own names, never a bare "MR".
+METRICS = METRIC_NAMES
+# Off-road values carried along when an evaluation has them.
+_OFFROAD_KEYS = ("offroad_rate", "offroad_floor")
+
+
+# ------------------------------------------------------------------------ parsing
+
+
+def parse_ratios(text: str, step: float | None = None) -> tuple[float, ...]:
+    """Few-shot ratios from ``"0.1..0.5"`` (with ``step``, default 0.1; both ends
+    included) or a comma list ``"0.1,0.25,0.5"``. Every ratio must lie in (0, 1].
+
+    Raises :class:`ConfigError` for malformed text, a ratio <= 0 or > 1, an empty
+    range (start > end), a step <= 0, or duplicates.
+    """
+    raw = text.strip()
+    if not raw:
+        raise ConfigError("--ratios is empty; give e.g. 0.1..0.5 or 0.1,0.25,0.5")
+
+    def number(token: str) -> float:
+        try:
+            value = float(token)
+        except ValueError:
+            raise ConfigError(f"--ratios: {token!r} is not a number (in {text!r})") from None
+        if not math.isfinite(value):
+            raise ConfigError(f"--ratios: {token!r} is not a finite number")
+        return value
+
+    if ".." in raw:
+        parts = raw.split("..")
+        if len(parts) != 2 or not parts[0].strip() or not parts[1].strip():
+            raise ConfigError(
+                f"--ratios: malformed range {text!r}; expected START..END, e.g. 0.1..0.5"
+            )
+        start, end = number(parts[0]), number(parts[1])
+        step = 0.1 if step is None else float(step)
+        if not (math.isfinite(step) and step > 0):
+            raise ConfigError(f"--step must be > 0, got {step}")
+        if start > end:
+            raise ConfigError(f"--ratios: empty range {text!r} (start {start} > end {end})")
+        count = math.floor((end - start) / step + 1e-9) + 1
+        ratios = [round(start + i * step, 10) for i in range(count)]
+    else:
+        if step is not None:
+            raise ConfigError("--step only applies to a range START..END, not to a list")
+        tokens = [t.strip() for t in raw.split(",")]
+        if any(not t for t in tokens):
+            raise ConfigError(f"--ratios: empty item in {text!r}")
+        ratios = [number(t) for t in tokens]
+    for ratio in ratios:
+        if not 0.0 < ratio <= 1.0:
+            raise ConfigError(
+                f"--ratios: {ratio:g} is outside (0, 1]; a ratio is a fraction of the training split"
+            )
+    if len(set(ratios)) != len(ratios):
+        raise ConfigError(f"--ratios: duplicate ratios in {text!r}")
+    return tuple(ratios)
+
+
+def _check_positive_ints(name: str, values: Sequence[int], minimum: int = 1) -> tuple[int, ...]:
+    if not values:
+        raise ConfigError(f"{name}: give at least one value")
+    for v in values:
+        if int(v) != v or v < minimum:
+            raise ConfigError(f"{name}: {v} is not an integer >= {minimum}")
+    if len(set(values)) != len(values):
+        raise ConfigError(f"{name}: duplicate values {list(values)}")
+    return tuple(int(v) for v in values)
+
+
+@dataclass
+class SweepSettings(TrainingViews):
+    """What every run of a sweep shares: the data, the output folder, K and seeds, the
+    parallelism, and one :class:`~trajbench.training.TrainingOptions` for every run
+    (``None`` fields: the preset's values). The read-only properties are views of
+    ``training`` (:class:`~trajbench.training.TrainingViews`; ``steps`` and ``batch_size``
+    resolved, ``val_split`` is the report split)."""
+
+    shards: Path
+    out: Path
+    training: TrainingOptions = field(default_factory=TrainingOptions)
+    ks: tuple[int, ...] = (5, 10)
+    seeds: tuple[int, ...] = (0,)
+    jobs: int = 1
+    progress: bool = True
+
+    @property
+    def steps(self) -> int:
+        """The full-data step budget (the preset's when not given)."""
+        return int(self.training.resolved().steps or 0)
+
+    @property
+    def batch_size(self) -> int:
+        """The batch size, resolved (the preset's when not given; a run's is as given)."""
+        return int(self.training.resolved().batch_size or 0)
+
+    @property
+    def val_split(self) -> str | None:
+        """The split the tables report (= ``report_split``)."""
+        return self.training.report_split
+
+    def validate(self) -> None:
+        self.ks = _check_positive_ints("--k", self.ks)
+        self.seeds = _check_positive_ints("--seeds", self.seeds, minimum=0)
+        if self.jobs < 1:
+            raise ConfigError(f"--jobs must be >= 1, got {self.jobs}")
+        self.training.validate()
+        if not Path(self.shards).is_dir():
+            raise ConfigError(f"--shards {self.shards}: no such folder")
+
+    def fingerprint(self) -> str:
+        """Short hash of the settings that change what a run learns: the data folder and
+        every training option but device, threads and the report split
+        (:meth:`TrainingOptions.learning_key`), preset values resolved, caps included."""
+        key = {
+            "shards": str(Path(self.shards).resolve()),
+            **self.training.resolved().learning_key(),
+        }
+        return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
+
+    def runs_dir(self) -> Path:
+        return Path(self.out) / "runs" / f"{self.preset}-{self.fingerprint()}"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: model (``trajllm`` | ``lstm``), variant, K, data fraction, seed."""
+
+    model: str
+    variant: str
+    k: int
+    fraction: float
+    seed: int
+    steps: int | None = None  # optimizer steps; None: the sweep's full-data budget
+
+    @property
+    def name(self) -> str:
+        name = f"{self.model}-{self.variant}-k{self.k}-f{self.fraction:g}-s{self.seed}"
+        return name if self.steps is None else f"{name}-n{self.steps}"
+
+
+@dataclass
+class RunResult:
+    """One finished and evaluated run.
+
+    ``metrics``: ``{name}_{k}`` for every name of :data:`METRICS` and k in {1, K}, plus
+    ``offroad_rate`` / ``offroad_floor`` when the evaluation had maps. ``per_sample``:
+    the run's ``per_sample_<split>.parquet`` (None when the evaluation wrote none).
+    ``converged`` / ``selection_split``: as the run recorded them
+    (:func:`trajbench.tables.run_details`); ``report_split``: the split evaluated."""
+
+    spec: RunSpec
+    run_dir: str
+    metrics: dict[str, float]
+    reused: bool
+    trainable_parameters: int | None = None
+    per_sample: str | None = None
+    converged: bool | None = None
+    selection_split: str | None = None
+    report_split: str | None = None
+
+
+def resolve_splits(settings: SweepSettings) -> Splits:
+    """The sweep's train / selection / report splits
+    (:func:`trajbench.training.resolve_splits`: defaults, and a missing or overlapping
+    selection split is a ConfigError before any run)."""
+    return _resolve_run_splits(Path(settings.shards), settings.training)
+
+
+def split_size(shards: Path, split: str) -> int:
+    """Number of samples in a split, from the Parquet footers (no data read), checked
+    against the manifest (:func:`trajbench.schema.split_row_count`)."""
+    return split_row_count(Path(shards), split)
+
+
+__all__ = [
+    "LEARNED_BASELINES",
+    "METRICS",
+    "VARIANTS",
+    "VARIANT_LABELS",
+    "VARIANT_PARTS",
+    "RunResult",
+    "RunSpec",
+    "SweepSettings",
+    "parse_ratios",
+    "resolve_splits",
+    "split_size",
+]
