@@ -40,6 +40,14 @@ METRICS_CSV = "metrics.csv"
 _MISSING = object()
 
 
+def _read_object(path: Path, what: str) -> Mapping[str, Any]:
+    """A JSON object from ``path``; DataError naming the file otherwise."""
+    values = schema.read_json(path, what)
+    if not isinstance(values, Mapping):
+        raise DataError(f"{path}: the {what} is not a JSON object")
+    return values
+
+
 def _section(values: Mapping[str, Any], key: str) -> dict[str, Any]:
     value = values.get(key)
     return dict(value) if isinstance(value, Mapping) else {}
@@ -62,7 +70,7 @@ class RunRecord:
     extra: dict[str, Any] = field(default_factory=dict)  # keys of other (older) records
 
     def to_dict(self) -> dict[str, Any]:
-        """The JSON object of ``config.json`` (the key order of the files)."""
+        """The JSON object of ``config.json``."""
         return {
             "run": self.run,
             "model": self.model,
@@ -92,10 +100,7 @@ class RunRecord:
         path = Path(run_dir) / CONFIG_FILE
         if not path.is_file():
             raise DataError(f"{run_dir}: no {CONFIG_FILE}; is this a trajbench run directory?")
-        values = schema.read_json(path, "run config")
-        if not isinstance(values, Mapping):
-            raise DataError(f"{path}: not a run record (a JSON object)")
-        return cls.from_dict(values)
+        return cls.from_dict(_read_object(path, "run config"))
 
     def write(self, run_dir: Path | str) -> None:
         schema.atomic_write_json(Path(run_dir) / CONFIG_FILE, self.to_dict())
@@ -180,12 +185,7 @@ class RunDone:
         """``RUN/DONE``, or None when the run has not finished (no file).
         :class:`DataError` when the file is not a JSON object."""
         path = Path(run_dir) / DONE_FILE
-        if not path.is_file():
-            return None
-        values = schema.read_json(path, "DONE record")
-        if not isinstance(values, Mapping):
-            raise DataError(f"{path}: not a DONE record (a JSON object)")
-        return cls.from_dict(values)
+        return cls.from_dict(_read_object(path, "DONE record")) if path.is_file() else None
 
     def write(self, run_dir: Path | str) -> None:
         schema.atomic_write_json(Path(run_dir) / DONE_FILE, self.to_dict())
