@@ -27,6 +27,7 @@ from converters.synthetic import MARKER_FILE, SynthConfig, write_dataroot
 from trajbench import schema
 from trajbench.cli import app
 from trajbench.errors import ConfigError
+from trajbench.manifest import Manifest
 
 TRAINVAL_SPLITS = ("train", "train_val", "val")
 
@@ -102,6 +103,10 @@ def test_manifest_counts_match_the_split_sizes(dataroot: Path, converted: Path) 
     assert manifest["data_source"] == "synthetic nuScenes-format dataroot"
     assert manifest["config"]["frame"] == "agent" and manifest["config"]["lane_resolution"] == 1.0
     assert len(manifest["fingerprint"]) == 64
+    typed = Manifest.read(converted)  # the one reader gives back what the one writer wrote
+    assert typed.to_json() == manifest and typed.sample_counts() == expected
+    assert (typed.nuscenes_version, typed.source) == ("v1.0-trainval", "nuscenes")
+    assert set(typed.extra) == {"category_map", "scenes", "scenes_outside_version"}
 
 
 def test_the_synthetic_marker_is_the_generators() -> None:

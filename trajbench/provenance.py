@@ -9,17 +9,16 @@ checkout)"``), never replaced by a plausible default.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import shlex
 import subprocess
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trajbench import schema
 from trajbench.errors import DataError
+from trajbench.manifest import Manifest
 from trajbench.sources import (
     TABLE_NUSCENES_FULL,
     TABLE_NUSCENES_MINI,
@@ -38,6 +37,7 @@ DATA_SOURCE_NUSCENES_MINI = TABLE_NUSCENES_MINI
 DATA_SOURCE_NUSCENES_FULL = TABLE_NUSCENES_FULL
 
 _MINI_SPLITS = frozenset({"mini_train", "mini_val"})
+_MINI_VERSION = "v1.0-mini"
 
 
 def git_commit(repo: Path | None = None) -> str:
@@ -97,28 +97,6 @@ class DataSource:
     splits: dict[str, int] = field(default_factory=dict)
 
 
-def _manifest_text(manifest: Mapping[str, Any]) -> str:
-    return json.dumps(manifest, sort_keys=True, default=str).lower()
-
-
-def _manifest_splits(manifest: Mapping[str, Any]) -> dict[str, int]:
-    """Sample counts per split from the manifest (``splits`` or ``counts``), if present."""
-    for key in ("splits", "counts", "split_counts"):
-        value = manifest.get(key)
-        if isinstance(value, Mapping):
-            counts: dict[str, int] = {}
-            for name, item in value.items():
-                if isinstance(item, Mapping):
-                    number = item.get("samples", item.get("count", item.get("num_samples")))
-                else:
-                    number = item
-                if isinstance(number, int):
-                    counts[str(name)] = number
-            if counts:
-                return counts
-    return {}
-
-
 def _source_column(root: Path) -> set[str]:
     """The distinct values of the ``source`` column over every split folder's first shard."""
     import pyarrow.parquet as pq
@@ -135,42 +113,38 @@ def _source_column(root: Path) -> set[str]:
 def data_source(root: Path | str) -> DataSource:
     """Identify the data behind a shard folder from its manifest and ``source`` column.
 
+    Read through the typed :class:`~trajbench.manifest.Manifest`: the kind is its
+    ``source`` (else the shards' ``source`` column), and the data is the nuScenes
+    v1.0-mini subset when its ``nuscenes_version`` is ``v1.0-mini`` or, without a
+    version, when its ``data_source`` names v1.0-mini (the ScenarioNet converter's
+    "real nuScenes v1.0-mini via ScenarioNet") or every split is a mini split.
+
     - ``synthetic``, or a nuScenes conversion whose manifest ``data_source`` says
       synthetic (a `trajbench synth` dataroot) -> "synthetic"
-    - ``scenarionet`` -> "real nuScenes-mini via ScenarioNet" when the manifest or the
-      split names say v1.0-mini, else "real nuScenes via ScenarioNet"
-    - ``nuscenes`` -> "real nuScenes v1.0-mini" when the manifest's ``nuscenes_version``
-      (else the split names) says mini, else "full nuScenes (v1.0-trainval)"
+    - ``scenarionet`` -> "real nuScenes-mini via ScenarioNet" when mini, else "real
+      nuScenes via ScenarioNet"
+    - ``nuscenes`` -> "real nuScenes v1.0-mini" when mini, else "full nuScenes
+      (v1.0-trainval)"
 
     Raises :class:`DataError` when the folder has no manifest or mixes sources.
     """
     root = Path(root)
-    manifest = schema.read_manifest(root)
-    sources: set[str] = set()
-    declared = manifest.get("source")
-    if isinstance(declared, str):
-        sources.add(declared)
-    elif isinstance(declared, Mapping) and isinstance(declared.get("kind"), str):
-        sources.add(str(declared["kind"]))
-    if not sources:
-        sources = _source_column(root)
+    manifest = Manifest.read(root)
+    sources = {manifest.source} if manifest.source is not None else _source_column(root)
     if len(sources) != 1:
         raise DataError(
             f"{root}: cannot tell the data source (manifest 'source' and shard 'source' "
             f"column give {sorted(sources) or 'nothing'})"
         )
     kind = sources.pop()
-    splits = _manifest_splits(manifest)
+    splits = manifest.sample_counts()
     split_names = set(splits) or {p.name for p in root.iterdir() if p.is_dir() and p.name != "maps"}
-    declared_data = str(manifest.get("data_source", "")).lower()
-    version = manifest.get("nuscenes_version", manifest.get("version"))
-    if isinstance(version, str):
-        mini = version == "v1.0-mini"
+    declared_data = (manifest.data_source or "").lower()
+    version = manifest.dataset_version
+    if version is not None:
+        mini = version == _MINI_VERSION
     else:
-        text = _manifest_text(manifest)
-        mini = ("v1.0-mini" in text or "nuscenes-mini" in text) or (
-            bool(split_names) and split_names <= _MINI_SPLITS
-        )
+        mini = _MINI_VERSION in declared_data or (bool(split_names) and split_names <= _MINI_SPLITS)
     if kind == "synthetic" or declared_data.startswith("synthetic"):
         # `trajbench synth` dataroots pass through the nuScenes converter, which says so
         kind, label = "synthetic", DATA_SOURCE_SYNTHETIC

@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -31,6 +32,7 @@ from converters.common.shards import (
 )
 from trajbench import schema
 from trajbench.errors import ConfigError, DataError
+from trajbench.manifest import MANIFEST_FILE, Manifest, ShardEntry, SplitCount
 
 # The extractor runs in worker processes; it is set before the pool forks so large
 # read-only state (tables, lane maps) is shared copy-on-write instead of pickled.
@@ -56,21 +58,15 @@ def _write_job(job: ShardJob) -> tuple[ShardJob, int]:
     return job, count
 
 
-def _earlier_entries(manifest: Mapping[str, Any]) -> dict[tuple[str, str], dict[str, Any]]:
-    found: dict[tuple[str, str], dict[str, Any]] = {}
-    shards = manifest.get("shards", {})
-    if not isinstance(shards, dict):
-        return found
-    for split, entries in shards.items():
-        for entry in entries if isinstance(entries, list) else []:
-            if isinstance(entry, dict) and isinstance(entry.get("file"), str):
-                found[(split, entry["file"])] = entry
-    return found
+def _earlier_entries(manifest: Manifest | None) -> dict[tuple[str, str], ShardEntry]:
+    """The shard entries an earlier manifest lists, by (split, file name)."""
+    shards = manifest.shards if manifest is not None and manifest.shards is not None else {}
+    return {(split, entry.file): entry for split, entries in shards.items() for entry in entries}
 
 
 def _cleanup_after_failure(out: Path, created: bool, pin_written: bool) -> None:
     """After a failed first run nothing may stay: the pin, empty folders, ``out`` itself."""
-    if any(out.glob("*/shard-*.parquet")) or (out / "manifest.json").exists():
+    if any(out.glob("*/shard-*.parquet")) or (out / MANIFEST_FILE).exists():
         return
     if pin_written:
         (out / PIN_FILE).unlink(missing_ok=True)
@@ -122,7 +118,7 @@ def run_conversion(
         "schema_version": schema.SCHEMA_VERSION,
     }
     pin = out / PIN_FILE
-    manifest_path = out / "manifest.json"
+    manifest_path = out / MANIFEST_FILE
     mixing = "use a new --out folder or delete this one, so that two datasets never mix"
     if pin.exists():
         previous = schema.read_json(pin, "conversion pin file")
@@ -131,19 +127,15 @@ def run_conversion(
                 f"{out} already holds a conversion with other settings or another source "
                 f"(see {pin}); {mixing}"
             )
-    earlier: dict[str, Any] = (
-        schema.read_json(manifest_path, "manifest") if manifest_path.is_file() else {}
-    )
-    if not isinstance(earlier, dict):
-        raise DataError(f"{manifest_path}: expected a JSON object")
-    if earlier and (
-        earlier.get("fingerprint") != fingerprint
-        or earlier.get("source") != source
-        or earlier.get("config") != config.to_json()
+    earlier = Manifest.read_existing(out)
+    if earlier is not None and (
+        earlier.fingerprint != fingerprint
+        or earlier.source != source
+        or earlier.config != config.to_json()
     ):
         raise ConfigError(
             f"{manifest_path} describes a conversion of another source or with other settings "
-            f"(fingerprint {str(earlier.get('fingerprint'))[:16]}, this one {fingerprint[:16]}); {mixing}"
+            f"(fingerprint {str(earlier.fingerprint)[:16]}, this one {fingerprint[:16]}); {mixing}"
         )
     planned = {job.path(out) for job in jobs}
     earlier_entries = _earlier_entries(earlier)
@@ -161,9 +153,9 @@ def run_conversion(
                 continue
             entry = earlier_entries.get((path.parent.name, path.name))
             digest = None
-            if entry is not None and "sha256" in entry:
+            if entry is not None and entry.sha256 is not None:
                 digest = schema.file_sha256(path)
-                if digest != entry["sha256"]:
+                if digest != entry.sha256:
                     stale.append(path)
                     continue
             done[path] = digest
@@ -210,7 +202,7 @@ def _convert_and_commit(
     config: ConvertConfig,
     cfg_text: str,
     fingerprint: str,
-    earlier: Mapping[str, Any],
+    earlier: Manifest | None,
     done: Mapping[Path, str | None],
     extra_manifest: Mapping[str, Any] | None,
     progress: bool,
@@ -261,27 +253,29 @@ def _convert_and_commit(
         raise DataError(f"{source_label}: the conversion produced no samples for split(s) {empty}")
     for location, geometry in sorted(drivable_areas.items()):
         write_drivable_area(out, location, geometry)
-    splits = dict(earlier.get("splits", {}))
-    shards = dict(earlier.get("shards", {})) if isinstance(earlier.get("shards"), dict) else {}
+    # the manifest writer: the earlier run's splits stay listed, this run's replace theirs
+    base = earlier if earlier is not None else Manifest()
+    splits = dict(base.splits or {})
+    shards = dict(base.shards or {})
     for split in counts:
-        splits[split] = {"samples": counts[split], "shards": len(records[split])}
-        shards[split] = sorted(records[split], key=lambda r: str(r["file"]))
-    manifest: dict[str, Any] = dict(earlier)
-    manifest.update(
-        {
-            "schema_version": schema.SCHEMA_VERSION,
-            "source": source,
-            "source_label": source_label,
-            "fingerprint": fingerprint,
-            "config": config.to_json(),
-            "splits": dict(sorted(splits.items())),
-            "shards": dict(sorted(shards.items())),
-            "history_steps": schema.HISTORY_STEPS,
-            "future_steps": schema.FUTURE_STEPS,
-            "sample_rate_hz": schema.SAMPLE_RATE_HZ,
-            "lane_segment_points": config.lane_segment_points,
-        }
-    )
-    manifest.update(extra_manifest or {})
-    schema.atomic_write_json(out / "manifest.json", manifest, allow_nan=False)
-    return manifest
+        splits[split] = SplitCount(samples=counts[split], shards=len(records[split]))
+        shards[split] = tuple(
+            ShardEntry.from_json(r, str(out / MANIFEST_FILE), split)
+            for r in sorted(records[split], key=lambda r: str(r["file"]))
+        )
+    manifest = replace(
+        base,
+        schema_version=schema.SCHEMA_VERSION,
+        source=source,
+        source_label=source_label,
+        fingerprint=fingerprint,
+        config=config.to_json(),
+        splits=dict(sorted(splits.items())),
+        shards=dict(sorted(shards.items())),
+        history_steps=schema.HISTORY_STEPS,
+        future_steps=schema.FUTURE_STEPS,
+        sample_rate_hz=schema.SAMPLE_RATE_HZ,
+        lane_segment_points=config.lane_segment_points,
+    ).with_fields(extra_manifest or {}, out / MANIFEST_FILE)
+    manifest.write(out)
+    return manifest.to_json()

@@ -38,6 +38,7 @@ from converters.nuscenes.tables import read_tables
 from converters.nuscenes_map import LocationMap, load_location_map, map_path
 from trajbench import schema
 from trajbench.errors import DataError
+from trajbench.manifest import Manifest
 from trajbench.sources import SYNTHETIC_MARKER, nuscenes_manifest_label
 
 
@@ -159,10 +160,9 @@ def convert_nuscenes(
         [*tables.paths, prediction_path, *sorted(p for p in named_maps if p.is_file())], dataroot
     )
     # splits converted into this folder by an earlier run (same settings) stay listed
-    earlier_path = Path(out) / "manifest.json"
-    earlier = schema.read_json(earlier_path, "manifest") if earlier_path.is_file() else {}
-    if not isinstance(earlier, dict):
-        raise DataError(f"{earlier_path}: expected a JSON object")
+    earlier = Manifest.read_existing(out)
+    earlier_fields = earlier.extra if earlier is not None else {}
+    earlier_locations = earlier.locations if earlier is not None and earlier.locations else ()
     outside = {
         split: plan.scenes_outside_version
         for split, plan in plans.items()
@@ -173,14 +173,16 @@ def convert_nuscenes(
         "nuscenes_version": version,
         "category_map": "vehicle.bicycle/motorcycle -> cyclist, vehicle.* -> vehicle, "
         "human.pedestrian.* -> pedestrian, others dropped",
-        "locations": sorted(set(earlier.get("locations", [])) | set(locations)),
+        "locations": sorted(set(earlier_locations) | set(locations)),
         "scenes": {
-            **earlier.get("scenes", {}),
+            **earlier_fields.get("scenes", {}),
             **{split: len(plan.entries) for split, plan in plans.items()},
         },
         "scenes_outside_version": {
             **{
-                k: v for k, v in earlier.get("scenes_outside_version", {}).items() if k not in plans
+                k: v
+                for k, v in earlier_fields.get("scenes_outside_version", {}).items()
+                if k not in plans
             },
             **outside,
         },
