@@ -24,6 +24,7 @@ from converters.synthetic import (
     prediction_split_scenes,
     scene_priority,
     write_dataroot,
+    writer,
 )
 from converters.synthetic.traffic import _box_conflicts
 from trajbench.errors import ConfigError
@@ -135,6 +136,28 @@ def test_an_existing_dataroot_is_kept_unless_overwrite(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="already holds a dataroot"):
         write_dataroot(tmp_path, SynthConfig(scenes=1, seed=4))
     write_dataroot(tmp_path, SynthConfig(scenes=1, seed=4, overwrite=True))
+
+
+def test_a_failed_write_leaves_no_file_behind(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The tables streamed scene by scene are atomic writes: an error in the second scene
+    leaves neither a table nor a temporary file (and so no dataroot that looks complete)."""
+    real = writer.simulate_scene
+    calls: list[int] = []
+
+    def fail_on_the_second(*args: Any) -> Any:
+        calls.append(1)
+        if len(calls) == 2:
+            raise OSError(28, "No space left on device")
+        return real(*args)
+
+    monkeypatch.setattr(writer, "simulate_scene", fail_on_the_second)
+    out = tmp_path / "out"
+    with pytest.raises(OSError, match="No space left on device"):
+        write_dataroot(out, SynthConfig(scenes=2, seed=0, grid=2, location="singapore-onenorth"))
+    assert len(calls) == 2
+    assert [p for p in out.rglob("*") if not p.is_dir()] == []
 
 
 def test_cli_prints_a_summary_and_reports_bad_options(tmp_path: Path) -> None:

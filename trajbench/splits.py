@@ -5,8 +5,8 @@
 (150), ``mini_train`` (8), ``mini_val`` (2), and ``num_in_train_val`` (200). The
 prediction challenge cuts official ``train`` in two: its first ``num_in_train_val``
 scenes are the prediction split ``train_val`` (model selection), the rest ``train``.
-A ground module: it imports nothing from trajbench. (The file stays in ``converters/``
-while ``converters/synthetic.py`` still opens it by its own path.)
+A ground module: it imports nothing from trajbench. (The file lives in ``converters/``;
+``converters.synthetic`` reads it through this module.)
 """
 
 from __future__ import annotations

@@ -139,7 +139,7 @@ SENSORS = (
 
 
 def scene_priority(version: str) -> list[str]:
-    """All scene names of ``version`` in the order ``--scenes N`` takes them (see module doc)."""
+    """All scene names of ``version`` in the order ``--scenes N`` takes them (package doc)."""
     if version == "v1.0-mini":
         return list(MINI_PRIORITY)
     if version != "v1.0-trainval":

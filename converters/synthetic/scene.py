@@ -45,9 +45,37 @@ from converters.synthetic.traffic import (
     _signal_green,
 )
 
+# A candidate agent: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
+Candidate = tuple[
+    str, tuple[float, float, float], np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, str
+]
+
+
+def _standing(
+    category: str,
+    size: tuple[float, float, float],
+    xy: tuple[float, float],
+    heading: float,
+    valid: np.ndarray,
+    radius: float,
+    kind: str,
+) -> Candidate:
+    """A candidate that stands at ``xy`` with ``heading`` at every keyframe (speed 0)."""
+    n_kf = len(valid)
+    return (
+        category,
+        size,
+        np.tile(list(xy), (n_kf, 1)),
+        np.full(n_kf, heading),
+        np.zeros(n_kf),
+        valid,
+        radius,
+        kind,
+    )
+
 
 def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> SceneResult:
-    """One scene around a randomly chosen intersection of ``smap`` (see module doc)."""
+    """One scene around a randomly chosen intersection of ``smap`` (see the package doc)."""
     n_kf = int(rng.integers(config.keyframes_min, config.keyframes_max + 1))
     jitter = np.clip(
         rng.normal(0.0, config.jitter_ms / 2.5, n_kf), -config.jitter_ms, config.jitter_ms
@@ -306,19 +334,8 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             vy[:, vi] -= shift * np.cos(vyaw[:, vi])
     ego_xy = np.stack([vx[:, 0], vy[:, 0]], axis=1)
 
-    # Every candidate: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
-    candidates: list[
-        tuple[
-            str,
-            tuple[float, float, float],
-            np.ndarray,
-            np.ndarray,
-            np.ndarray,
-            np.ndarray,
-            float,
-            str,
-        ]
-    ] = []
+    # Every candidate agent, in priority order (see Candidate).
+    candidates: list[Candidate] = []
     for vi, sp in enumerate(specs):
         inside = (s_kf[:, vi] > s_lo[vi] + 0.5) & (s_kf[:, vi] < s_hi[vi] - 0.5)
         candidates.append(
@@ -357,15 +374,8 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         px, py, outward = _road_pose(smap, xi, arm, along, eta)
         heading = outward + (0.0 if sign == side else math.pi) + float(rng.normal(0, 0.03))
         candidates.append(
-            (
-                category,
-                size,
-                np.tile([px, py], (n_kf, 1)),
-                np.full(n_kf, heading),
-                np.zeros(n_kf),
-                always,
-                float(rng.uniform(45, 70)),
-                "parked",
+            _standing(
+                category, size, (px, py), heading, always, float(rng.uniform(45, 70)), "parked"
             )
         )
 
@@ -389,15 +399,8 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             px, py, outward = _road_pose(smap, xi, arm, first_d + slot * 2.8, eta)
             heading = outward + sign * math.pi / 2 + float(rng.normal(0, 0.05))
             candidates.append(
-                (
-                    category,
-                    size,
-                    np.tile([px, py], (n_kf, 1)),
-                    np.full(n_kf, heading),
-                    np.zeros(n_kf),
-                    always,
-                    float(rng.uniform(45, 70)),
-                    "parked",
+                _standing(
+                    category, size, (px, py), heading, always, float(rng.uniform(45, 70)), "parked"
                 )
             )
 
@@ -472,12 +475,11 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
                 px, py, outward = _road_pose(smap, xi, arm, d, eta)
                 heading = outward + float(rng.normal(0, 0.05))
                 candidates.append(
-                    (
+                    _standing(
                         category,
                         size,
-                        np.tile([px, py], (n_kf, 1)),
-                        np.full(n_kf, heading),
-                        np.zeros(n_kf),
+                        (px, py),
+                        heading,
                         always,
                         float(rng.uniform(35, 55)),
                         "static",

@@ -56,7 +56,7 @@ class _TableStream:
         self.file.write((",\n" if self.count else "\n") + text[1:-1])
         self.count += len(records)
 
-    def close(self) -> None:
+    def end(self) -> None:
         """End the list (the file is renamed into place when its atomic write completes)."""
         self.file.write("\n]\n" if self.count else "]\n")
 
@@ -65,7 +65,7 @@ class _TableStream:
 def _table_streams(table_dir: Path, names: Sequence[str]) -> Iterator[dict[str, _TableStream]]:
     """A :class:`_TableStream` per table ``<table_dir>/<name>.json``, each writing the
     temporary file of an :func:`~trajbench.schema.atomic_path`: all are renamed into place
-    when the block completes (call ``close`` on each first), all removed on an error."""
+    when the block completes (call ``end`` on each first), all removed on an error."""
     with contextlib.ExitStack() as files:
         streams: dict[str, _TableStream] = {}
         for name in names:
@@ -77,7 +77,7 @@ def _table_streams(table_dir: Path, names: Sequence[str]) -> Iterator[dict[str, 
 def write_dataroot(out: Path, config: SynthConfig) -> Path:
     """Write a synthetic nuScenes dataroot under ``out``; returns ``out``.
 
-    See the module docstring for what is written. Each file is written through a
+    See the package docstring for what is written. Each file is written through a
     temporary name and renamed into place. Raises ConfigError for bad options or when
     ``out`` already holds a dataroot of this version and ``config.overwrite`` is False.
     """
@@ -198,7 +198,7 @@ def write_dataroot_summary(
             if progress is not None:
                 progress(done + 1, len(names))
         for stream in streams.values():
-            stream.close()
+            stream.end()
 
     tables: dict[str, list[dict[str, Any]]] = {
         **static,
