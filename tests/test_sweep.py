@@ -724,3 +724,18 @@ def test_bad_names_fail_before_any_run(shards: Path, tmp_path: Path) -> None:
             runner=FakeRunner(),
         )
     assert FakeRunner.calls == []
+
+
+def test_runs_are_handed_out_longest_first_by_relative_cost() -> None:
+    """The pool gets the LLM variants before w/o LLM and the LSTM; a run with its own
+    (few-shot proportional) budget costs in proportion to its steps."""
+    from trajbench.sweep.runs import relative_cost
+
+    full = sweep.RunSpec("trajllm", "full", 5, 1.0, 0)
+    no_llm = sweep.RunSpec("trajllm", "no_llm", 5, 1.0, 0)
+    lstm = sweep.RunSpec("lstm", "full", 5, 1.0, 0)
+    short = sweep.RunSpec("trajllm", "full", 5, 0.1, 0, steps=80)
+    costs = [relative_cost(spec, 800) for spec in (full, no_llm, lstm, short)]
+    assert costs[0] == 800.0
+    assert costs[0] > costs[1] > costs[2]
+    assert costs[3] == 80.0

@@ -10,13 +10,14 @@ import typer
 from rich.console import Console
 
 from trajbench.commands import options as o
+from trajbench.commands.ablate import MultiValueCommand, int_list
 from trajbench.training import TrainingOptions
 
 
 def register(app: typer.Typer) -> None:
     """Add ``trajbench demo``."""
 
-    @app.command("demo")
+    @app.command("demo", cls=MultiValueCommand)
     @o.with_training_options
     def demo(
         training: TrainingOptions,
@@ -25,13 +26,16 @@ def register(app: typer.Typer) -> None:
             Path("results/demo"), "--out", help="Folder for data, runs and results."
         ),
         scenes: int = typer.Option(6, "--scenes", help="Synthetic scenes to generate."),
+        k: list[str] | None = typer.Option(
+            None, "--k", help="Numbers of modes K, e.g. --k 5 10 (default 5: under 5 minutes)."
+        ),
         jobs: int | None = typer.Option(
             None, "--jobs", help="Parallel runs (default: min(4, CPU count))."
         ),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
     ) -> None:
         """Synthesize a small nuScenes-format dataroot, convert it, run a short ablation and
-        few-shot sweep (tiny preset, offline pretrained MiniLM, 320 steps of batch 8, 16
+        few-shot sweep (tiny preset, offline pretrained MiniLM, K = 5, 200 steps of batch 8, 16
         agents / 48 lanes: the demo's own defaults, each overridable by the training
         flags), and write the tables, curves and a few qualitative figures. A rerun reuses
         what is finished."""
@@ -42,6 +46,7 @@ def register(app: typer.Typer) -> None:
         config = DemoConfig(
             out=out,
             scenes=scenes,
+            ks=int_list(k, "--k", DemoConfig.ks),
             jobs=jobs,
             training=o.options_from_cli(demo_training(), **training_given),
             progress=not no_progress,

@@ -29,12 +29,17 @@ class DemoConfig:
     ablation (4 variants + LSTM + baselines, one seed) and few-shot (``ratios``, the
     100 % point reused from the ablation's full model) with the ``tiny`` preset and the
     offline pretrained MiniLM backbone -> tables, curves, a few qualitative figures.
+
+    Budget: every trained run costs about the same, so the demo's wall time is about
+    (runs per K x len(ks) x steps x batch) / (samples/s per process x jobs). With K = 5
+    only (7 runs) and 200 steps of batch 8 it finishes in under 5 minutes on 2 cores;
+    ``ks=(5, 10)`` doubles the training time (``trajbench demo --k 5 10``).
     """
 
     out: Path
     scenes: int = 6
     seed: int = 0
-    ks: tuple[int, ...] = (5, 10)
+    ks: tuple[int, ...] = (5,)
     ratios: tuple[float, ...] = (0.25, 0.5)
     training: TrainingOptions = field(default_factory=lambda: demo_training())
     jobs: int | None = None  # None: min(4, CPU count) processes of one thread each
@@ -43,10 +48,10 @@ class DemoConfig:
 
 
 def demo_training() -> TrainingOptions:
-    """The demo's own preset: ``tiny`` with MiniLM, batch 8 and 320 steps (8 epochs of
+    """The demo's own preset: ``tiny`` with MiniLM, batch 8 and 200 steps (5 epochs of
     the 6 synthetic scenes' ~313 training samples), 16 agents / 48 lane segments."""
     return TrainingOptions(
-        preset="tiny", steps=320, batch_size=8, backbone="minilm", max_agents=16, max_lanes=48
+        preset="tiny", steps=200, batch_size=8, backbone="minilm", max_agents=16, max_lanes=48
     )
 
 

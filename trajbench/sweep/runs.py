@@ -144,6 +144,20 @@ def _run_job(job: _Job) -> RunResult:
     return _run_result(job, run_dir, metrics, reused, val_split)
 
 
+# Cost of one training step relative to the full model's, measured on this project's CPU
+# (tiny preset, 1 thread: the LLM variants ~15-25 samples/s, w/o LLM ~2.5x faster, the
+# LSTM ~20x); only the order in which runs are handed to the pool depends on it.
+_RELATIVE_STEP_COST = {("lstm", None): 0.05, ("trajllm", "no_llm"): 0.4}
+
+
+def relative_cost(spec: RunSpec, default_steps: int) -> float:
+    """Expected cost of a run, ``steps x relative step cost`` (the full model's step = 1)."""
+    per_step = _RELATIVE_STEP_COST.get(
+        (spec.model, None), _RELATIVE_STEP_COST.get((spec.model, spec.variant), 1.0)
+    )
+    return per_step * (spec.steps if spec.steps is not None else default_steps)
+
+
 def execute_runs(
     specs: Sequence[RunSpec],
     settings: SweepSettings,
@@ -151,6 +165,10 @@ def execute_runs(
     console: Console | None = None,
 ) -> list[RunResult]:
     """Run every spec (``settings.jobs`` processes at once), reusing finished runs.
+
+    With several processes the runs are handed out longest first (:func:`relative_cost`),
+    which shortens the sweep's wall time when run costs differ (the LSTM and w/o LLM are
+    much cheaper than the LLM variants); results come back in the order of ``specs``.
 
     A failed run does not stop the others; after all have ended the failures are
     raised together as one :class:`TrajbenchError` (finished runs stay reusable).
@@ -189,8 +207,12 @@ def execute_runs(
         else:
             context = multiprocessing.get_context("spawn")
             with ProcessPoolExecutor(max_workers=settings.jobs, mp_context=context) as pool:
+                budget = settings.steps or 0
+                longest_first = sorted(
+                    jobs, key=lambda job: -relative_cost(job.spec, budget)
+                )  # stable: equal costs keep the order of specs
                 futures: list[tuple[_Job, Future[RunResult]]] = [
-                    (job, pool.submit(_run_job, job)) for job in jobs
+                    (job, pool.submit(_run_job, job)) for job in longest_first
                 ]
                 for job, future in futures:
                     finished(job, future.result)
