@@ -43,6 +43,7 @@ from typing import Any
 
 import torch
 
+import leaderboards
 from trajbench import experiment, provenance
 from trajbench.errors import ConfigError, DataError
 from trajbench.run_record import RunRecord
@@ -51,7 +52,8 @@ from trajbench.sweep import evaluate_predictor, synthetic_shards
 from trajbench.training import NO_SELECTION, TrainingOptions, TrainingViews
 
 BASELINE_FORMAT = 1
-DEFAULT_BASELINE = provenance.REPO_ROOT / "leaderboards" / "regression.json"
+# Package data (``leaderboards/__init__.py``): the checkout's file in an editable install.
+DEFAULT_BASELINE = leaderboards.data_dir() / "regression.json"
 DEFAULT_TOLERANCE: dict[str, dict[str, float]] = {
     "distance": {"abs": 0.02, "rel": 0.01},  # metres
     "rate": {"abs": 0.03, "rel": 0.0},  # fraction of samples: one flip of 35 is 0.029

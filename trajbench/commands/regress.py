@@ -21,8 +21,11 @@ def register(app: typer.Typer) -> None:
     def regress(
         training: TrainingOptions,
         training_given: dict[str, Any],
-        baseline: Path = typer.Option(
-            Path("leaderboards/regression.json"), "--baseline", help="The committed baseline JSON."
+        baseline: Path | None = typer.Option(
+            None,
+            "--baseline",
+            help="The baseline JSON (default: the committed leaderboards/regression.json, "
+            "shipped with the package).",
         ),
         update: bool = typer.Option(
             False, "--update", help="Write the measured metrics as the new baseline."
@@ -44,6 +47,7 @@ def register(app: typer.Typer) -> None:
         from trajbench import regress as r
 
         console = Console()
+        baseline = baseline or r.DEFAULT_BASELINE
         previous = r.load_baseline(baseline) if baseline.is_file() else None
         if previous is None and not update:
             r.load_baseline(baseline)  # raises with the hint to create it

@@ -9,10 +9,11 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import leaderboards
 from trajbench.errors import ConfigError
-from trajbench.provenance import REPO_ROOT
 
-LEADERBOARDS = REPO_ROOT / "leaderboards"
+# Package data (``leaderboards/__init__.py``): found in a non-editable install too.
+LEADERBOARDS = leaderboards.data_dir()
 PUBLISHED = LEADERBOARDS / "published"
 
 
