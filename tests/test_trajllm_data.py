@@ -4,18 +4,12 @@ from __future__ import annotations
 
 import pytest
 import torch
+from shard_fixtures import write_shard_folder
 
-from tests.shard_fixtures import write_shard_folder
 from trajbench.data import ShardDataset
 from trajllm import build_model, preset
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -17,13 +17,7 @@ from trajllm.decoder import LaplaceDecoder
 from trajllm.encoder import POSITION_SCALE
 from trajllm.losses import mode_ade, regression_and_classification, soft_mode_targets
 
-
-@pytest.fixture(scope="module", autouse=True)
-def one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _decoder(normalised: bool, seed: int = 0, **overrides: object) -> LaplaceDecoder:
