@@ -147,14 +147,18 @@ def _run_job(job: _Job) -> RunResult:
 # Cost of one training step relative to the full model's, measured on this project's CPU
 # (tiny preset, 1 thread: the LLM variants ~15-25 samples/s, w/o LLM ~2.5x faster, the
 # LSTM ~20x); only the order in which runs are handed to the pool depends on it.
-_RELATIVE_STEP_COST = {("lstm", None): 0.05, ("trajllm", "no_llm"): 0.4}
+LSTM_STEP_COST = 0.05
+NO_LLM_STEP_COST = 0.4
 
 
 def relative_cost(spec: RunSpec, default_steps: int) -> float:
     """Expected cost of a run, ``steps x relative step cost`` (the full model's step = 1)."""
-    per_step = _RELATIVE_STEP_COST.get(
-        (spec.model, None), _RELATIVE_STEP_COST.get((spec.model, spec.variant), 1.0)
-    )
+    if spec.model == "lstm":
+        per_step = LSTM_STEP_COST
+    elif spec.variant == "no_llm":
+        per_step = NO_LLM_STEP_COST
+    else:
+        per_step = 1.0
     return per_step * (spec.steps if spec.steps is not None else default_steps)
 
 
