@@ -175,6 +175,38 @@ def test_selection_split_picks_the_checkpoint_and_report_split_is_not_used(
     assert on_report["metrics"]["minADE_5"] != pytest.approx(best["select"]["minADE_5"])
 
 
+def test_per_sample_selection_record_matches_the_mean_curve_and_resumes(
+    shards: Path, tmp_path: Path
+) -> None:
+    """selection_per_sample.npz has one row per evaluation whose mean is that evaluation's
+    selection minADE_5; a resume keeps the rows up to the resumed step and adds the rest."""
+    import numpy as np
+
+    from trajbench.experiment.selection_record import read_selection_record
+
+    run = train(_config(shards, tmp_path / "rec"), progress=False)
+    rows = json.loads((run / "metrics.json").read_text())["evaluations"]
+    record = read_selection_record(run / "selection_per_sample.npz")
+    assert list(record["step"]) == [r["step"] for r in rows] == [1, 2, 3, 4]
+    assert record["sample_id"].shape == (8,) and record["minADE_5"].shape == (4, 8)
+    assert record["minADE_1"].shape == (4, 8)
+    assert (record["minADE_1"] >= record["minADE_5"] - 1e-9).all()
+    means = record["minADE_5"].mean(axis=1)
+    assert means == pytest.approx([r["select"]["minADE_5"] for r in rows])
+    # stopped after step 2 and resumed: same rows as the uninterrupted run
+    cut = _config(shards, tmp_path / "cut")
+    train(cut, progress=False, stop_after_step=2)
+    assert list(read_selection_record(Path(cut.out) / "selection_per_sample.npz")["step"]) == [
+        1,
+        2,
+    ]
+    resumed = read_selection_record(
+        train(cut, resume=True, progress=False) / "selection_per_sample.npz"
+    )
+    assert list(resumed["step"]) == [1, 2, 3, 4]
+    np.testing.assert_allclose(resumed["minADE_5"], record["minADE_5"])
+
+
 def test_without_a_selection_split_the_last_checkpoint_is_reported(
     shards: Path, tmp_path: Path
 ) -> None:

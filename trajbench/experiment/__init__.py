@@ -16,6 +16,8 @@ not selected on. A run directory holds everything needed to trust and reproduce 
       checkpoints/best.pt    the reported model: lowest selection minADE_k (or, without a
                              selection split, the final model)
       DONE                   json: reported step and metrics, converged, splits (last)
+      selection_per_sample.npz  per-sample selection-split metrics (k = 1, K) at every
+                             evaluation: diagnostics for protocol choices
       predictions_<split>.parquet, metrics_<split>.json   written by :func:`evaluate`
 
 Every file is written atomically (temporary name + rename) and only by rank 0.

@@ -58,8 +58,9 @@ from trajbench.experiment.runtime import (
     _seed_epoch,
     epoch_indices,
 )
+from trajbench.experiment.selection_record import SelectionRecord
 from trajbench.experiment.validation import _check_device, _check_subset_fits, validate_config
-from trajbench.metrics import compute_metrics
+from trajbench.metrics import compute_metrics, compute_per_sample_metrics
 from trajbench.run_record import write_metrics
 from trajbench.training import Splits, TrainingOptions, resolve_splits
 
@@ -70,11 +71,13 @@ _targets = _evaluation.targets
 
 def _validate(
     model: nn.Module, dataset: ShardDataset, k: int, batch_size: int, device: torch.device
-) -> dict[str, float]:
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """The selection split's mean metrics at k = K, and its per-sample ones at k in {1, K}."""
     traj, prob = predict_dataset(model, dataset, k, batch_size, device)
     future, mask = _targets(dataset)
     metrics = compute_metrics(traj, prob, future, mask, ks=(k,))
-    return {name: float(value) for name, value in metrics.items()}
+    per_sample = compute_per_sample_metrics(traj, prob, future, mask, ks=sorted({1, k}))
+    return {name: float(value) for name, value in metrics.items()}, per_sample
 
 
 def train(
@@ -296,6 +299,11 @@ def _train(
             )
             _set_rng_state(payload["rng"])
     dist.barrier()  # every rank has inspected the directory before rank 0 writes to it
+    selection_record = (
+        SelectionRecord.resume(out, [str(s["sample_id"]) for s in select_set.samples], start_step)
+        if select_set is not None and dist.main
+        else None
+    )
     selection_key = f"minADE_{resolved.k}"
     summary = {
         "steps": total_steps,
@@ -360,11 +368,13 @@ def _train(
                 continue
             train_means = _reduce_means(sums, seen, dist, device)
             if dist.main:
-                values = (
-                    _validate(model, select_set, resolved.k, per_rank_batch, device)
-                    if select_set is not None
-                    else None
-                )
+                values: dict[str, float] | None = None
+                if select_set is not None and selection_record is not None:
+                    values, per_sample = _validate(
+                        model, select_set, resolved.k, per_rank_batch, device
+                    )
+                    selection_record.append(step, per_sample)
+                    selection_record.write(out)
                 if values is not None and selection_key not in values:
                     raise TrajbenchError(
                         f"compute_metrics gave no {selection_key} ({sorted(values)})"

@@ -1,0 +1,86 @@
+"""Per-sample selection-split errors at every evaluation: evidence for choosing a protocol.
+
+A run's ``metrics.json`` keeps the selection split's *mean* metrics per evaluation, which
+is enough to pick ``best.pt`` but not to ask how reliable that pick is. This module keeps,
+beside it, ``selection_per_sample.npz`` in the run directory:
+
+- ``step`` [E]: the optimizer step of each evaluation (ascending);
+- ``sample_id`` [N]: the selection split's samples, in dataset order;
+- ``{metric}_{k}`` [E, N] for k in {1, K}: the per-sample values of
+  :func:`trajbench.metrics.compute_per_sample_metrics` (row e is evaluation e).
+
+With it a protocol question can be answered on the selection split alone, for example a
+split-half test: choose the step s* = argmin_s mean_{i in A} m[s, i] on one half A and
+score it, against the last step S, on the other half B (mean_{i in B} m[s*, i] vs
+mean_{i in B} m[S, i]). The file is diagnostic output only: nothing reads it while
+training, it is not part of the run's identity, and it is rewritten atomically at every
+evaluation (on resume, rows after the resumed step are dropped).
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+
+from trajbench.errors import DataError
+from trajbench.io import atomic_write_bytes
+
+FILE_NAME = "selection_per_sample.npz"
+
+
+class SelectionRecord:
+    """The rows of ``selection_per_sample.npz`` for one run, appended per evaluation."""
+
+    def __init__(self, sample_ids: Sequence[str]) -> None:
+        self.sample_ids = np.asarray([str(s) for s in sample_ids])
+        self.steps: list[int] = []
+        self.rows: list[dict[str, np.ndarray]] = []
+
+    @classmethod
+    def resume(cls, out: Path, sample_ids: Sequence[str], up_to_step: int) -> SelectionRecord:
+        """The record of ``out`` with its rows at steps <= ``up_to_step`` (empty if absent)."""
+        record = cls(sample_ids)
+        path = out / FILE_NAME
+        if not path.is_file():
+            return record
+        loaded = read_selection_record(path)
+        if list(loaded.pop("sample_id")) != list(record.sample_ids):
+            return record  # another selection split: start afresh rather than mix rows
+        steps = loaded.pop("step")
+        for e, step in enumerate(steps):
+            if int(step) <= up_to_step:
+                record.steps.append(int(step))
+                record.rows.append({name: values[e] for name, values in loaded.items()})
+        return record
+
+    def append(self, step: int, per_sample: Mapping[str, np.ndarray]) -> None:
+        """Add evaluation ``step``'s per-sample values (each [N])."""
+        self.steps.append(int(step))
+        self.rows.append({name: np.asarray(v, dtype=np.float64) for name, v in per_sample.items()})
+
+    def write(self, out: Path) -> None:
+        """Write every row so far to ``out/selection_per_sample.npz``, atomically."""
+        arrays: dict[str, np.ndarray] = {
+            "step": np.asarray(self.steps, dtype=np.int64),
+            "sample_id": self.sample_ids,
+        }
+        for name in self.rows[0] if self.rows else ():
+            arrays[name] = np.stack([row[name] for row in self.rows])
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays)  # type: ignore[arg-type]
+        atomic_write_bytes(out / FILE_NAME, buffer.getvalue())
+
+
+def read_selection_record(path: Path) -> dict[str, np.ndarray]:
+    """The arrays of a ``selection_per_sample.npz``, or a one-line DataError naming it."""
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            arrays = {name: np.asarray(data[name]) for name in data.files}
+    except (OSError, ValueError, KeyError) as exc:
+        raise DataError(f"{path}: not a readable selection record ({exc})") from exc
+    if "step" not in arrays or "sample_id" not in arrays:
+        raise DataError(f"{path}: a selection record needs 'step' and 'sample_id'")
+    return arrays
