@@ -398,3 +398,25 @@ def test_presets_and_round_trip() -> None:
     assert flat == config
     legacy = RunConfig.from_dict({"shards": "s", "out": "o", "epochs": 3, "val_split": "val"})
     assert legacy.training.report_split == "val"
+
+
+def test_split_half_gain_on_hand_made_curves() -> None:
+    """Evaluation 0 is best on every sample by 1 m: any half picks it and gains 1 m on the
+    other; when the last evaluation is best everywhere, selection picks it and gains 0."""
+    import numpy as np
+
+    from trajbench.experiment.selection_record import split_half_gain
+
+    early_best = np.array([[1.0] * 6, [2.0] * 6, [2.0] * 6])
+    gains, gains_top1 = split_half_gain(early_best, 2 * early_best, halves=20, seed=0)
+    assert gains == pytest.approx([1.0] * 20) and gains_top1 == pytest.approx([2.0] * 20)
+    last_best = early_best[::-1].copy()
+    assert split_half_gain(last_best, last_best, halves=5, seed=0)[0] == pytest.approx([0.0] * 5)
+    # sample 0 prefers evaluation 0 strongly, the others mildly prefer the last evaluation:
+    # a half holding sample 0 picks evaluation 0 and loses on the other half
+    mixed = np.array([[0.0, 3, 3, 3, 3, 3], [9.0, 2, 2, 2, 2, 2]])
+    gains, _ = split_half_gain(mixed, mixed, halves=200, seed=1)
+    # A holds sample 0 -> picks evaluation 0 -> B (three others) loses 1 m; else picks last -> 0
+    assert set(np.round(gains, 9)) == {-1.0, 0.0}
+    with pytest.raises(ValueError):
+        split_half_gain(np.zeros((1, 6)), np.zeros((1, 6)), halves=1, seed=0)

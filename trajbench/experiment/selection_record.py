@@ -84,3 +84,26 @@ def read_selection_record(path: Path) -> dict[str, np.ndarray]:
     if "step" not in arrays or "sample_id" not in arrays:
         raise DataError(f"{path}: a selection record needs 'step' and 'sample_id'")
     return arrays
+
+
+def split_half_gain(
+    errors: np.ndarray, scored: np.ndarray, halves: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per half: (gain in ``errors``' metric, gain in ``scored``'s metric) on B of s*_A.
+
+    ``errors`` and ``scored`` are [E, N]; s*_A is chosen on ``errors`` over half A, and both
+    gains are mean_B[last] - mean_B[s*_A] (positive: selection beat the last checkpoint).
+    """
+    evals, n = errors.shape
+    if evals < 2 or n < 4:
+        raise ValueError(f"need >= 2 evaluations and >= 4 samples, got {errors.shape}")
+    rng = np.random.default_rng(seed)
+    gains = np.empty(halves)
+    gains_scored = np.empty(halves)
+    for h in range(halves):
+        order = rng.permutation(n)
+        a, b = order[: n // 2], order[n // 2 :]
+        chosen = int(np.argmin(errors[:, a].mean(axis=1)))
+        gains[h] = errors[-1, b].mean() - errors[chosen, b].mean()
+        gains_scored[h] = scored[-1, b].mean() - scored[chosen, b].mean()
+    return gains, gains_scored
