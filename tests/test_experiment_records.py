@@ -73,3 +73,9 @@ def test_done_round_trips_and_reads_older_files(tmp_path: Path) -> None:
     old = RunDone.read(tmp_path)
     assert old is not None and old.converged is True and old.best_step is None
     assert old.extra == {"best_epoch": 2}
+    # a key recorded as null is told apart from one not recorded
+    assert old.recorded == {"best_epoch", "converged"} and old.selection_split is None
+    (tmp_path / "DONE").write_text(json.dumps({"selection_split": None, "recorded": 1}))
+    null = RunDone.read(tmp_path)
+    assert null is not None and "selection_split" in null.recorded
+    assert null.to_dict()["recorded"] == 1 and "recorded" not in RunDone().to_dict()

@@ -522,11 +522,21 @@ def test_run_details_and_the_selection_statement(tmp_path: Path) -> None:
     )
     legacy = run("legacy", {"best_epoch": 3}, {"data": {"val_split": "val"}})
     unknown = run("unknown", {}, {"run": {}})
-    details = {p.name: tables.run_details(p) for p in (selected, last, legacy, unknown)}
+    # DONE without the key: config.json's split counts, its "none" means no selection
+    unfinished = run("unfinished", {}, {"data": {"selection_split": "train_val"}})
+    option = run("option", {"best_epoch": 1}, {"run": {"training": {"select_split": "none"}}})
+    details = {
+        p.name: tables.run_details(p) for p in (selected, last, legacy, unknown, unfinished, option)
+    }
+    assert details["unfinished"] == {"converged": None, "selection_split": "train_val"}
+    assert details["option"] == {"converged": None, "selection_split": None}
     assert details["unknown"]["selection_split"] == tables.UNKNOWN_SELECTION
     assert details["sel"] == {"converged": False, "selection_split": "train_val"}
     assert details["last"] == {"converged": True, "selection_split": None}
     assert details["legacy"] == {"converged": None, "selection_split": "val"}
+    (unknown / "DONE").write_text('{"converged": tr')  # a damaged record is named, not guessed
+    with pytest.raises(DataError, match="DONE"):
+        tables.run_details(unknown)
 
     def results(name: str, n: int = 1) -> list[SimpleNamespace]:
         return [SimpleNamespace(**details[name]) for _ in range(n)]

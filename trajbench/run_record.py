@@ -143,6 +143,9 @@ def recorded_setting(record: Mapping[str, Any], name: str, default: Any = _MISSI
     return RunRecord.from_dict(record).setting(name, default)
 
 
+_NOT_KEYS = frozenset({"extra", "recorded"})  # RunDone fields that are not DONE keys
+
+
 @dataclass
 class RunDone:
     """``DONE``: written last by the trainer, so a run counts as finished only with it.
@@ -150,7 +153,9 @@ class RunDone:
     The reported checkpoint (``best`` on a selection split, else ``last``) with its step
     and metrics, how it was selected, ``converged``
     (:func:`trajbench.training.converged`) with the rule, the budget, and the final
-    step's metrics. Older files may lack keys (None here) or hold others (``extra``)."""
+    step's metrics. Older files may lack keys (None here) or hold others (``extra``);
+    ``recorded`` names the keys the file held, so that a key recorded as null and a key
+    not recorded at all stay apart (empty for a record built in memory)."""
 
     best_step: int | None = None
     best_metrics: dict[str, Any] | None = None
@@ -167,17 +172,19 @@ class RunDone:
     final_train: dict[str, Any] | None = None
     finished: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    recorded: frozenset[str] = field(default=frozenset(), repr=False, compare=False)
 
     def to_dict(self) -> dict[str, Any]:
-        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "extra"}
+        values = {f.name: getattr(self, f.name) for f in fields(self) if f.name not in _NOT_KEYS}
         return {**values, **self.extra}
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> RunDone:
-        own = {f.name for f in fields(cls)} - {"extra"}
+        own = {f.name for f in fields(cls)} - _NOT_KEYS
         return cls(
             **{k: v for k, v in values.items() if k in own},
             extra={k: v for k, v in values.items() if k not in own},
+            recorded=frozenset(values),
         )
 
     @classmethod

@@ -18,7 +18,6 @@ Intervals (:mod:`trajbench.bootstrap`):
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -29,6 +28,7 @@ from trajbench.bootstrap import DEFAULT_RESAMPLES, Interval, bootstrap_mean, pai
 from trajbench.errors import DataError
 from trajbench.evaluation import per_sample_matrix, read_per_sample
 from trajbench.report import Column, Stat
+from trajbench.run_record import CONFIG_FILE, RunDone, RunRecord
 
 # Metrics in the tables, each at k = 1 and k = K (never a bare "MR").
 TABLE_METRICS = ("minADE", "minFDE", "MR_nuscenes", "MR_endpoint")
@@ -193,66 +193,61 @@ def offroad_note(floor: Mapping[str, float] | None, split: str) -> str | None:
 # --------------------------------------------------------------------------- run records
 
 
-def _find(data: Any, key: str) -> tuple[bool, Any]:
-    """(found, value) of ``key`` in nested mappings (shallowest first, then in order)."""
-    if isinstance(data, Mapping):
-        if key in data:
-            return True, data[key]
-        for value in data.values():
-            found, inner = _find(value, key)
-            if found:
-                return True, inner
-    return False, None
-
-
-def _lookup(data: Any, keys: Sequence[str]) -> tuple[bool, Any]:
-    """(found, value) of the first of ``keys`` (in that order) found in ``data``."""
-    for key in keys:
-        found, value = _find(data, key)
-        if found:
-            return True, value
-    return False, None
-
-
-def _json(path: Path) -> Any:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-
-
 _NOT_RECORDED = object()
 NO_SELECTION = "none"  # the trainer's select_split value for "no selection split"
 UNKNOWN_SELECTION = "(not recorded)"  # selection_split of a run that records none
 
 
+def _recorded_converged(done: RunDone | None, record: RunRecord | None) -> bool | None:
+    """``DONE.converged``, else a ``converged`` at the top of config.json (as a stand-in
+    trainer may keep it); None when neither records a value."""
+    if done is not None and done.converged is not None:
+        return bool(done.converged)
+    value = None if record is None else record.extra.get("converged")
+    return None if value is None else bool(value)
+
+
+def _recorded_selection(done: RunDone | None, record: RunRecord | None) -> Any:
+    """The selection split as recorded (a name, None or "none"), else :data:`_NOT_RECORDED`.
+
+    In this order: ``DONE.selection_split`` (when DONE holds the key, null included),
+    config.json's ``data.selection_split`` then ``training.selection_split``, then the
+    ``select_split`` option (``run.select_split``, else ``run.training.select_split``)."""
+    if done is not None and "selection_split" in done.recorded:
+        return done.selection_split
+    if record is None:
+        return _NOT_RECORDED
+    for section in (record.data, record.training):
+        if "selection_split" in section:
+            return section["selection_split"]
+    return record.setting("select_split", _NOT_RECORDED)
+
+
 def run_details(run_dir: Path | str) -> dict[str, Any]:
     """``converged`` (bool or None) and ``selection_split`` (a split name; None = the last
-    checkpoint, no selection split) as the run recorded them in DONE / config.json.
+    checkpoint, no selection split) as the run recorded them in DONE / config.json
+    (read as :class:`~trajbench.run_record.RunDone` / :class:`~trajbench.run_record.RunRecord`;
+    a missing file records nothing, an unreadable one is a DataError naming it).
 
     A run from before selection splits existed records neither; its checkpoint was chosen
-    on its ``val_split`` (the trainer kept the best val epoch), and that is returned; a
-    run that records no split at all gets :data:`UNKNOWN_SELECTION`."""
+    on its ``val_split`` (the trainer kept the best val epoch; ``run.val_split``, else
+    ``data.val_split``), and that is returned; a run that records no split at all gets
+    :data:`UNKNOWN_SELECTION`."""
     run_dir = Path(run_dir)
-    done, config = _json(run_dir / "DONE"), _json(run_dir / "config.json")
-    converged: bool | None = None
-    for data in (done, config):
-        found, value = _lookup(data, ("converged",))
-        if found and value is not None:
-            converged = bool(value)
-            break
-    selection: Any = _NOT_RECORDED
-    for data in (done, config):
-        # the resolved split first; "none" is the trainer's "no selection" value
-        found, value = _lookup(data, ("selection_split", "select_split"))
-        if found:
-            selection = None if value in (None, NO_SELECTION) else value
-            break
+    done = RunDone.read(run_dir)
+    record = RunRecord.read(run_dir) if (run_dir / CONFIG_FILE).is_file() else None
+    selection = _recorded_selection(done, record)
     if selection is _NOT_RECORDED:
-        found, legacy = _lookup(config, ("val_split",))
-        selection = legacy if found and legacy else UNKNOWN_SELECTION
+        legacy = None
+        if record is not None:
+            legacy = record.setting("val_split", _NOT_RECORDED)
+            if legacy is _NOT_RECORDED:
+                legacy = record.data.get("val_split")
+        selection = legacy if legacy else UNKNOWN_SELECTION
+    elif selection == NO_SELECTION:  # the trainer's "no selection" value
+        selection = None
     return {
-        "converged": converged,
+        "converged": _recorded_converged(done, record),
         "selection_split": None if selection is None else str(selection),
     }
 

@@ -5,7 +5,6 @@ shards the run was evaluated on.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -15,16 +14,16 @@ import pyarrow.parquet as pq
 from trajbench.errors import ConfigError, DataError
 from trajbench.geometry import to_global
 from trajbench.report.figures import SampleScene
+from trajbench.run_record import RunRecord
 from trajbench.schema import FUTURE_STEPS
 
 
 def run_record(run_dir: Path | str) -> dict[str, Any]:
-    """A run directory's ``config.json`` (written by :func:`trajbench.experiment.train`)."""
-    path = Path(run_dir) / "config.json"
-    if not path.is_file():
-        raise ConfigError(f"{run_dir}: no config.json; is this a trajbench run directory?")
-    record: dict[str, Any] = json.loads(path.read_text())
-    return record
+    """A run directory's ``config.json`` (written by :func:`trajbench.experiment.train`) as
+    its JSON object, read through :meth:`RunRecord.read <trajbench.run_record.RunRecord.read>`
+    (a :class:`~trajbench.errors.DataError` when the directory has none or it is not JSON;
+    a section the file lacks is empty)."""
+    return RunRecord.read(run_dir).to_dict()
 
 
 def qualitative_scenes(
@@ -49,12 +48,12 @@ def qualitative_scenes(
     if frame not in ("agent", "global"):
         raise ConfigError(f"--frame must be agent or global, got {frame!r}")
     run_dir = Path(run_dir)
-    record = run_record(run_dir)
+    record = RunRecord.read(run_dir)
     path = run_dir / f"predictions_{split}.parquet"
     if not path.is_file():
         raise DataError(f"{path} not found: evaluate the run on {split!r} first")
     table = pq.read_table(path).to_pandas()
-    root = Path(shards) if shards is not None else Path(record["run"]["shards"])
+    root = Path(shards) if shards is not None else Path(record.setting("shards"))
     dataset = ShardDataset(root, split)
     by_id = {str(s["sample_id"]): s for s in dataset.samples}
     ids = list(dict.fromkeys(table["sample_id"]))
@@ -68,7 +67,8 @@ def qualitative_scenes(
         np.random.default_rng(seed).choice(len(ids), size=min(samples, len(ids)), replace=False)
     )
     column = "trajectory" if frame == "agent" else "trajectory_global"
-    run = record.get("run", {})
+    commit = "?" if record.git_commit is None else record.git_commit
+    run = record.run
     scenes = []
     for index in chosen:
         sample_id = ids[int(index)]
@@ -102,9 +102,9 @@ def qualitative_scenes(
         future = place(sample["target_future"][sample["target_future_mask"]])
         title = (
             f"{sample_id} | {run.get('model', '?')} {run.get('variant', '')} K={len(probabilities)} | "
-            f"{split} | {frame} frame\n{record.get('data', {}).get('source', '?')} | "
-            f"{record.get('model', {}).get('backbone', '?')} | preset {run.get('preset', '?')} | "
-            f"seed {run.get('seed', '?')} | commit {record.get('git_commit', '?')}"
+            f"{split} | {frame} frame\n{record.data.get('source', '?')} | "
+            f"{record.model.get('backbone', '?')} | preset {run.get('preset', '?')} | "
+            f"seed {run.get('seed', '?')} | commit {commit}"
         )
         scenes.append(
             SampleScene(
