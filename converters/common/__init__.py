@@ -19,7 +19,7 @@ from converters.common.config import (
 )
 from converters.common.conversion import run_conversion
 from converters.common.lanes import LaneInput, LaneMap
-from converters.common.sample import NeighborTrack, build_sample
+from converters.common.sample import NeighborBatch, NeighborTrack, build_sample
 from converters.common.shards import (
     PIN_FILE,
     SHARD_CONFIG_KEY,
@@ -44,6 +44,7 @@ __all__ = [
     "ConvertConfig",
     "LaneInput",
     "LaneMap",
+    "NeighborBatch",
     "NeighborTrack",
     "ShardJob",
     "build_sample",

@@ -117,5 +117,5 @@ class LaneMap:
             ]
         )
         corners = schema.to_global(corners_local, origin, theta)
-        box = shapely.Polygon(corners)
+        box = shapely.polygons(corners)  # the ring closes itself, as shapely.Polygon's does
         return np.asarray(self.tree.query(box, predicate="intersects"), dtype=np.int64)

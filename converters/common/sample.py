@@ -2,7 +2,9 @@
 
 :func:`build_sample` normalises everything to the target frame, keeps the nearest
 neighbours within the radius, crops and orders the lane segments and labels each
-future step with its nearest segment.
+future step with its nearest segment. Neighbours come as a list of
+:class:`NeighborTrack` or, without a Python object per agent, as one
+:class:`NeighborBatch` of arrays; both give the same row.
 """
 
 from __future__ import annotations
@@ -30,6 +32,43 @@ class NeighborTrack:
     history_mask: np.ndarray  # [H]
 
 
+@dataclass
+class NeighborBatch:
+    """N surrounding agents as arrays (global metres): one :class:`NeighborTrack` per row.
+
+    ``instance_token`` [N] (list), ``agent_type`` [N] integer codes, ``history`` [N, H, 2]
+    and ``history_mask`` [N, H] on the target's history grid.
+    """
+
+    instance_token: Sequence[str]
+    agent_type: np.ndarray
+    history: np.ndarray
+    history_mask: np.ndarray
+
+    @classmethod
+    def from_tracks(cls, tracks: Sequence[NeighborTrack]) -> NeighborBatch:
+        """Stack a list of tracks (an empty list gives N = 0 with H = HISTORY_STEPS)."""
+        if not tracks:
+            h = schema.HISTORY_STEPS
+            return cls([], np.zeros(0, np.int64), np.zeros((0, h, 2)), np.zeros((0, h), bool))
+        return cls(
+            [nb.instance_token for nb in tracks],
+            np.array([nb.agent_type for nb in tracks], dtype=np.int64),
+            np.stack([np.asarray(nb.history, dtype=np.float64) for nb in tracks]),
+            np.stack([np.asarray(nb.history_mask, dtype=bool) for nb in tracks]),
+        )
+
+
+def _neighbour_codes(config: ConvertConfig) -> np.ndarray:
+    """The agent type codes whose names ``config.neighbor_types`` lists."""
+    return np.array(
+        sorted(
+            code for code, name in schema.AGENT_TYPE_NAMES.items() if name in config.neighbor_types
+        ),
+        dtype=np.int64,
+    )
+
+
 def build_sample(
     *,
     sample_id: str,
@@ -46,7 +85,7 @@ def build_sample(
     target_history_mask: np.ndarray,
     target_future: np.ndarray,
     target_future_mask: np.ndarray,
-    neighbors: Sequence[NeighborTrack],
+    neighbors: Sequence[NeighborTrack] | NeighborBatch,
     lane_map: LaneMap,
     config: ConvertConfig,
     where: str,
@@ -54,8 +93,11 @@ def build_sample(
     """Assemble one schema row: normalise to the target frame, crop lanes, label steps.
 
     ``target_history`` [H, 2] is oldest first with the current position last (it must be
-    valid); all inputs are global. Neighbours are kept when their current position lies
-    within ``neighbor_radius``, nearest first; lane segments in the crop box, nearest first.
+    valid); all inputs are global. A neighbour is a candidate when its type is one of
+    ``config.neighbor_types`` and its current position (the last history step) is valid;
+    a candidate with a non-finite valid coordinate is an error. Candidates with
+    ``d = ||p_now - origin|| <= neighbor_radius`` are kept, nearest first (ties in input
+    order), at most ``max_neighbors``; lane segments in the crop box, nearest first.
     """
     history_mask = np.asarray(target_history_mask, bool)
     if not history_mask[-1]:
@@ -72,28 +114,36 @@ def build_sample(
         out = schema.to_local(points, origin, rotation)
         return np.where(np.asarray(mask, bool)[..., None], out, 0.0)
 
-    # neighbours
-    kept: list[tuple[float, NeighborTrack]] = []
-    for nb in neighbors:
-        if schema.AGENT_TYPE_NAMES.get(nb.agent_type) not in config.neighbor_types:
-            continue
-        if not nb.history_mask[-1]:
-            continue
-        if not np.all(np.isfinite(nb.history[np.asarray(nb.history_mask, bool)])):
-            raise DataError(
-                f"{where}: sample {sample_id}: non-finite coordinate of agent {nb.instance_token}"
-            )
-        distance = float(np.linalg.norm(nb.history[-1] - origin))
-        if distance <= config.neighbor_radius:
-            kept.append((distance, nb))
-    kept.sort(key=lambda item: item[0])
-    kept = kept[: config.max_neighbors]
+    # neighbours: one NumPy pass over all of them
+    batch = (
+        neighbors if isinstance(neighbors, NeighborBatch) else NeighborBatch.from_tracks(neighbors)
+    )
+    nb_types = np.asarray(batch.agent_type)
+    nb_history = np.asarray(batch.history, dtype=np.float64)
+    nb_mask = np.asarray(batch.history_mask, dtype=bool)
+    candidate = np.isin(nb_types, _neighbour_codes(config))
+    if len(nb_types):
+        candidate &= nb_mask[:, -1]
+    bad = candidate & ~(np.isfinite(nb_history).all(axis=-1) | ~nb_mask).all(axis=-1)
+    if bad.any():
+        token = batch.instance_token[int(np.flatnonzero(bad)[0])]
+        raise DataError(f"{where}: sample {sample_id}: non-finite coordinate of agent {token}")
+    chosen = np.flatnonzero(candidate)
+    offset = nb_history[chosen, -1] - origin  # [C, 2]
+    # ||d|| as np.linalg.norm computes it for one vector: sqrt(d . d), the dot product
+    # of each row with itself (a batched matmul of [1, 2] @ [2, 1] takes the same path)
+    distance = np.sqrt((offset[:, None, :] @ offset[:, :, None])[:, 0, 0])
+    near = distance <= config.neighbor_radius
+    chosen, distance = chosen[near], distance[near]
+    kept = chosen[np.argsort(distance, kind="stable")][: config.max_neighbors]
     h = schema.HISTORY_STEPS
     n_hist = np.zeros((len(kept), h, 2), np.float32)
     n_mask = np.zeros((len(kept), h), bool)
-    for i, (_, nb) in enumerate(kept):
-        n_mask[i] = nb.history_mask
-        n_hist[i] = local(nb.history, nb.history_mask)
+    if len(kept):
+        n_mask[:] = nb_mask[kept]
+        n_hist[:] = local(nb_history[kept], n_mask)
+    tokens = batch.instance_token
+    neighbor_id = [tokens[i] for i in kept.tolist()]
 
     # lanes
     candidates = lane_map.query_box(origin, target_yaw, config)
@@ -107,14 +157,13 @@ def build_sample(
     else:
         seg_local = np.zeros((0, config.lane_segment_points, 2))
         seg_mask = np.zeros((0, config.lane_segment_points), bool)
-    position = {int(g): i for i, g in enumerate(candidates)}
     global_pred = lane_map.predecessor[candidates] if len(candidates) else np.zeros(0, np.int64)
-    lane_predecessor = np.array([position.get(int(p), -1) for p in global_pred], np.int32)
+    lane_predecessor = _positions(candidates, global_pred)
 
     future_mask = np.asarray(target_future_mask, bool)
     future_local = local(target_future, future_mask)
     labels = nearest_segment_labels(future_local, future_mask, seg_local, seg_mask)
-
+    lane_tokens = lane_map.token
     return {
         "sample_id": sample_id,
         "split": split,
@@ -135,14 +184,14 @@ def build_sample(
         "target_future_mask": future_mask,
         "target_type": int(target_type),
         "neighbor_count": len(kept),
-        "neighbor_id": [nb.instance_token for _, nb in kept],
-        "neighbor_type": np.array([nb.agent_type for _, nb in kept], np.int8),
+        "neighbor_id": neighbor_id,
+        "neighbor_type": nb_types[kept].astype(np.int8),
         "neighbor_history": n_hist,
         "neighbor_history_mask": n_mask,
         "lane_count": len(candidates),
         "lane_points": seg_local.astype(np.float32),
         "lane_point_mask": seg_mask,
-        "lane_token": [lane_map.token[int(g)] for g in candidates],
+        "lane_token": [lane_tokens[g] for g in candidates.tolist()],
         "lane_is_connector": lane_map.is_connector[candidates]
         if len(candidates)
         else np.zeros(0, bool),
@@ -150,3 +199,13 @@ def build_sample(
         "lane_predecessor": lane_predecessor,
         "lane_label": labels,
     }
+
+
+def _positions(candidates: np.ndarray, wanted: np.ndarray) -> np.ndarray:
+    """Where each of ``wanted`` sits in ``candidates`` (distinct indices), -1 if absent (int32)."""
+    if len(candidates) == 0:
+        return np.zeros(0, np.int32)
+    sorter = np.argsort(candidates, kind="stable")
+    at = np.minimum(np.searchsorted(candidates, wanted, sorter=sorter), len(candidates) - 1)
+    found = candidates[sorter[at]] == wanted
+    return np.where(found, sorter[at], -1).astype(np.int32)

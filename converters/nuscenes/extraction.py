@@ -16,7 +16,7 @@ from converters.common import (
     COORDINATE_LIMIT,
     ConvertConfig,
     LaneMap,
-    NeighborTrack,
+    NeighborBatch,
     ShardJob,
     build_sample,
 )
@@ -71,15 +71,13 @@ class _Extraction:
         nb_hist = self.history[others]
         nb_mask = nb_hist >= 0
         nb_xy = np.where(nb_mask[..., None], xy[np.maximum(nb_hist, 0)], 0.0)
-        neighbors = [
-            NeighborTrack(
-                t.instance_token[int(t.ann_instance[a])],
-                int(self.ann_type[a]),
-                nb_xy[i],
-                nb_mask[i],
-            )
-            for i, a in enumerate(others.tolist())
-        ]
+        tokens = t.instance_token
+        neighbors = NeighborBatch(
+            [tokens[i] for i in t.ann_instance[others].tolist()],
+            self.ann_type[others],
+            nb_xy,
+            nb_mask,
+        )
         location = t.scene_location[t.scene_index[scene_name]]
         return build_sample(
             sample_id=sample_id,
