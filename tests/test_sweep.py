@@ -473,6 +473,25 @@ def test_cli_exit_code_2_for_bad_ratios(
     assert "outside (0, 1]" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("command", ["ablate", "fewshot"])
+def test_unknown_report_checkpoint_exits_2_before_any_run(
+    command: str,
+    shards: Path,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from trajbench import cli
+
+    argv = ["trajbench", command, "--shards", str(shards), "--out", str(tmp_path / "o")]
+    monkeypatch.setattr(sys, "argv", [*argv, "--report-checkpoint", "best-ever"])
+    with pytest.raises(SystemExit) as exit_info:
+        cli.app()
+    assert exit_info.value.code == 2
+    assert "--report-checkpoint must be one of selected, last" in capsys.readouterr().err
+    assert not (tmp_path / "o" / "runs").exists()
+
+
 def test_multi_value_flags_expand() -> None:
     args = ["--k", "5", "10", "--seeds", "0", "1", "2", "--out", "x", "--lr", "-1e-3"]
     assert expand_multi_values(args, ("--k", "--seeds")) == [
@@ -640,6 +659,37 @@ def test_ablate_and_fewshot_cli_with_the_real_trainer(tmp_path: Path) -> None:
     assert (out / "figures" / "fewshot_k5.png").is_file() and (
         out / "figures" / "fewshot_k5.svg"
     ).is_file()
+
+    # The same runs reported at their last checkpoint: nothing is trained again, each run's
+    # last.pt is evaluated into RUN/eval-last (its selected evaluation stays as it was),
+    # and the tables and the runs file say which checkpoint they report.
+    selected_before = {p: p.read_bytes() for p in out.glob("runs/*/*/metrics_mini_val.json")}
+    result = CliRunner().invoke(
+        _app, ["ablate", *common, "--baselines", "constant_velocity", "--report-checkpoint", "last"]
+    )
+    assert result.exit_code == 0, result.output
+    assert len(list(out.glob("runs/*/*/DONE"))) == 6  # no new run (5 ablation + 1 few-shot)
+    assert {p: p.read_bytes() for p in out.glob("runs/*/*/metrics_mini_val.json")} == (
+        selected_before
+    )
+    for run_dir in out.glob("runs/*/*-k5-f1-s0"):
+        last = json.loads((run_dir / "eval-last" / "metrics_mini_val.json").read_text())
+        assert last["provenance"]["checkpoint"] == "last"
+        assert last["provenance"]["checkpoint_step"] == 2
+        assert (run_dir / "eval-last" / "per_sample_mini_val.parquet").is_file()
+    runs = json.loads((out / "ablation_runs.json").read_text())
+    learned = [r for r in runs if r.get("run_dir")]
+    assert learned and all(r["checkpoint"] == "last" for r in learned)
+    assert all(r["selection_split"] is None for r in learned)
+    table = json.loads((out / "tables" / "ablation_k5.json").read_text())
+    assert table["provenance"]["extra"]["checkpoint selection"].startswith("last checkpoint")
+    full_row = next(r for r in table["rows"] if r["model"] == "Traj-LLM")
+    full_last = json.loads(
+        (
+            next(out.glob("runs/*/trajllm-full-k5-f1-s0")) / "eval-last" / "metrics_mini_val.json"
+        ).read_text()
+    )
+    assert full_row["minADE_5"]["mean"] == pytest.approx(full_last["metrics"]["minADE_5"])
 
 
 def test_fewshot_step_budgets_equal_and_proportional(shards: Path, tmp_path: Path) -> None:

@@ -98,6 +98,7 @@ def settings_from_options(training: TrainingOptions, **options: Any) -> Any:
         seeds=int_list(options["seeds"], "--seeds", options.get("default_seeds", (0,))),
         jobs=options["jobs"],
         progress=not options["no_progress"],
+        report_checkpoint=options.get("report_checkpoint", "selected"),
     )
 
 
@@ -127,6 +128,7 @@ def register(app: typer.Typer) -> None:
         ),
         bootstrap: o.Bootstrap = 1000,
         bootstrap_seed: o.BootstrapSeed = 0,
+        report_checkpoint: o.ReportCheckpoint = "selected",
         no_progress: o.NoProgress = False,
     ) -> None:
         """Train and evaluate Traj-LLM and its ablations (w/o LLM, w/o LoRA, w/o Lane) on the
@@ -144,6 +146,7 @@ def register(app: typer.Typer) -> None:
             jobs=jobs,
             no_progress=no_progress,
             default_seeds=(0, 1, 2),
+            report_checkpoint=report_checkpoint,
         )
         chosen = str_list(variants) or VARIANTS
         config = AblationConfig(

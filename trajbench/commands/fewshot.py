@@ -40,6 +40,7 @@ def register(app: typer.Typer) -> None:
         no_full: bool = typer.Option(False, "--no-full", help="Skip the 100 % reference run."),
         bootstrap: o.Bootstrap = 1000,
         bootstrap_seed: o.BootstrapSeed = 0,
+        report_checkpoint: o.ReportCheckpoint = "selected",
         no_progress: o.NoProgress = False,
     ) -> None:
         """Train on nested seeded subsets of the training split (each ratio, the same step
@@ -50,7 +51,14 @@ def register(app: typer.Typer) -> None:
 
         parsed = parse_ratios(ratios, step)
         settings = settings_from_options(
-            training, shards=shards, out=out, k=k, seeds=seeds, jobs=jobs, no_progress=no_progress
+            training,
+            shards=shards,
+            out=out,
+            k=k,
+            seeds=seeds,
+            jobs=jobs,
+            no_progress=no_progress,
+            report_checkpoint=report_checkpoint,
         )
         config = FewshotConfig(
             settings=settings,

@@ -59,6 +59,15 @@ BootstrapSeed = Annotated[
     int, typer.Option("--bootstrap-seed", help="Seed of the bootstrap's random generator.")
 ]
 NoProgress = Annotated[bool, typer.Option("--no-progress", help="No progress bars.")]
+ReportCheckpoint = Annotated[
+    str,
+    typer.Option(
+        "--report-checkpoint",
+        help="Which checkpoint of each run the tables report: selected (best on the "
+        "selection split) or last (the final step; the selection curve is still recorded). "
+        "Not part of the runs' identity: the same runs can be reported either way.",
+    ),
+]
 
 
 # ------------------------------------------------------------------ training options

@@ -51,6 +51,7 @@ def evaluate(
     device: str = "cpu",
     batch_size: int | None = None,
     threads: int | None = None,
+    out_dir: Path | str | None = None,
 ) -> dict[str, Any]:
     """Predict a split with a trained run and write its predictions and metrics.
 
@@ -64,7 +65,9 @@ def evaluate(
     :mod:`trajbench.evaluation`) and, last, ``metrics_<split>.json`` (the metrics at
     k = 1 and K, the off-road rate and its ground-truth floor per location when
     ``maps/<location>.drivable.wkb`` exists, the caps, provenance). Returns the JSON.
-    ``threads`` defaults to the run's ``threads`` setting.
+    ``threads`` defaults to the run's ``threads`` setting. ``out_dir`` (default: the run
+    directory) is where the three files go, so that evaluations of another checkpoint do
+    not replace the reported one's (sweeps put ``checkpoint="last"`` in ``RUN/eval-last``).
     """
     run_dir = Path(run_dir)
     parsed_device = _check_device(device)
@@ -118,5 +121,7 @@ def evaluate(
             "run_finished": is_finished(run_dir),
         },
     )
-    _evaluation.write_run_outputs(run_dir, result, output)
+    target = Path(out_dir) if out_dir is not None else run_dir
+    target.mkdir(parents=True, exist_ok=True)
+    _evaluation.write_run_outputs(target, result, output)
     return output

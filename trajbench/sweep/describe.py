@@ -74,9 +74,14 @@ def make_provenance(
         "data folder": str(settings.shards),
         "train split": f"{train_split} ({split_size(Path(settings.shards), train_split)} samples)",
         "reported split": f"{val_split} ({split_size(Path(settings.shards), val_split)} samples)",
-        "checkpoint selection": tables.selection_text(runs, val_split)
-        if runs
-        else "not recorded (no runs)",
+        "checkpoint selection": (
+            f"last checkpoint of every run (--report-checkpoint last: the selection split's "
+            f"curve is recorded but picks nothing); reported on {val_split}"
+            if getattr(settings, "report_checkpoint", "selected") == "last"
+            else tables.selection_text(runs, val_split)
+            if runs
+            else "not recorded (no runs)"
+        ),
         "training budget": (
             f"{budget} steps"
             if budget is not None

@@ -22,7 +22,14 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from trajbench import experiment, tables
 from trajbench.errors import DataError, TrajbenchError
 from trajbench.run_record import DONE_FILE, RunRecord, is_finished
-from trajbench.sweep.settings import _OFFROAD_KEYS, METRICS, RunResult, RunSpec, SweepSettings
+from trajbench.sweep.settings import (
+    _OFFROAD_KEYS,
+    LAST_EVAL_DIR,
+    METRICS,
+    RunResult,
+    RunSpec,
+    SweepSettings,
+)
 
 
 class Runner(Protocol):
@@ -30,7 +37,9 @@ class Runner(Protocol):
 
     def train(self, spec: RunSpec, settings: SweepSettings, run_dir: Path) -> Path: ...
 
-    def evaluate(self, run_dir: Path, split: str) -> Mapping[str, Any]: ...
+    def evaluate(
+        self, run_dir: Path, split: str, checkpoint: str = "best", out_dir: Path | None = None
+    ) -> Mapping[str, Any]: ...
 
 
 class ExperimentRunner:
@@ -52,8 +61,10 @@ class ExperimentRunner:
         )
         return Path(experiment.train(config, resume=True, progress=False))
 
-    def evaluate(self, run_dir: Path, split: str) -> Mapping[str, Any]:
-        return experiment.evaluate(run_dir, split=split)
+    def evaluate(
+        self, run_dir: Path, split: str, checkpoint: str = "best", out_dir: Path | None = None
+    ) -> Mapping[str, Any]:
+        return experiment.evaluate(run_dir, split=split, checkpoint=checkpoint, out_dir=out_dir)
 
 
 def pick_metrics(values: Mapping[str, Any], k: int, where: str) -> dict[str, float]:
@@ -80,8 +91,9 @@ def _run_result(
     job: _Job, run_dir: Path, metrics: dict[str, float], reused: bool, split: str
 ) -> RunResult:
     """A RunResult with what the run directory records (per-sample file, convergence,
-    selection split)."""
-    per_sample = run_dir / f"per_sample_{split}.parquet"
+    selection split: None when the last checkpoint is reported)."""
+    last = job.settings.report_checkpoint == "last"
+    per_sample = _eval_dir(job, run_dir) / f"per_sample_{split}.parquet"
     details = tables.run_details(run_dir)
     return RunResult(
         job.spec,
@@ -91,9 +103,16 @@ def _run_result(
         _recorded_parameters(run_dir),
         per_sample=str(per_sample) if per_sample.is_file() else None,
         converged=details["converged"],
-        selection_split=details["selection_split"],
+        selection_split=None if last else details["selection_split"],
         report_split=split,
+        checkpoint=job.settings.report_checkpoint,
     )
+
+
+def _eval_dir(job: _Job, run_dir: Path) -> Path:
+    """Where the reported evaluation lives: the run directory for the selected checkpoint,
+    ``RUN/eval-last`` for the last one (so neither replaces the other)."""
+    return run_dir / LAST_EVAL_DIR if job.settings.report_checkpoint == "last" else run_dir
 
 
 @dataclass
@@ -125,12 +144,13 @@ def _run_job(job: _Job) -> RunResult:
         if not is_finished(run_dir):
             raise TrajbenchError(f"{run_dir}: training returned but wrote no {DONE_FILE} file")
     val_split = str(job.settings.val_split)
-    cached = run_dir / f"metrics_{val_split}.json"
+    eval_dir = _eval_dir(job, run_dir)
+    cached = eval_dir / f"metrics_{val_split}.json"
     metrics: dict[str, float] | None = None
     fresh = (
         reused
         and cached.is_file()
-        and (run_dir / f"per_sample_{val_split}.parquet").is_file()
+        and (eval_dir / f"per_sample_{val_split}.parquet").is_file()
         and cached.stat().st_mtime >= (run_dir / DONE_FILE).stat().st_mtime
     )
     if fresh:
@@ -139,7 +159,11 @@ def _run_job(job: _Job) -> RunResult:
         except (ValueError, DataError):
             metrics = None  # an older or partial file: evaluate again
     if metrics is None:
-        values = job.runner.evaluate(run_dir, val_split)
+        values = (
+            job.runner.evaluate(run_dir, val_split, checkpoint="last", out_dir=eval_dir)
+            if job.settings.report_checkpoint == "last"
+            else job.runner.evaluate(run_dir, val_split)
+        )
         metrics = pick_metrics(values, job.spec.k, f"{run_dir} ({val_split})")
     return _run_result(job, run_dir, metrics, reused, val_split)
 

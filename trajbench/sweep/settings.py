@@ -25,6 +25,9 @@ LEARNED_BASELINES = ("lstm",)
 # Metric names as trajbench.metrics writes them, each at k = 1 and k = K ("{name}_{k}");
 # the two miss rates always under their own names, never a bare "MR".
 METRICS = METRIC_NAMES
+# SweepSettings.report_checkpoint values, and the run subfolder of "last" evaluations.
+REPORT_CHECKPOINTS = ("selected", "last")
+LAST_EVAL_DIR = "eval-last"
 # Off-road values carried along when an evaluation has them.
 _OFFROAD_KEYS = ("offroad_rate", "offroad_floor")
 
@@ -109,6 +112,11 @@ class SweepSettings(TrainingViews):
     seeds: tuple[int, ...] = (0,)
     jobs: int = 1
     progress: bool = True
+    # Which checkpoint of each run the tables report: "selected" (best on the selection
+    # split; the last one where a run has none) or "last" (every run's final step, the
+    # selection split's curve still recorded). A reporting choice: not part of the runs'
+    # identity (:meth:`fingerprint`), so the same runs can be reported either way.
+    report_checkpoint: str = "selected"
 
     @property
     def steps(self) -> int:
@@ -130,6 +138,11 @@ class SweepSettings(TrainingViews):
         self.seeds = _check_positive_ints("--seeds", self.seeds, minimum=0)
         if self.jobs < 1:
             raise ConfigError(f"--jobs must be >= 1, got {self.jobs}")
+        if self.report_checkpoint not in REPORT_CHECKPOINTS:
+            raise ConfigError(
+                f"--report-checkpoint must be one of {', '.join(REPORT_CHECKPOINTS)}, "
+                f"got {self.report_checkpoint!r}"
+            )
         self.training.validate()
         if not Path(self.shards).is_dir():
             raise ConfigError(f"--shards {self.shards}: no such folder")
@@ -173,7 +186,9 @@ class RunResult:
     ``offroad_rate`` / ``offroad_floor`` when the evaluation had maps. ``per_sample``:
     the run's ``per_sample_<split>.parquet`` (None when the evaluation wrote none).
     ``converged`` / ``selection_split``: as the run recorded them
-    (:func:`trajbench.tables.run_details`); ``report_split``: the split evaluated."""
+    (:func:`trajbench.tables.run_details`; ``selection_split`` is None when the last
+    checkpoint is reported); ``report_split``: the split evaluated; ``checkpoint``:
+    ``"selected"`` or ``"last"``."""
 
     spec: RunSpec
     run_dir: str
@@ -184,6 +199,7 @@ class RunResult:
     converged: bool | None = None
     selection_split: str | None = None
     report_split: str | None = None
+    checkpoint: str = "selected"  # SweepSettings.report_checkpoint of the evaluation
 
 
 def resolve_splits(settings: SweepSettings) -> Splits:
@@ -200,8 +216,10 @@ def split_size(shards: Path, split: str) -> int:
 
 
 __all__ = [
+    "LAST_EVAL_DIR",
     "LEARNED_BASELINES",
     "METRICS",
+    "REPORT_CHECKPOINTS",
     "VARIANTS",
     "VARIANT_LABELS",
     "VARIANT_PARTS",

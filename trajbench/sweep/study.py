@@ -100,8 +100,8 @@ def _offroad_columns(rows: Sequence[Row]) -> list[Column]:
 def write_runs(
     path: Path, runs: Sequence[RunResult], baselines: Sequence[BaselineResult] = ()
 ) -> None:
-    """Every run's metrics per seed (k = 1 and K), with its convergence flag and
-    checkpoint-selection split, as JSON and CSV (``path`` with .json and .csv)."""
+    """Every run's metrics per seed (k = 1 and K), with its convergence flag,
+    checkpoint-selection split and reported checkpoint (selected | last), as JSON and CSV (``path`` with .json and .csv)."""
     records = [
         {
             **asdict(r.spec),
@@ -110,6 +110,7 @@ def write_runs(
             "converged": r.converged,
             "selection_split": r.selection_split,
             "report_split": r.report_split,
+            "checkpoint": r.checkpoint,
             **r.metrics,
         }
         for r in runs
@@ -140,6 +141,7 @@ def write_runs(
         "converged",
         "selection_split",
         "report_split",
+        "checkpoint",
         *metric_keys,
         *_OFFROAD_KEYS,
         "run_dir",
