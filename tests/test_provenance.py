@@ -104,6 +104,31 @@ def test_a_field_of_the_wrong_type_is_named(
     assert str(tmp_path / "manifest.json") in str(caught.value)
 
 
+def test_split_names_and_shard_entries_come_from_the_typed_record(tmp_path: Path) -> None:
+    import trajbench.manifest
+    import trajbench.schema.manifest
+    from trajbench import evaluation, training
+
+    assert trajbench.manifest.Manifest is trajbench.schema.manifest.Manifest  # one class
+    manifest = Manifest.read(_write(tmp_path, CONVERTED))
+    for folder in ("maps", "zz_extra", "train"):
+        (tmp_path / folder).mkdir()
+    # listed splits in the manifest's order (not sorted), the folders are not consulted
+    listed = {**CONVERTED, "splits": {"val": 3, "train": {"samples": 7}}}
+    assert Manifest.from_json(listed).split_names(tmp_path) == ["val", "train"]
+    for reader in (evaluation.available_splits, training.manifest_splits):
+        assert reader(listed, tmp_path) == ["val", "train"]  # parsed JSON
+        assert reader(manifest, tmp_path) == ["train", "val"]  # typed
+        # no splits listed: the folders, sorted, without maps/
+        assert reader({"schema_version": SCHEMA_VERSION}, tmp_path) == ["train", "zz_extra"]
+        with pytest.raises(DataError, match=r"manifest\.json: field 'splits'"):
+            reader({"splits": [1]}, tmp_path)
+    entries = manifest.shard_entries("train")
+    assert entries is not None and list(entries) == ["shard-00000.parquet", "shard-00001.parquet"]
+    assert entries["shard-00001.parquet"] == ShardEntry("shard-00001.parquet", 3, 90, "d" * 64)
+    assert manifest.shard_entries("test") is None and Manifest().shard_entries("train") is None
+
+
 def test_read_existing_takes_any_version_and_no_file(tmp_path: Path) -> None:
     assert Manifest.read_existing(tmp_path) is None
     _write(tmp_path, {})

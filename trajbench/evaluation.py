@@ -47,6 +47,7 @@ from torch import nn
 from trajbench import provenance, schema
 from trajbench.data import ShardDataset
 from trajbench.errors import ConfigError, DataError, TrajbenchError
+from trajbench.manifest import Manifest, as_manifest
 from trajbench.metrics import compute_per_sample_metrics, offroad_rate
 
 PER_SAMPLE_METRICS = ("minADE", "minFDE", "MR_nuscenes", "MR_endpoint", "brier_minFDE")
@@ -335,12 +336,10 @@ def predictions_table(
     ), global_traj
 
 
-def available_splits(manifest: Mapping[str, Any], root: Path) -> list[str]:
-    """The splits a manifest lists (else the split folders under ``root``)."""
-    splits = manifest.get("splits")
-    if isinstance(splits, Mapping) and splits:
-        return [str(s) for s in splits]
-    return sorted(p.name for p in root.iterdir() if p.is_dir() and p.name != "maps")
+def available_splits(manifest: Manifest | Mapping[str, Any], root: Path) -> list[str]:
+    """The splits a manifest (typed, or its parsed JSON) lists, else the split folders
+    under ``root`` (:meth:`trajbench.manifest.Manifest.split_names`)."""
+    return as_manifest(manifest, root).split_names(root)
 
 
 def json_ready(value: Any) -> Any:

@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from trajbench.errors import ConfigError, DataError
+from trajbench.manifest import Manifest, as_manifest
 
 PRESETS = ("tiny", "small", "paper")
 LR_SCHEDULES = ("warmup_cosine", "cosine", "constant")
@@ -427,11 +428,8 @@ def resolve_splits(root: Path | str, options: TrainingOptions) -> Splits:
     that is the report or the train split or shares sample ids or scenes with either
     (:func:`check_disjoint`), is a :class:`ConfigError` (nothing is trained).
     """
-    from trajbench import schema
-
     root = Path(root)
-    manifest = schema.read_manifest(root)
-    available = manifest_splits(manifest, root)
+    available = manifest_splits(Manifest.read(root), root)
     train_split = pick_split(options.train_split, "train", "mini_train", available, root, "train")
     report = pick_split(options.report_split, "val", "mini_val", available, root, "report")
     select: str | None
@@ -488,11 +486,10 @@ def check_disjoint(root: Path | str, select: str, other: str, role: str) -> None
         )
 
 
-def manifest_splits(manifest: Mapping[str, Any], root: Path) -> list[str]:
-    splits = manifest.get("splits")
-    if isinstance(splits, Mapping) and splits:
-        return [str(s) for s in splits]
-    return sorted(p.name for p in root.iterdir() if p.is_dir() and p.name != "maps")
+def manifest_splits(manifest: Manifest | Mapping[str, Any], root: Path) -> list[str]:
+    """The splits a manifest (typed, or its parsed JSON) lists, else the split folders
+    under ``root`` (:meth:`trajbench.manifest.Manifest.split_names`)."""
+    return as_manifest(manifest, root).split_names(root)
 
 
 def pick_split(

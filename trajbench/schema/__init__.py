@@ -6,8 +6,12 @@ A package of single-purpose modules, every public name re-exported here
 - :mod:`trajbench.schema.columns`: the columns, their Arrow types, the shapes, and the
   row <-> table conversions (:func:`validate_row`, :func:`rows_to_table`,
   :func:`reshape_row`, :func:`iter_samples`);
-- :mod:`trajbench.schema.shards`: shard files: :func:`write_shard`, the manifest and
-  the checked reading and verification (:func:`read_split`, :func:`verify_split`, ...);
+- :mod:`trajbench.schema.manifest`: ``manifest.json`` as the typed
+  :class:`~trajbench.schema.manifest.Manifest` (also importable as ``trajbench.manifest``)
+  and its checked raw read :func:`read_manifest`;
+- :mod:`trajbench.schema.shards`: shard files: :func:`write_shard`, the shard entries of
+  the manifest and the checked reading and verification (:func:`read_split`,
+  :func:`verify_split`, ...), which check the shards against the :class:`Manifest`;
 - from the ground below: the atomic writers and JSON reading (:mod:`trajbench.io`) and
   the frame transforms (:mod:`trajbench.geometry`).
 
@@ -120,10 +124,10 @@ from trajbench.schema.columns import (
     rows_to_table,
     validate_row,
 )
+from trajbench.schema.manifest import read_manifest
 from trajbench.schema.shards import (
     check_finite,
     open_shard,
-    read_manifest,
     read_shard,
     read_split,
     read_split_columns,

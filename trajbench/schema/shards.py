@@ -23,7 +23,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from trajbench.errors import DataError
-from trajbench.io import atomic_path, file_sha256, read_json
+from trajbench.io import atomic_path, file_sha256
 from trajbench.schema.columns import (
     _DICTIONARY_COLUMNS,
     ARROW_SCHEMA,
@@ -34,6 +34,7 @@ from trajbench.schema.columns import (
     rows_to_table,
     validate_row,
 )
+from trajbench.schema.manifest import MANIFEST_FILE, Manifest, ShardEntry
 
 
 def write_shard(
@@ -72,22 +73,6 @@ def shard_paths(root: Path, split: str) -> list[Path]:
     return sorted(p for p in folder.glob("shard-*.parquet"))
 
 
-def read_manifest(root: Path) -> dict[str, Any]:
-    """``ROOT/manifest.json``, checked to be a JSON object of this schema version."""
-    path = Path(root) / "manifest.json"
-    if not path.is_file():
-        raise DataError(f"{root}: no manifest.json; is this a trajbench shard folder?")
-    manifest = read_json(path, "manifest")
-    if not isinstance(manifest, dict):
-        raise DataError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
-    if manifest.get("schema_version") != SCHEMA_VERSION:
-        raise DataError(
-            f"{path}: schema version {manifest.get('schema_version')!r}, "
-            f"this trajbench reads {SCHEMA_VERSION!r}; convert the data again"
-        )
-    return manifest
-
-
 def shard_record(path: Path, sha256: str | None = None) -> dict[str, Any]:
     """What the manifest stores per shard: file name, rows, bytes and sha256."""
     path = Path(path)
@@ -99,20 +84,21 @@ def shard_record(path: Path, sha256: str | None = None) -> dict[str, Any]:
     }
 
 
-def open_shard(path: Path, expected: Mapping[str, Any] | None = None) -> pq.ParquetFile:
+def open_shard(path: Path, expected: ShardEntry | None = None) -> pq.ParquetFile:
     """Open a shard's footer and check it; every problem is a one-line DataError naming it.
 
     Checked: the file is Parquet (not truncated), written by trajbench with this schema
     version and with every schema column; and, given its manifest entry ``expected``
-    (``rows``, ``bytes``), that its size and footer row count still match (a cheap check
-    against truncation and replacement; the full sha256 is checked by :func:`verify_split`).
+    (``rows``, ``bytes``, each when recorded), that its size and footer row count still
+    match (a cheap check against truncation and replacement; the full sha256 is checked
+    by :func:`verify_split`).
     """
     path = Path(path)
-    if expected is not None:
+    if expected is not None and expected.bytes is not None:
         size = path.stat().st_size
-        if "bytes" in expected and size != int(expected["bytes"]):
+        if size != expected.bytes:
             raise DataError(
-                f"{path}: {size} bytes, the manifest says {expected['bytes']}; the shard was "
+                f"{path}: {size} bytes, the manifest says {expected.bytes}; the shard was "
                 "truncated or replaced after conversion (convert again)"
             )
     try:
@@ -132,48 +118,26 @@ def open_shard(path: Path, expected: Mapping[str, Any] | None = None) -> pq.Parq
         raise DataError(f"{path}: not a trajbench shard: missing columns {missing}")
     if (
         expected is not None
-        and "rows" in expected
-        and handle.metadata.num_rows != int(expected["rows"])
+        and expected.rows is not None
+        and handle.metadata.num_rows != expected.rows
     ):
         raise DataError(
-            f"{path}: {handle.metadata.num_rows} rows, the manifest says {expected['rows']}"
+            f"{path}: {handle.metadata.num_rows} rows, the manifest says {expected.rows}"
         )
     return handle
 
 
-def _expected_shards(
-    root: Path, split: str, manifest: Mapping[str, Any] | None
-) -> dict[str, dict[str, Any]] | None:
-    listed = (manifest or {}).get("shards", {})
-    entries = listed.get(split) if isinstance(listed, dict) else None
-    if not isinstance(entries, list):
+def _manifest_count(manifest: Manifest | None, split: str, key: str) -> int | None:
+    """``splits[split].samples`` / ``.shards`` of the manifest (None when not recorded)."""
+    count = None if manifest is None else (manifest.splits or {}).get(split)
+    if count is None:
         return None
-    out: dict[str, dict[str, Any]] = {}
-    for entry in entries:
-        if not isinstance(entry, dict) or not isinstance(entry.get("file"), str):
-            raise DataError(
-                f"{Path(root) / 'manifest.json'}: malformed shard entry {entry!r} of split {split!r}"
-            )
-        out[entry["file"]] = entry
-    return out
-
-
-def _manifest_count(manifest: Mapping[str, Any] | None, split: str, key: str) -> int | None:
-    entry = (
-        (manifest or {}).get("splits", {}).get(split)
-        if isinstance((manifest or {}).get("splits"), dict)
-        else None
-    )
-    if isinstance(entry, dict) and isinstance(entry.get(key), int):
-        return int(entry[key])
-    if key == "samples" and isinstance(entry, int) and not isinstance(entry, bool):
-        return entry
-    return None
+    return count.samples if key == "samples" else count.shards
 
 
 def split_shards(
-    root: Path, split: str, manifest: Mapping[str, Any] | None = None
-) -> list[tuple[Path, dict[str, Any] | None]]:
+    root: Path, split: str, manifest: Manifest | None = None
+) -> list[tuple[Path, ShardEntry | None]]:
     """The shards of a split with their manifest entries, checked against the manifest.
 
     A shard the manifest lists but the folder lacks (or the other way round), or a
@@ -182,8 +146,8 @@ def split_shards(
     """
     root = Path(root)
     paths = shard_paths(root, split)
-    manifest_path = root / "manifest.json"
-    expected = _expected_shards(root, split, manifest)
+    manifest_path = root / MANIFEST_FILE
+    expected = None if manifest is None else manifest.shard_entries(split)
     if expected is not None:
         on_disk = {p.name for p in paths}
         missing = sorted(set(expected) - on_disk)
@@ -235,7 +199,7 @@ def check_finite(table: pa.Table, where: str) -> None:
 
 
 def read_shard(
-    path: Path, columns: Sequence[str] | None = None, expected: Mapping[str, Any] | None = None
+    path: Path, columns: Sequence[str] | None = None, expected: ShardEntry | None = None
 ) -> pa.Table:
     """One checked shard (see :func:`open_shard`) as an Arrow table, finite coordinates."""
     handle = open_shard(path, expected)
@@ -249,8 +213,8 @@ def read_shard(
     return table
 
 
-def _manifest_if_any(root: Path) -> dict[str, Any] | None:
-    return read_manifest(root) if (Path(root) / "manifest.json").is_file() else None
+def _manifest_if_any(root: Path) -> Manifest | None:
+    return Manifest.read(root) if (Path(root) / MANIFEST_FILE).is_file() else None
 
 
 def read_split_columns(root: Path, split: str, columns: Sequence[str] | None = None) -> pa.Table:
@@ -308,19 +272,19 @@ def read_split(root: Path, split: str) -> pa.Table:
 def verify_split(root: Path, split: str) -> int:
     """Check every shard of a split against its manifest sha256; returns the shard count."""
     root = Path(root)
-    manifest = read_manifest(root)
+    manifest = Manifest.read(root)
     pairs = split_shards(root, split, manifest)
     for path, entry in pairs:
-        if entry is None or "sha256" not in entry:
+        if entry is None or entry.sha256 is None:
             raise DataError(
-                f"{root / 'manifest.json'}: no checksum for {path}; the folder was converted "
+                f"{root / MANIFEST_FILE}: no checksum for {path}; the folder was converted "
                 "by an older trajbench (convert again to get checksums)"
             )
         open_shard(path, entry)
         digest = file_sha256(path)
-        if digest != entry["sha256"]:
+        if digest != entry.sha256:
             raise DataError(
                 f"{path}: sha256 {digest[:16]}... differs from the manifest's "
-                f"{str(entry['sha256'])[:16]}...; the file changed after conversion"
+                f"{entry.sha256[:16]}...; the file changed after conversion"
             )
     return len(pairs)
