@@ -141,3 +141,19 @@ def test_make_loader_refuses_bad_options(dataset: ShardDataset) -> None:
     if not torch.cuda.is_available():
         with pytest.raises(ConfigError, match="pin_memory needs CUDA"):
             make_loader(dataset, 4, pin_memory=True)
+
+
+def test_the_agent_and_lane_caps_have_one_source() -> None:
+    import inspect
+
+    from trajbench import training
+    from trajbench.sweep import baseline_eval
+
+    caps = (schema.MAX_AGENTS, schema.MAX_LANES)
+    assert caps == (32, 128)  # the documented defaults (README, paper setup)
+    assert (training.MAX_AGENTS, training.MAX_LANES) == caps
+    options = training.TrainingOptions()
+    assert (options.max_agents, options.max_lanes) == caps
+    for function in (ShardDataset.__init__, collate, baseline_eval.evaluate_predictor):
+        params = inspect.signature(function).parameters
+        assert (params["max_agents"].default, params["max_lanes"].default) == caps, function

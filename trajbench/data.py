@@ -91,8 +91,8 @@ class ShardDataset(torch.utils.data.Dataset):
         self,
         root: Path | str,
         split: str,
-        max_agents: int = 32,
-        max_lanes: int = 128,
+        max_agents: int = schema.MAX_AGENTS,
+        max_lanes: int = schema.MAX_LANES,
         indices: Sequence[int] | None = None,
     ) -> None:
         table = schema.read_split(Path(root), split)
@@ -125,8 +125,8 @@ class ShardDataset(torch.utils.data.Dataset):
 def collate(
     samples: Sequence[dict[str, Any]],
     lane_segment_points: int,
-    max_agents: int = 32,
-    max_lanes: int = 128,
+    max_agents: int = schema.MAX_AGENTS,
+    max_lanes: int = schema.MAX_LANES,
 ) -> Batch:
     """Pad a list of reshaped samples (see :func:`trajbench.schema.reshape_row`)."""
     b = len(samples)

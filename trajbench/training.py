@@ -24,13 +24,12 @@ from typing import Any
 
 from trajbench.errors import ConfigError, DataError
 from trajbench.manifest import Manifest, as_manifest
+from trajbench.schema import MAX_AGENTS, MAX_LANES  # the caps' one definition, re-exported
 
 PRESETS = ("tiny", "small", "paper")
 LR_SCHEDULES = ("warmup_cosine", "cosine", "constant")
 PRECISIONS = ("fp32", "bf16", "fp16")
 FEWSHOT_BUDGETS = ("equal", "proportional")
-MAX_AGENTS = 32  # agents per sample (nearest first, the target included)
-MAX_LANES = 128  # lane segments per sample (nearest first)
 NO_SELECTION = "none"  # select_split value that turns selection off (report the last step)
 CONVERGENCE_TOLERANCE = 0.02
 CONVERGENCE_TAIL = 0.2

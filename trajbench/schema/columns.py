@@ -2,7 +2,7 @@
 
 The column table (names, types, shapes, meaning) is in :mod:`trajbench.schema`'s
 docstring. Here: the constants (``SCHEMA_VERSION``, ``HISTORY_STEPS``, ``FUTURE_STEPS``,
-``AGENT_TYPES``, ...), ``ARROW_SCHEMA`` and its flattened list columns; one sample's
+``AGENT_TYPES``, the loading caps ``MAX_AGENTS`` / ``MAX_LANES``, ...), ``ARROW_SCHEMA`` and its flattened list columns; one sample's
 check (:func:`validate_row`: shapes from ``neighbor_count``, ``lane_count`` and P, finite
 coordinates); sample dicts -> Arrow table (:func:`rows_to_table`, arrays flattened in
 row-major order); the file metadata; and back, Arrow rows -> arrays of their documented
@@ -23,6 +23,12 @@ SCHEMA_VERSION = "1.0"
 HISTORY_STEPS = 5
 FUTURE_STEPS = 12
 SAMPLE_RATE_HZ = 2.0
+# The default caps of a loaded sample (trajbench.data.ShardDataset / collate, the training
+# options, the baselines' evaluation): a shard keeps every neighbour and lane segment,
+# nearest first; a batch takes the first MAX_AGENTS agents (the target included) and the
+# first MAX_LANES lane segments.
+MAX_AGENTS = 32
+MAX_LANES = 128
 
 AGENT_TYPES: dict[str, int] = {"vehicle": 0, "pedestrian": 1, "cyclist": 2}
 AGENT_TYPE_NAMES: dict[int, str] = {v: k for k, v in AGENT_TYPES.items()}
