@@ -122,6 +122,27 @@ def test_hold_last_valid_keeps_only_valid_points() -> None:
     assert held[0, :, 0].tolist() == [2.0, 2.0, 4.0, 4.0, 8.0, 8.0]
 
 
+def test_global_trajectories_are_each_samples_own_frame(shards: Path) -> None:
+    """The batched transform equals the per-sample ``schema.to_global`` it replaced (the
+    loop of commit 503e8dc), to float64 round-off, for every sample and mode."""
+    from trajbench import schema
+
+    dataset = ShardDataset(shards, "mini_val")
+    rotations = {float(s["rotation"]) for s in dataset.samples}
+    assert len(rotations) > 1  # the frames differ, so a shared frame would fail
+    rng = np.random.default_rng(5)
+    local = rng.normal(0.0, 30.0, (len(dataset), 3, 12, 2)).astype(np.float32)
+    expected = np.stack(
+        [
+            schema.to_global(local[i], (s["origin_x"], s["origin_y"]), float(s["rotation"]))
+            for i, s in enumerate(dataset.samples)
+        ]
+    )
+    out = evaluation.global_trajectories(dataset, local)
+    assert out.dtype == np.float64 and out.shape == local.shape
+    np.testing.assert_allclose(out, expected, rtol=4e-16, atol=1e-12)
+
+
 # ----------------------------------------------------------------- run directories
 
 

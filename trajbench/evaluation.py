@@ -47,6 +47,7 @@ from torch import nn
 from trajbench import provenance, schema
 from trajbench.data import ShardDataset
 from trajbench.errors import ConfigError, DataError, TrajbenchError
+from trajbench.geometry import to_global_batch
 from trajbench.manifest import Manifest, as_manifest
 from trajbench.metrics import compute_per_sample_metrics, offroad_rate
 
@@ -129,13 +130,13 @@ def targets(dataset: ShardDataset) -> tuple[np.ndarray, np.ndarray]:
 
 
 def global_trajectories(dataset: ShardDataset, trajectories: np.ndarray) -> np.ndarray:
-    """Batch-frame [N, M, F, 2] -> global, per sample ``R(-rotation) @ x + origin``."""
-    out = np.empty_like(trajectories, dtype=np.float64)
-    for i, s in enumerate(dataset.samples):
-        out[i] = schema.to_global(
-            trajectories[i], (s["origin_x"], s["origin_y"]), float(s["rotation"])
-        )
-    return out
+    """Batch-frame [N, M, F, 2] -> global (float64), sample i by its own frame:
+    ``g_i = R(-rotation_i) @ x_i + origin_i``, all samples at once
+    (:func:`trajbench.geometry.to_global_batch`)."""
+    samples = dataset.samples
+    origin = np.array([(s["origin_x"], s["origin_y"]) for s in samples], np.float64)
+    rotation = np.array([s["rotation"] for s in samples], np.float64)
+    return to_global_batch(trajectories, origin, rotation)
 
 
 # --------------------------------------------------------------------------- off-road
