@@ -115,7 +115,7 @@ def register(app: typer.Typer) -> None:
         seeds: o.Seeds = None,
         jobs: o.Jobs = 1,
         variants: list[str] = typer.Option(
-            None, "--variants", help="Subset of full no_llm no_lora no_lane (default all)."
+            None, "--variants", help=f"Subset of {' '.join(o.VARIANT_NAMES)} (default all)."
         ),
         baselines: list[str] = typer.Option(
             None, "--baselines", help="Baselines to evaluate (default: every registered one)."

@@ -17,6 +17,7 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
+from trajbench.commands.options import VARIANT_NAMES
 from trajbench.errors import ConfigError, WeightsUnavailableError
 
 if TYPE_CHECKING:  # trajllm's package imports torch: load it only when a command runs
@@ -90,7 +91,10 @@ def count_variants(config: TrajLLMConfig) -> tuple[list[dict[str, Any]], str]:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("params")
+    @app.command(
+        "params",
+        help=f"Count trainable and total parameters for {', '.join(VARIANT_NAMES)}.",
+    )
     def params(
         preset_name: str = typer.Option(
             "paper", "--preset", help=f"one of {', '.join(PRESET_NAMES)}"
@@ -110,7 +114,7 @@ def register(app: typer.Typer) -> None:
         ),
         as_json: bool = typer.Option(False, "--json", help="print JSON instead of a table"),
     ) -> None:
-        """Count trainable and total parameters for full, no_llm, no_lora, no_lane."""
+        """Count trainable and total parameters for each variant (the help names them)."""
         if k < 1:
             raise ConfigError(f"--k must be >= 1, got {k}")
         from trajllm.config import preset

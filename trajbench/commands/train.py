@@ -28,7 +28,7 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(
             ..., "--out", help="Run directory to create (or continue with --resume)."
         ),
-        variant: str = typer.Option("full", "--variant", help="full | no_llm | no_lora | no_lane."),
+        variant: str = typer.Option("full", "--variant", help=" | ".join(o.VARIANT_NAMES) + "."),
         k: int = typer.Option(5, "--k", help="Number of predicted modes K (5 or 10 in the paper)."),
         fraction: float = typer.Option(
             1.0, "--fraction", help="Nested seeded fraction of the train split, in (0, 1]."
