@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -78,6 +78,30 @@ def _cleanup_after_failure(out: Path, created: bool, pin_written: bool) -> None:
             out.rmdir()
 
 
+@dataclass(frozen=True)
+class ConversionRequest:
+    """What one conversion writes: the arguments of :func:`run_conversion`.
+
+    ``out`` the shard folder; ``source`` (the shards' ``source`` column) and
+    ``source_label`` (the converter's description of its input, in errors and the
+    manifest); ``jobs`` the planned shards and ``extract`` the rows of one; ``config``
+    the converter config and ``fingerprint`` the sha256 of the source files (both pinned
+    in every shard); ``extra_manifest`` the converter's own manifest fields;
+    ``drivable_areas`` location -> geometry for ``maps/``; ``progress`` a progress bar.
+    """
+
+    out: Path
+    source: str
+    source_label: str
+    jobs: Sequence[ShardJob]
+    extract: Callable[[ShardJob], list[dict[str, Any]]]
+    config: ConvertConfig
+    fingerprint: str
+    extra_manifest: Mapping[str, Any] | None = None
+    progress: bool = True
+    drivable_areas: Mapping[str, shapely.Geometry] | None = None
+
+
 def run_conversion(
     *,
     out: Path,
@@ -103,10 +127,31 @@ def run_conversion(
     pinned in ``OUT/.trajbench-convert.json``. ``drivable_areas`` (location -> geometry)
     go to ``maps/``; ``manifest.json`` (with rows, bytes and sha256 per shard) is written
     last, as the commit point, and never holds NaN. After a failure on a fresh folder
-    nothing is left behind. Returns the manifest.
+    nothing is left behind. Returns the manifest. (The arguments are those of
+    :class:`ConversionRequest`; :func:`run_request` takes one.)
     """
+    return run_request(
+        ConversionRequest(
+            out=Path(out),
+            source=source,
+            source_label=source_label,
+            jobs=jobs,
+            extract=extract,
+            config=config,
+            fingerprint=fingerprint,
+            extra_manifest=extra_manifest,
+            progress=progress,
+            drivable_areas=drivable_areas,
+        )
+    )
+
+
+def run_request(request: ConversionRequest) -> dict[str, Any]:
+    """:func:`run_conversion` of one :class:`ConversionRequest`: the checks of what ``out``
+    already holds, then the shards, the maps and the manifest; returns the manifest."""
     global _EXTRACTOR
-    out = Path(out)
+    out = Path(request.out)
+    source, fingerprint, config = request.source, request.fingerprint, request.config
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: the output path exists and is not a folder")
     created = not out.exists()
@@ -137,7 +182,7 @@ def run_conversion(
             f"{manifest_path} describes a conversion of another source or with other settings "
             f"(fingerprint {str(earlier.fingerprint)[:16]}, this one {fingerprint[:16]}); {mixing}"
         )
-    planned = {job.path(out) for job in jobs}
+    planned = {job.path(out) for job in request.jobs}
     earlier_entries = _earlier_entries(earlier)
     done: dict[Path, str | None] = {}  # complete planned shards -> sha256 when computed
     stale: list[Path] = []
@@ -169,21 +214,7 @@ def run_conversion(
         if not pin.exists():
             schema.atomic_write_json(pin, settings, allow_nan=False)
             pin_written = True
-        manifest = _convert_and_commit(
-            out=out,
-            source=source,
-            source_label=source_label,
-            jobs=jobs,
-            extract=extract,
-            config=config,
-            cfg_text=cfg_text,
-            fingerprint=fingerprint,
-            earlier=earlier,
-            done=done,
-            extra_manifest=extra_manifest,
-            progress=progress,
-            drivable_areas=drivable_areas or {},
-        )
+        manifest = _convert_and_commit(request, out, cfg_text, earlier, done)
     except BaseException:
         _cleanup_after_failure(out, created, pin_written)
         raise
@@ -193,31 +224,26 @@ def run_conversion(
 
 
 def _convert_and_commit(
-    *,
+    request: ConversionRequest,
     out: Path,
-    source: str,
-    source_label: str,
-    jobs: Sequence[ShardJob],
-    extract: Callable[[ShardJob], list[dict[str, Any]]],
-    config: ConvertConfig,
     cfg_text: str,
-    fingerprint: str,
     earlier: Manifest | None,
     done: Mapping[Path, str | None],
-    extra_manifest: Mapping[str, Any] | None,
-    progress: bool,
-    drivable_areas: Mapping[str, shapely.Geometry],
 ) -> dict[str, Any]:
-    """The writing half of :func:`run_conversion`: shards, maps, then the manifest."""
+    """The writing half of :func:`run_request`: shards, maps, then the manifest.
+
+    ``cfg_text`` is the pinned config text, ``earlier`` the manifest of an earlier run,
+    ``done`` the complete planned shards (-> sha256 when computed), which are kept."""
     global _EXTRACTOR
+    jobs, config, source_label = request.jobs, request.config, request.source_label
     todo = [job for job in jobs if job.path(out) not in done]
-    _EXTRACTOR = extract
+    _EXTRACTOR = request.extract
     _SHARD_CONTEXT.update(
         out=out,
         lane_segment_points=config.lane_segment_points,
-        source=source,
+        source=request.source,
         source_label=source_label,
-        fingerprint=fingerprint,
+        fingerprint=request.fingerprint,
         config_text=cfg_text,
     )
     columns = [
@@ -227,7 +253,7 @@ def _convert_and_commit(
         TextColumn("shards"),
         TimeRemainingColumn(),
     ]
-    with Progress(*columns, disable=not progress, transient=False) as bar:
+    with Progress(*columns, disable=not request.progress, transient=False) as bar:
         task = bar.add_task("convert", total=len(jobs), completed=len(jobs) - len(todo))
         if config.workers > 1 and len(todo) > 1:
             context = multiprocessing.get_context("fork")
@@ -251,7 +277,7 @@ def _convert_and_commit(
             if job.split in empty:
                 job.path(out).unlink(missing_ok=True)
         raise DataError(f"{source_label}: the conversion produced no samples for split(s) {empty}")
-    for location, geometry in sorted(drivable_areas.items()):
+    for location, geometry in sorted((request.drivable_areas or {}).items()):
         write_drivable_area(out, location, geometry)
     # the manifest writer: the earlier run's splits stay listed, this run's replace theirs
     base = earlier if earlier is not None else Manifest()
@@ -266,9 +292,9 @@ def _convert_and_commit(
     manifest = replace(
         base,
         schema_version=schema.SCHEMA_VERSION,
-        source=source,
+        source=request.source,
         source_label=source_label,
-        fingerprint=fingerprint,
+        fingerprint=request.fingerprint,
         config=config.to_json(),
         splits=dict(sorted(splits.items())),
         shards=dict(sorted(shards.items())),
@@ -276,6 +302,6 @@ def _convert_and_commit(
         future_steps=schema.FUTURE_STEPS,
         sample_rate_hz=schema.SAMPLE_RATE_HZ,
         lane_segment_points=config.lane_segment_points,
-    ).with_fields(extra_manifest or {}, out / MANIFEST_FILE)
+    ).with_fields(request.extra_manifest or {}, out / MANIFEST_FILE)
     manifest.write(out)
     return manifest.to_json()
