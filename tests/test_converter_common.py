@@ -11,6 +11,7 @@ from converters.common import (
     ConvertConfig,
     LaneInput,
     LaneMap,
+    NeighborBatch,
     NeighborTrack,
     ShardJob,
     build_sample,
@@ -238,3 +239,110 @@ def test_run_conversion_failure_leaves_no_partial_shard(tmp_path) -> None:
             progress=False,
         )
     assert not list(tmp_path.rglob("*.parquet")) and not list(tmp_path.rglob("*.tmp"))
+
+
+def _dense_case(seed: int) -> tuple[dict, list[NeighborTrack]]:
+    """A target among many neighbours (some equidistant, filtered or masked) on a lane grid."""
+    rng = np.random.default_rng(seed)
+    history = np.stack([np.zeros(5), np.arange(-4.0, 1.0) * 2.0], axis=1) + [200.0, 100.0]
+    future = np.stack([rng.normal(0, 3, 12), np.arange(1.0, 13.0) * 4.0], axis=1) + [200.0, 100.0]
+    lanes = [
+        LaneInput(f"lane-{i}", np.stack([np.full(90, 180.0 + 4.0 * i), np.arange(60.0, 150.0)], 1))
+        for i in range(10)
+    ]
+    tracks = []
+    for i in range(80):
+        offset = rng.normal(0, 30, 2) if i % 4 else np.array([3.0, 4.0]) * (1 - 2 * (i % 8 == 0))
+        mask = rng.random(5) > 0.2
+        mask[-1] = i % 9 != 0  # some without a current position
+        tracks.append(NeighborTrack(f"agent-{i}", int(i % 5), history + offset, mask))
+    kwargs = dict(
+        sample_id="i_s",
+        split="train",
+        source="test",
+        scene_name="scene-0001",
+        location="loc",
+        instance_token="i",
+        sample_token="s",
+        timestamp=0,
+        target_type=0,
+        target_yaw=float(rng.uniform(-np.pi, np.pi)),
+        target_history=history,
+        target_history_mask=np.ones(5, bool),
+        target_future=future,
+        target_future_mask=rng.random(12) > 0.1,
+        lane_map=LaneMap.build(lanes, 10),
+        config=ConvertConfig(max_neighbors=16, neighbor_types=("vehicle", "cyclist")),
+        where="test",
+    )
+    return kwargs, tracks
+
+
+def _rows_equal(a: dict, b: dict) -> bool:
+    for key in a:
+        x, y = a[key], b[key]
+        if isinstance(x, np.ndarray):
+            if x.dtype != y.dtype or x.shape != y.shape or x.tobytes() != y.tobytes():
+                return False
+        elif type(x) is not type(y) or x != y:
+            return False
+    return a.keys() == b.keys()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_neighbour_batch_gives_the_row_of_the_track_list(seed: int) -> None:
+    kwargs, tracks = _dense_case(seed)
+    from_list = build_sample(neighbors=tracks, **kwargs)
+    from_batch = build_sample(neighbors=NeighborBatch.from_tracks(tracks), **kwargs)
+    assert _rows_equal(from_list, from_batch)
+    # the rule itself: candidates of the listed types with a current position, nearest
+    # first (input order on ties: the 3-4-5 offsets are exactly 5 m away), at most 16
+    origin = kwargs["target_history"][-1]
+    allowed = {schema.AGENT_TYPES["vehicle"], schema.AGENT_TYPES["cyclist"]}
+    expected = sorted(
+        (float(np.hypot(*(t.history[-1] - origin))), i)
+        for i, t in enumerate(tracks)
+        if t.agent_type in allowed
+        and t.history_mask[-1]
+        and np.hypot(*(t.history[-1] - origin)) <= 50.0
+    )[:16]
+    assert from_batch["neighbor_id"] == [tracks[i].instance_token for _, i in expected]
+    assert from_batch["neighbor_count"] == len(expected) > 4
+
+
+def test_neighbour_batch_names_the_agent_with_a_non_finite_point() -> None:
+    kwargs, tracks = _dense_case(0)
+    bad = next(i for i, t in enumerate(tracks) if t.agent_type == 0 and t.history_mask.all())
+    tracks[bad].history[2, 0] = np.inf
+    ignored = next(i for i, t in enumerate(tracks) if t.agent_type == 1)
+    tracks[ignored].history[:] = np.nan  # a pedestrian: not a candidate, not checked
+    with pytest.raises(DataError, match=f"agent agent-{bad}$"):
+        build_sample(neighbors=NeighborBatch.from_tracks(tracks), **kwargs)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_pruned_lane_labels_equal_scoring_every_segment(seed: int) -> None:
+    kwargs, tracks = _dense_case(seed)
+    row = build_sample(neighbors=tracks, **kwargs)
+    segments = row["lane_points"].astype(np.float64)
+    # the float32 row is close to, not equal to, the float64 frame the labels came from;
+    # recompute the float64 frame the way build_sample does and score every segment
+    lane_map = kwargs["lane_map"]
+    order = [lane_map.token.index(t) for t in row["lane_token"]]
+    assert len(set(row["lane_token"])) == 10 and len(order) == row["lane_count"] > 10
+    candidates = lane_map.query_box(
+        kwargs["target_history"][-1], kwargs["target_yaw"], kwargs["config"]
+    )
+    local = schema.to_local(
+        lane_map.points[candidates], kwargs["target_history"][-1], row["rotation"]
+    )
+    seg_mask = lane_map.point_mask[candidates]
+    dist = np.where(seg_mask, np.linalg.norm(local, axis=-1), np.inf).min(axis=1)
+    sorted_ = np.lexsort((candidates, dist))
+    local = np.where(seg_mask[sorted_][..., None], local[sorted_], 0.0)
+    np.testing.assert_array_equal(local.astype(np.float32), row["lane_points"])
+    future = schema.to_local(kwargs["target_future"], kwargs["target_history"][-1], row["rotation"])
+    future = np.where(kwargs["target_future_mask"][:, None], future, 0.0)
+    every = nearest_segment_labels(future, kwargs["target_future_mask"], local, seg_mask[sorted_])
+    np.testing.assert_array_equal(row["lane_label"], every)
+    assert (every >= 0).sum() == kwargs["target_future_mask"].sum() and segments.shape[0] > 10

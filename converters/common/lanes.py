@@ -35,6 +35,8 @@ class LaneMap:
     Segment arrays are padded to P points: ``points`` [S, P, 2], ``point_mask`` [S, P].
     ``predecessor`` [S] is the segment that leads into each one: the previous segment of
     the same lane, or the last segment of a predecessor lane (-1 when there is none).
+    ``box_low`` / ``box_high`` [S, 2] are each segment's bounding box (min / max of its
+    valid points), derived from ``points`` and ``point_mask``.
     """
 
     points: np.ndarray
@@ -43,6 +45,13 @@ class LaneMap:
     is_connector: np.ndarray
     predecessor: np.ndarray
     tree: shapely.STRtree = field(repr=False)
+    box_low: np.ndarray = field(init=False, repr=False)
+    box_high: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        inside = self.point_mask[..., None]
+        self.box_low = np.where(inside, self.points, np.inf).min(axis=1, initial=np.inf)
+        self.box_high = np.where(inside, self.points, -np.inf).max(axis=1, initial=-np.inf)
 
     @classmethod
     def build(cls, lanes: Iterable[LaneInput], segment_points: int) -> LaneMap:

@@ -162,7 +162,9 @@ def build_sample(
 
     future_mask = np.asarray(target_future_mask, bool)
     future_local = local(target_future, future_mask)
-    labels = nearest_segment_labels(future_local, future_mask, seg_local, seg_mask)
+    labels = _lane_labels(
+        future_local, target_future, future_mask, seg_local, seg_mask, lane_map, candidates
+    )
     lane_tokens = lane_map.token
     return {
         "sample_id": sample_id,
@@ -209,3 +211,48 @@ def _positions(candidates: np.ndarray, wanted: np.ndarray) -> np.ndarray:
     at = np.minimum(np.searchsorted(candidates, wanted, sorter=sorter), len(candidates) - 1)
     found = candidates[sorter[at]] == wanted
     return np.where(found, sorter[at], -1).astype(np.int32)
+
+
+# margin on the pruning bound of :func:`_lane_labels`: far above the rounding of a
+# distance of a few km (~1e-12 m), far below any real gap between lanes
+_PRUNE_MARGIN_M = 1e-6
+
+
+def _lane_labels(
+    future_local: np.ndarray,
+    future_global: np.ndarray,
+    future_mask: np.ndarray,
+    seg_local: np.ndarray,
+    seg_mask: np.ndarray,
+    lane_map: LaneMap,
+    candidates: np.ndarray,
+) -> np.ndarray:
+    """:func:`~converters.geometry.nearest_segment_labels` of the local frame, scoring fewer segments.
+
+    Segment l (``lane_map`` index ``candidates[l]``) can be the nearest to step t only
+    if its bounding-box distance ``lb(t, l) = ||max(low_l - y_t, 0, y_t - high_l)||``
+    (global box; a lower bound of the distance to its polyline, which the change of
+    frame does not alter) is at most ``ub(t) = min_l ||y_t - p_l0||`` (the distance to
+    the nearest first point, an upper bound of the minimum) plus
+    :data:`_PRUNE_MARGIN_M`. Only segments that pass for some valid step are scored,
+    in their order, so the argmin (first index on a tie) and the labels are exactly
+    those of scoring all ``seg_local``.
+    """
+    valid = np.asarray(future_mask, bool)
+    if len(candidates) == 0 or not valid.any():
+        return nearest_segment_labels(future_local, valid, seg_local[:0], seg_mask[:0])
+    q = np.asarray(future_global, dtype=np.float64)[valid]
+    qx, qy = q[:, 0, None], q[:, 1, None]  # [V, 1]; x and y apart, so every array is [V, L]
+    low, high, start = (
+        lane_map.box_low[candidates],
+        lane_map.box_high[candidates],
+        lane_map.points[candidates, 0],
+    )
+    gx = np.maximum(np.maximum(low[:, 0] - qx, qx - high[:, 0]), 0.0)
+    gy = np.maximum(np.maximum(low[:, 1] - qy, qy - high[:, 1]), 0.0)
+    lower = np.sqrt(gx * gx + gy * gy)  # [V, L]
+    fx, fy = start[:, 0] - qx, start[:, 1] - qy
+    upper = np.sqrt(fx * fx + fy * fy).min(axis=1)  # [V]
+    keep = np.flatnonzero((lower <= (upper + _PRUNE_MARGIN_M)[:, None]).any(axis=0))
+    labels = nearest_segment_labels(future_local, valid, seg_local[keep], seg_mask[keep])
+    return np.where(labels >= 0, keep[np.maximum(labels, 0)], -1).astype(np.int32)
