@@ -130,7 +130,9 @@ def test_shapes_and_probabilities(variant: str, k: int, batch: Batch) -> None:
 
 @pytest.mark.parametrize("checkpointed", [True, False])
 def test_per_step_lane_scan_trains(checkpointed: bool, batch: Batch) -> None:
-    config = preset("tiny", lane_scan="per_step", lane_checkpoint=checkpointed, num_modes=10)
+    config = preset(
+        "tiny", lane_scan="per_step", lane_checkpoint=checkpointed, num_modes=10, mamba_layers=2
+    )  # two layers: a single one is never checkpointed
     model = build_model(config)
     out = model(batch)
     assert out.lane_logits is not None and out.lane_logits.shape == (3, 12, 6)

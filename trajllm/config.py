@@ -67,7 +67,9 @@ class TrajLLMConfig:
 
     The pure-PyTorch scan (mambapy) materialises [sequences, npo2(length), E*width, N]
     tensors; ``lane_checkpoint`` recomputes each Mamba layer in backward (on by
-    default) so that training keeps one layer's scan tensors at a time.
+    default) so that training keeps one layer's scan tensors at a time. With a single
+    Mamba layer (``tiny``) nothing is recomputed: one layer's tensors is what training
+    keeps either way.
 
     Corrections and options measured in ``docs/model-fixes-measurements.md``:
 

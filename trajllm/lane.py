@@ -123,9 +123,18 @@ class LaneAwareModule(nn.Module):
         self.score = MLP(width, config.future_steps if self.scan == "concat" else 1)
 
     def _scan(self, seq: torch.Tensor) -> torch.Tensor:
-        """The Mamba layers; recomputed in backward when ``lane_checkpoint`` is set."""
+        """The Mamba layers; recomputed in backward when ``lane_checkpoint`` is set and
+        there are two or more layers.
+
+        Checkpointing bounds the saved scan tensors to one layer's at a time; with a single
+        layer that is what training keeps anyway (its recomputed tensors live beside every
+        other saved activation, as without checkpointing), so the recomputation would
+        only cost time. Either way the values, gradients and random draws are the same
+        (the recomputation replays the saved generator state).
+        """
+        recompute = self.checkpoint and len(self.layers) > 1
         for layer in self.layers:
-            if self.checkpoint and self.training and torch.is_grad_enabled():
+            if recompute and self.training and torch.is_grad_enabled():
                 seq = checkpoint(layer, seq, use_reentrant=False)
             else:
                 seq = layer(seq)

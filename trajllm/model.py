@@ -2,6 +2,8 @@
 
     h~, f~ = SparseContextEncoder(batch)                    g = [h~, f~]
     s      = MLP(LM_LoRA(Linear(g)))       (variant no_llm: s = g; no_lora: no adapter)
+             only the target's row s_target = s[:, 0] is read, and only it is computed
+             (InteractionModule.forward; the all-token reference is forward_reference)
     p, M'  = LaneAwareModule(s_target, f~) (variant no_lane: absent, M' empty)
     mu, b, pi = LaplaceDecoder(g_target, s_target, M')
 
@@ -77,12 +79,12 @@ class TrajLLM(nn.Module):
             batch.lane_has_predecessor,
         )
         g = torch.cat([h, f], 1)
-        s = (
-            g
+        g_target = g[:, 0]
+        s_target = (
+            g_target
             if self.interaction is None
             else self.interaction(g, batch.agent_mask, batch.lane_mask)
         )
-        g_target, s_target = g[:, 0], s[:, 0]
         lane_logits = cand_index = cand_prob = None
         if self.lane is not None:
             lane_logits, cand_index, cand_prob, cand_mask = self.lane(s_target, f, batch.lane_mask)
