@@ -20,6 +20,9 @@ Cases (each runs in its own subprocess so that its peak RSS is its own):
   interaction, lane scans, decoder, loss, backward, optimizer; top operators) into
   ``results/model-profile.json`` and ``.md``.
 
+- ``--case paths:<preset>:cpu``: the target-row backbone forward against its full-sequence
+  reference, interleaved on one model in one process (CPU time per training step).
+
 Synthetic batches are built directly as :class:`trajbench.data.Batch` tensors with a
 realistic fill (N agents, L lane segments of P points, a few padded).
 """
@@ -147,26 +150,33 @@ def run_inference(preset_name: str, device: str, lane_scan: str, repeats: int) -
     return result
 
 
-def _train_times(model: torch.nn.Module, batch: Batch, steps: int, device: str) -> list[float]:
-    """Seconds per training step (zero_grad, loss, backward, AdamW step) after one warm-up."""
+def _train_times(
+    model: torch.nn.Module, batch: Batch, steps: int, device: str
+) -> tuple[list[float], list[float]]:
+    """Wall seconds and process CPU seconds (``time.process_time``: all threads, user +
+    system) per training step (zero_grad, loss, backward, AdamW step) after one warm-up.
+
+    On a loaded machine the CPU time is the figure to compare: it counts the work done,
+    not the time spent waiting for a core."""
     trainable = [p for p in model.parameters() if p.requires_grad]
     optimiser = torch.optim.AdamW(trainable, lr=1e-3, weight_decay=0.01)
-    times = []
+    times, cpu_times = [], []
     for i in range(steps + 1):
         _sync(device)
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         optimiser.zero_grad(set_to_none=True)
         model.loss(batch)["total"].backward()  # type: ignore[operator]
         optimiser.step()
         _sync(device)
         if i >= 1:  # one warm-up step
             times.append(time.perf_counter() - start)
-    return times
+            cpu_times.append(time.process_time() - cpu_start)
+    return times, cpu_times
 
 
 def run_training(preset_name: str, steps: int, device: str = "cpu") -> dict[str, Any]:
     """Training samples/s of a preset at its batch size, and of its w/o-LLM variant on the
-    same batch in the same process (the reference)."""
+    same batch in the same process (the reference); wall and process-CPU time per step."""
     from trajllm import backbone_label, build_model, count_trainable_parameters, preset
 
     config = preset(preset_name)
@@ -175,11 +185,13 @@ def run_training(preset_name: str, steps: int, device: str = "cpu") -> dict[str,
     lanes = 32 if preset_name == "tiny" else 64
     batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes, device=device)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    times = _train_times(model, batch, steps, device)
-    step_s = statistics.median(times)
+    times, cpu_times = _train_times(model, batch, steps, device)
+    step_s, cpu_s = statistics.median(times), statistics.median(cpu_times)
     peak_rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     reference = build_model(preset(preset_name, variant="no_llm")).to(device).train()
-    reference_s = statistics.median(_train_times(reference, batch, steps, device))
+    reference_times, reference_cpu_times = _train_times(reference, batch, steps, device)
+    reference_s = statistics.median(reference_times)
+    reference_cpu_s = statistics.median(reference_cpu_times)
     return {
         "kind": "training",
         "preset": preset_name,
@@ -192,23 +204,76 @@ def run_training(preset_name: str, steps: int, device: str = "cpu") -> dict[str,
         "trainable_params": count_trainable_parameters(model),
         "s_per_step_median": step_s,
         "samples_per_s": config.batch_size / step_s,
+        "cpu_s_per_step_median": cpu_s,
+        "samples_per_cpu_s": config.batch_size / cpu_s,
         "steps": len(times),
         "reference": "the same preset's no_llm variant, same batch, same process",
         "reference_samples_per_s": config.batch_size / reference_s,
+        "reference_cpu_s_per_step_median": reference_cpu_s,
         "ratio_to_reference": step_s / reference_s,
+        "cpu_ratio_to_reference": cpu_s / reference_cpu_s,
         "peak_rss_mb": peak_rss,
         "rss_after_build_mb": rss_before,
+        "load_average_at_end": os.getloadavg(),
+    }
+
+
+def run_path_comparison(preset_name: str, steps: int) -> dict[str, Any]:
+    """CPU time per training step of the backbone's target-row forward against its
+    reference (the Hugging Face forward on every token, ``use_reference_path``), on one
+    model and batch in one process, the two interleaved step by step so that both see
+    the same load; and the w/o-LLM variant's step in the same process."""
+    from trajllm import build_model, preset
+
+    config = preset(preset_name)
+    torch.manual_seed(0)
+    model = build_model(config).train()
+    assert model.interaction is not None
+    lanes = 32 if preset_name == "tiny" else 64
+    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
+    optimiser = torch.optim.AdamW(
+        [p for p in model.parameters() if p.requires_grad], lr=1e-3, weight_decay=0.01
+    )
+    cpu: dict[str, list[float]] = {"reference_path": [], "target_rows": []}
+    for i in range(steps + 1):
+        for name in cpu:
+            model.interaction.use_reference_path = name == "reference_path"
+            start = time.process_time()
+            optimiser.zero_grad(set_to_none=True)
+            model.loss(batch)["total"].backward()
+            optimiser.step()
+            if i >= 1:
+                cpu[name].append(time.process_time() - start)
+    reference = build_model(preset(preset_name, variant="no_llm")).train()
+    _, no_llm = _train_times(reference, batch, steps, "cpu")
+    medians = {k: statistics.median(v) for k, v in cpu.items()}
+    no_llm_s = statistics.median(no_llm)
+    return {
+        "kind": "path-comparison",
+        "preset": preset_name,
+        "batch": config.batch_size,
+        "agents": 12,
+        "lanes": lanes,
+        "steps": steps,
+        "cpu_s_per_step_median": medians,
+        "speedup_target_rows": medians["reference_path"] / medians["target_rows"],
+        "no_llm_cpu_s_per_step_median": no_llm_s,
+        "cpu_ratio_to_no_llm": {k: v / no_llm_s for k, v in medians.items()},
+        "load_average_at_end": os.getloadavg(),
     }
 
 
 def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
     """Where one CPU training step of a preset spends its time.
 
-    Phases, timed with forward pre/post hooks on the model's top-level modules (encoder,
-    interaction = LLM backbone with its projections and LoRA, lane = the Mamba lane
-    scans, decoder), then the loss on the forward's output, ``backward()`` and the AdamW
-    step; medians over ``steps`` steps after one warm-up. Also the top operators by
-    self CPU time from ``torch.profiler`` over one more step (forward and backward).
+    Phases, timed in process CPU time (``time.process_time``; the machine may be loaded,
+    and CPU time counts work, not waiting) with forward pre/post hooks on the model's
+    top-level modules (encoder, interaction = LLM backbone with its projections and LoRA,
+    lane = the Mamba lane scans, decoder), then the loss on the forward's output,
+    ``backward()`` and the AdamW step; medians over ``steps`` steps after one warm-up.
+    Also the top operators by self CPU time from ``torch.profiler`` over one more step
+    (forward and backward; the profiler's times are per-thread wall time, so under load
+    they include preemption: read their shares, not their milliseconds).
     """
     from torch.profiler import ProfilerActivity, profile
 
@@ -227,13 +292,13 @@ def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
 
     def pre(name: str) -> Any:
         def hook(_module: Any, _inputs: Any) -> None:
-            starts[name] = time.perf_counter()
+            starts[name] = time.process_time()
 
         return hook
 
     def post(name: str) -> Any:
         def hook(_module: Any, _inputs: Any, _output: Any) -> None:
-            spent[name] = spent.get(name, 0.0) + time.perf_counter() - starts[name]
+            spent[name] = spent.get(name, 0.0) + time.process_time() - starts[name]
 
         return hook
 
@@ -243,16 +308,16 @@ def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
     phases: dict[str, list[float]] = {}
     for i in range(steps + 1):
         spent.clear()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         optimiser.zero_grad(set_to_none=True)
         output = model(batch)
-        t1 = time.perf_counter()
+        t1 = time.process_time()
         total = model.loss(batch, output)["total"]
-        t2 = time.perf_counter()
+        t2 = time.process_time()
         total.backward()
-        t3 = time.perf_counter()
+        t3 = time.process_time()
         optimiser.step()
-        t4 = time.perf_counter()
+        t4 = time.process_time()
         if i == 0:
             continue
         row = {f"forward.{k}": v for k, v in spent.items()}
@@ -289,10 +354,36 @@ def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
     }
 
 
+def source_revision() -> str:
+    """``git describe``-style revision of the tree that ran (``<short hash>[-dirty]``, the
+    suffix when trajllm/ or benchmarks/ differ from that commit); ``unknown`` outside git."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--", "trajllm", "benchmarks/model.py"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+    return f"{head}-dirty" if dirty else head
+
+
 def write_profile(path: Path, steps: int) -> None:
     """Profile tiny and small steps; JSON at ``path`` and a markdown table beside it."""
     results = [profile_step(name, steps) for name in ("tiny", "small")]
+    revision = source_revision()
     payload = {
+        "revision": revision,
         "machine": {
             "platform": platform.platform(),
             "cpu_count": os.cpu_count(),
@@ -308,9 +399,12 @@ def write_profile(path: Path, steps: int) -> None:
     lines = [
         "# One CPU training step: where the time goes",
         "",
-        f"`python benchmarks/model.py --profile` (load average {LOAD_AT_IMPORT[0]:.1f} at "
-        f"start, {os.getloadavg()[0]:.1f} at end; torch threads {torch.get_num_threads()}).",
+        f"`python benchmarks/model.py --profile` at {revision} (load average "
+        f"{LOAD_AT_IMPORT[0]:.1f} at start, {os.getloadavg()[0]:.1f} at end on "
+        f"{os.cpu_count()} cores; torch threads {torch.get_num_threads()}).",
         "Synthetic batches: 12 agents, 32 (tiny) / 64 (small) lane segments of 10 points.",
+        "Phases in process CPU time (medians over the steps); operators from torch.profiler",
+        "(per-thread wall time: under load read the shares, not the milliseconds).",
         "",
     ]
     for r in results:
@@ -318,7 +412,7 @@ def write_profile(path: Path, steps: int) -> None:
             f"## {r['preset']} (batch {r['batch']}, lane scan {r['lane_scan']}, "
             f"{r['operator_calls_per_step']} operator calls per step)",
             "",
-            "| phase | ms | share |",
+            "| phase | CPU ms | share |",
             "|---|---:|---:|",
         ]
         for k, v in r["phases_ms"].items():
@@ -335,6 +429,8 @@ def write_profile(path: Path, steps: int) -> None:
 
 def run_case(case: str, quick: bool) -> dict[str, Any]:
     kind, preset_name, device, *rest = case.split(":")
+    if kind == "paths":
+        return run_path_comparison(preset_name, 3 if quick else 8)
     if kind == "infer":
         return run_inference(
             preset_name, device, rest[0] if rest else "per_step", 3 if quick else 10
@@ -376,8 +472,14 @@ def print_table(results: list[dict[str, Any]]) -> None:
             )
             memory = f"{r['cuda_peak_mb']:.0f} MB GPU" if "cuda_peak_mb" in r else "-"
         else:
-            value = f"{r['samples_per_s']:.1f} samples/s"
-            ratio = f"{r['ratio_to_reference']:.1f}x the w/o-LLM step time (same run)"
+            value = (
+                f"{r['samples_per_s']:.1f} samples/s; "
+                f"{1000 * r['cpu_s_per_step_median']:.0f} CPU ms/step"
+            )
+            ratio = (
+                f"{r['ratio_to_reference']:.1f}x the w/o-LLM step time, "
+                f"{r['cpu_ratio_to_reference']:.2f}x its CPU time (same run)"
+            )
             memory = f"{r['peak_rss_mb']:.0f} MB peak RSS"
         table.add_row(
             name,
