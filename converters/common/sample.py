@@ -9,6 +9,7 @@ future step with its nearest segment. Neighbours come as a list of
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -59,14 +60,11 @@ class NeighborBatch:
         )
 
 
-def _neighbour_codes(config: ConvertConfig) -> np.ndarray:
-    """The agent type codes whose names ``config.neighbor_types`` lists."""
-    return np.array(
-        sorted(
-            code for code, name in schema.AGENT_TYPE_NAMES.items() if name in config.neighbor_types
-        ),
-        dtype=np.int64,
-    )
+@functools.lru_cache(maxsize=16)
+def _neighbour_codes(names: tuple[str, ...]) -> np.ndarray:
+    """The agent type codes of the type ``names`` (``config.neighbor_types``), as [1, T]."""
+    codes = sorted(code for code, name in schema.AGENT_TYPE_NAMES.items() if name in names)
+    return np.array(codes, dtype=np.int64)[None, :]
 
 
 def build_sample(
@@ -121,7 +119,7 @@ def build_sample(
     nb_types = np.asarray(batch.agent_type)
     nb_history = np.asarray(batch.history, dtype=np.float64)
     nb_mask = np.asarray(batch.history_mask, dtype=bool)
-    candidate = np.isin(nb_types, _neighbour_codes(config))
+    candidate = (nb_types[:, None] == _neighbour_codes(config.neighbor_types)).any(axis=1)
     if len(nb_types):
         candidate &= nb_mask[:, -1]
     bad = candidate & ~(np.isfinite(nb_history).all(axis=-1) | ~nb_mask).all(axis=-1)
