@@ -16,7 +16,7 @@ lint-imports --no-cache
 mypy
 python -m pytest -q -p no:cacheprovider "$@"
 if [ "$#" -eq 0 ]; then
-  # The one full regression measurement of a CI run (tests/test_regress.py tests the
-  # comparison on planted inputs and does not measure).
+  # The one full regression measurement of a CI run (tests/test_regress.py runs only a
+  # cheap 8-step planted regression and the comparison on planted inputs).
   trajbench regress --baseline leaderboards/regression.json
 fi

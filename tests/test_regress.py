@@ -1,19 +1,35 @@
-"""The regression check: passes on the committed baseline, catches planted regressions."""
+"""The regression check: passes on the committed baseline, catches planted regressions.
+
+The one full measurement of a CI run is ``trajbench regress`` in scripts/test.sh (the
+unperturbed run must reproduce the committed baseline). Here one cheap real run plants a
+regression in the model and in the baselines, and the other tests check the comparison,
+the table and ``--update`` on planted numbers.
+"""
 
 from __future__ import annotations
 
 import json
+import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+import torch
 from typer.testing import CliRunner
 
 from trajbench import regress
 from trajbench.cli import _app
 from trajbench.errors import ConfigError
+from trajbench.interface import Prediction
+from trajbench.sweep import evaluate_predictor
 
 COMMITTED = regress.DEFAULT_BASELINE
+# The planted regressions: the model's step budget cut short (a broken training knob; it
+# also keeps the run cheap) and every baseline's prediction turned 30 degrees about the
+# agent (a frame bug).
+PLANTED_STEPS = 8
+PLANTED_TURN = math.pi / 6
 
 
 @pytest.fixture(scope="module")
@@ -34,6 +50,116 @@ def measured(committed: dict[str, Any]) -> regress.Measurement:
         data_fingerprint=str(committed["data_fingerprint"]),
         seconds=0.0,
     )
+
+
+class Turned:
+    """A predictor whose trajectories are ``inner``'s rotated by ``angle`` about the
+    agent's current position (the agent frame's origin); probabilities unchanged."""
+
+    def __init__(self, inner: Any, angle: float) -> None:
+        self.inner, self.angle = inner, angle
+        self.name = f"turned {getattr(inner, 'name', type(inner).__name__)}"
+
+    def predict(self, batch: Any, num_modes: int) -> Prediction:
+        prediction = self.inner.predict(batch, num_modes)
+        c, s = math.cos(self.angle), math.sin(self.angle)
+        rotation = torch.tensor([[c, -s], [s, c]], dtype=prediction.trajectories.dtype)
+        return Prediction(prediction.trajectories @ rotation.T, prediction.probabilities)
+
+
+@pytest.fixture(scope="module")
+def planted_run(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[tuple[Any, regress.Measurement, Path]]:
+    """``trajbench regress`` against the committed baseline, for real (synthesize,
+    convert, train, evaluate) but with the planted regressions: ``--steps 8`` and the
+    baselines turned. Returns (CLI result, the measurement, its workdir)."""
+    workdir = tmp_path_factory.mktemp("regress-planted")
+    seen: list[regress.Measurement] = []
+    real_measure = regress.measure
+
+    def measure(config: regress.RegressConfig, workdir: Any = None, progress: bool = False) -> Any:
+        seen.append(real_measure(config, workdir, progress))
+        return seen[-1]
+
+    def turned_baseline(name: str, **kwargs: Any) -> Turned:
+        from baselines import get_baseline
+
+        return Turned(get_baseline(name, **kwargs), PLANTED_TURN)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(regress, "measure", measure)
+        patch.setattr(regress, "get_baseline", turned_baseline)
+        args = ["--baseline", str(COMMITTED), "--steps", str(PLANTED_STEPS)]
+        result = CliRunner().invoke(_app, ["regress", *args, "--workdir", str(workdir)])
+    assert len(seen) == 1, result.output
+    yield result, seen[0], workdir
+
+
+def test_a_planted_regression_moves_every_checked_number(
+    planted_run: tuple[Any, regress.Measurement, Path], committed: dict[str, Any]
+) -> None:
+    result, measurement, _ = planted_run
+    comparisons = regress.compare(measurement.metrics, committed)
+    assert {c.name for c in comparisons} == set(committed["metrics"])
+    not_worse = [c for c in comparisons if c.status != "worse"]
+    assert not not_worse, regress.render(not_worse)
+    assert result.exit_code == 1, result.output
+    n = len(committed["metrics"])
+    assert f"{n} of {n} metrics got worse" in " ".join(result.output.split())
+
+
+def test_the_unperturbed_baselines_reproduce_the_committed_numbers(
+    planted_run: tuple[Any, regress.Measurement, Path], committed: dict[str, Any]
+) -> None:
+    # the planted run's data is not perturbed: the committed baselines' numbers come back
+    # from it (the model's come back in the full run of scripts/test.sh)
+    _, measurement, workdir = planted_run
+    assert measurement.data_fingerprint == committed["data_fingerprint"]
+    config = regress.RegressConfig.from_dict(committed["config"])
+    from baselines import get_baseline
+
+    measured = {}
+    for name in config.baselines:
+        values = evaluate_predictor(
+            get_baseline(name),
+            workdir / "shards",
+            config.val_split,
+            config.k,
+            max_agents=config.training.max_agents,
+            max_lanes=config.training.max_lanes,
+        )
+        measured.update({f"baseline_{name}/{m}_{config.k}": v for m, v in values.items()})
+    expected = {n: v for n, v in committed["metrics"].items() if n.startswith("baseline_")}
+    assert expected and set(expected) <= set(measured)
+    for name, value in expected.items():
+        assert measured[name] == pytest.approx(value, rel=1e-9, abs=1e-9), name
+
+
+def test_the_committed_baseline_checks_only_numbers_that_can_fail(
+    committed: dict[str, Any],
+) -> None:
+    config = regress.RegressConfig.from_dict(committed["config"])
+    assert sorted(committed["metrics"]) == list(regress.checked_metrics(config))
+    assert config == regress.RegressConfig()  # committed with the code's default settings
+    assert regress.unfailable(committed["metrics"], committed["tolerance"]) == []
+    for c in regress.compare(committed["metrics"], committed):
+        assert c.baseline is not None and c.baseline > c.allowed, c.name  # off the bound 0
+        if regress.metric_kind(c.name) == "rate":
+            assert c.baseline + c.allowed < 1.0, c.name  # off the bound 1
+    assert not any("MR_nuscenes" in n for n in committed["metrics"])
+
+
+def test_update_refuses_a_rate_that_could_never_fail(
+    measured: regress.Measurement, committed: dict[str, Any]
+) -> None:
+    config = regress.RegressConfig.from_dict(committed["config"])
+    stuck = dict(measured.metrics, **{"trajllm_full/MR_endpoint_5": 0.98})  # a rate added
+    planted = regress.Measurement(stuck, measured.data_fingerprint, 0.0)
+    with pytest.raises(ConfigError, match="MR_endpoint_5.*could never fail"):
+        regress.baseline_payload(config, planted, committed)
+    assert regress.unfailable({"m/MR_endpoint_5": 0.96, "m/minFDE_5": 3.0}, {}) == []
+    assert regress.unfailable({"m/MR_endpoint_5": 34 / 35}, {}) == ["m/MR_endpoint_5"]
 
 
 def test_the_committed_baseline_covers_the_model_and_the_baselines(
@@ -140,16 +266,16 @@ def test_regress_config_holds_training_options_and_reads_the_old_flat_form() -> 
     default = regress.RegressConfig()
     assert isinstance(default.training, TrainingOptions)
     assert (default.training.steps, default.training.batch_size, default.training.threads) == (
-        320,
+        160,
         8,
-        2,
+        1,
     )
     assert default.training.select_split == "none" and default.val_split == "val"
     assert regress.RegressConfig.from_dict(default.to_dict()) == default
     flat = {"epochs": 8, "batch_size": 4, "max_agents": 6, "val_split": "val", "k": 10}
     old = regress.RegressConfig.from_dict(flat)
     assert (old.k, old.training.batch_size, old.training.max_agents) == (10, 4, 6)
-    assert old.training.steps == 320  # epochs are no budget any more: the default steps
+    assert old.training.steps == 160  # epochs are no budget any more: the default steps
     with pytest.raises(ConfigError, match="unknown keys"):
         regress.RegressConfig.from_dict({"wings": 2})
 

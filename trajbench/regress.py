@@ -12,7 +12,32 @@ What is measured (everything fixed by :class:`RegressConfig`, stored in the base
 3. the non-learned ``baselines`` evaluated on the same ``val_split``.
 
 Every metric is named ``<what>/<metric>``, e.g. ``trajllm_full/minADE_5`` or
-``baseline_constant_velocity/MR_endpoint_5``. Lower is better for all of them.
+``baseline_constant_velocity/minFDE_5``. Lower is better for all of them.
+
+What is checked (:func:`checked_metrics`; the official definitions of
+:mod:`trajbench.metrics`): only numbers that a planted regression moves past their
+tolerance (``tests/test_regress.py`` plants one in the model and one in the baselines).
+
+- Traj-LLM and each baseline: ``minADE_K``, ``minFDE_K``, ``brier_minFDE_K``.
+
+Left out, with the values that show why (35 val samples; Traj-LLM after 8 / 160 / 320
+steps, measured on 2026-12-15):
+
+- ``MR_nuscenes`` everywhere and the baselines' ``MR_endpoint_K`` sit at or within one
+  sample of 1.0 (1.0, 0.97 = 34 of 35), where a worse value cannot exceed ``baseline +
+  tolerance``: they could never fail. On these intersection scenes a constant-velocity or
+  lane-following endpoint is a median 22 m off, and a tiny model keeps all 12 steps of a
+  mode within 2 m on one sample at most.
+- Traj-LLM's ``MR_endpoint_K`` moves by about one sample per doubling of the budget
+  (0.74 / 0.71 / 0.63): a model trained for 8 steps instead of 160 is within its
+  tolerance (one sample, 0.029) of the baseline, so it cannot catch a broken training run.
+- Traj-LLM's k = 1 numbers (most probable mode) do not improve with training at a
+  CI-sized budget: minADE_1 6.32 / 7.64 / 6.23 m, minFDE_1 9.48 / 9.66 / 12.24 m. The mode
+  probabilities have not learned yet, so a change moves these either way, and a broken
+  training run reads as "better".
+
+The miss-rate and top-1 code is checked by ``tests/test_metrics.py``. ``--update``
+refuses a baseline with a checked miss rate that could never fail (:func:`unfailable`).
 
 Tolerance. With ``b`` the baseline and ``m`` the measured value, and the baseline's
 ``tolerance`` = {``abs``, ``rel``} for that metric's kind (``distance`` in metres for
@@ -22,11 +47,12 @@ minADE / minFDE / Brier-minFDE, ``rate`` for miss rates)::
     worse   iff m > b + allowed      -> exit status 1, a table of what got worse
     better  iff m < b - allowed      -> exit status 0, and a hint to run --update
 
-The tolerance absorbs floating-point differences between machines and thread
-counts (training runs with ``threads`` torch threads for that reason); a real change of
-the model, the losses, the metrics, the converter or the data generator moves the
-numbers by more. When the data itself changed (the converted manifest's fingerprint
-differs from the baseline's) the report says so.
+The tolerance absorbs floating-point differences between machines (training runs with
+``threads`` torch threads, one by default: a tiny model is fastest that way on a 2-core
+machine, busy or not, and the sums are summed in one order); a real change of the model,
+the losses, the metrics, the converter or the data generator moves the numbers by more.
+When the data itself changed (the converted manifest's fingerprint differs from the
+baseline's) the report says so.
 """
 
 from __future__ import annotations
@@ -44,6 +70,7 @@ from typing import Any
 import torch
 
 import leaderboards
+from baselines import get_baseline
 from trajbench import experiment, provenance
 from trajbench.errors import ConfigError, DataError
 from trajbench.run_record import RunRecord
@@ -62,16 +89,16 @@ UPDATE_COMMAND = "trajbench regress --baseline {path} --update"
 
 
 def regress_training() -> TrainingOptions:
-    """The regression run's own preset: ``tiny``, 320 steps of batch 8 (8 epochs of the
-    313 training samples), 8 agents / 32 lane segments, 2 threads, no selection split
+    """The regression run's own preset: ``tiny``, 160 steps of batch 8 (4 epochs of the
+    313 training samples), 8 agents / 32 lane segments, 1 thread, no selection split
     (the last checkpoint is evaluated on ``val``)."""
     return TrainingOptions(
         preset="tiny",
-        steps=320,
+        steps=160,
         batch_size=8,
         max_agents=8,
         max_lanes=32,
-        threads=2,
+        threads=1,
         train_split="train",
         select_split=NO_SELECTION,
         report_split="val",
@@ -140,6 +167,18 @@ class RegressConfig(TrainingViews):
         return data
 
 
+# What is checked (module docstring): names of metrics.METRIC_NAMES, at k = K.
+CHECKED_METRICS: tuple[str, ...] = ("minADE", "minFDE", "brier_minFDE")
+
+
+def checked_metrics(config: RegressConfig) -> tuple[str, ...]:
+    """The names the check compares, sorted: ``<what>/<m>_K`` for ``m`` in
+    :data:`CHECKED_METRICS` and ``<what>`` = ``trajllm_<variant>`` and every
+    ``baseline_<name>``."""
+    whats = [f"trajllm_{config.variant}", *(f"baseline_{b}" for b in config.baselines)]
+    return tuple(sorted(f"{w}/{m}_{config.k}" for w in whats for m in CHECKED_METRICS))
+
+
 def metric_kind(name: str) -> str:
     """``rate`` for miss rates, ``distance`` for the rest (ADE, FDE, Brier-minFDE)."""
     return "rate" if name.split("/")[-1].startswith("MR") else "distance"
@@ -169,7 +208,7 @@ def measure(
     config: RegressConfig, workdir: Path | None = None, progress: bool = False
 ) -> Measurement:
     """Run the fixed configuration (in ``workdir``, else a temporary folder) and return
-    every metric by name."""
+    the checked metrics (:func:`checked_metrics`) by name."""
     start = time.perf_counter()
     previous_threads = torch.get_num_threads()
     if config.threads is not None:
@@ -195,8 +234,6 @@ def measure(
             prefix = f"trajllm_{config.variant}"
             for name, value in result["metrics"].items():
                 metrics[f"{prefix}/{name}"] = float(value)
-            from baselines import get_baseline
-
             for name in config.baselines:
                 values = evaluate_predictor(
                     get_baseline(name),
@@ -208,6 +245,11 @@ def measure(
                 )
                 for metric, value in values.items():  # the names of metrics.METRIC_NAMES
                     metrics[f"baseline_{name}/{metric}_{config.k}"] = float(value)
+            wanted = checked_metrics(config)
+            absent = sorted(set(wanted) - set(metrics))
+            if absent:
+                raise DataError(f"{run_dir}: the evaluation gave no {absent}")
+            metrics = {name: metrics[name] for name in wanted}
             details = {
                 "val_samples": int(result["num_samples"]),
                 "train_samples": RunRecord.read(run_dir).data["train_samples_used"],
@@ -258,6 +300,18 @@ def compare(measured: Mapping[str, float], baseline: Mapping[str, Any]) -> list[
     return out
 
 
+def unfailable(metrics: Mapping[str, float], tolerance: Mapping[str, Any]) -> list[str]:
+    """The miss rates (fractions, at most 1) that could never be ``worse``: those with
+    ``b + allowed >= 1``, a baseline at or within its tolerance of the bound."""
+    limits = {**DEFAULT_TOLERANCE, **tolerance}["rate"]
+    return sorted(
+        name
+        for name, b in metrics.items()
+        if metric_kind(name) == "rate"
+        and b + float(limits["abs"]) + float(limits["rel"]) * abs(b) >= 1.0
+    )
+
+
 def failed(comparisons: list[Comparison]) -> bool:
     return any(c.status in ("worse", "missing") for c in comparisons)
 
@@ -287,6 +341,12 @@ def baseline_payload(
     tolerance = (
         dict(previous.get("tolerance", DEFAULT_TOLERANCE)) if previous else dict(DEFAULT_TOLERANCE)
     )
+    stuck = unfailable(measurement.metrics, tolerance)
+    if stuck:
+        raise ConfigError(
+            f"regression baseline: {stuck} sit within their tolerance of 1.0 and could never "
+            "fail; change the settings or leave them out of the check (trajbench/regress.py)"
+        )
     return {
         "format": BASELINE_FORMAT,
         "description": "Metric regression baseline of `trajbench regress`: a fixed tiny Traj-LLM run and "
