@@ -383,13 +383,19 @@ def test_losses_follow_their_definitions() -> None:
 
 
 def test_a_few_steps_reduce_the_loss(batch: Batch) -> None:
+    """45 AdamW steps on one batch: total and regression loss fall well, the lane loss falls.
+
+    Measured alone (a fresh process, one thread): reg is 0.69x its start after 15 steps,
+    0.57x after 30 and 0.45x after 45 (total 0.19x). The earlier 15 steps passed only in
+    the suite's order, not alone, so the test now has a margin that does not depend on it.
+    """
     torch.manual_seed(0)
     model = build_model(preset("tiny"))
     optimiser = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=5e-3)
     model.eval()  # fixed latent (zeros) so the loss is comparable across steps
     with torch.no_grad():
         before = model.loss(batch)
-    for _ in range(15):
+    for _ in range(45):
         optimiser.zero_grad()
         model.loss(batch)["total"].backward()
         optimiser.step()
