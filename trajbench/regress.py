@@ -75,6 +75,7 @@ from trajbench import experiment, provenance
 from trajbench.errors import ConfigError, DataError
 from trajbench.run_record import RunRecord
 from trajbench.schema import atomic_write_json
+from trajbench.schema.manifest import Manifest
 from trajbench.sweep import evaluate_predictor, synthetic_shards
 from trajbench.training import NO_SELECTION, TrainingOptions, TrainingViews
 
@@ -218,7 +219,7 @@ def measure(
             folder = Path(workdir) if workdir is not None else Path(temporary)
             folder.mkdir(parents=True, exist_ok=True)
             shards = make_data(config, folder)
-            manifest = json.loads((shards / "manifest.json").read_text())
+            manifest = Manifest.read(shards)
             run = experiment.RunConfig(
                 shards=str(shards),
                 out=str(folder / "run"),
@@ -256,9 +257,7 @@ def measure(
             }
     finally:
         torch.set_num_threads(previous_threads)
-    return Measurement(
-        metrics, str(manifest.get("fingerprint", "")), time.perf_counter() - start, details
-    )
+    return Measurement(metrics, manifest.fingerprint or "", time.perf_counter() - start, details)
 
 
 @dataclass
