@@ -60,7 +60,7 @@ from trajbench.experiment.runtime import (
 )
 from trajbench.experiment.selection_record import SelectionRecord
 from trajbench.experiment.validation import _check_device, _check_subset_fits, validate_config
-from trajbench.metrics import compute_metrics, compute_per_sample_metrics
+from trajbench.metrics import METRIC_NAMES, compute_per_sample_metrics
 from trajbench.run_record import write_metrics
 from trajbench.training import Splits, TrainingOptions, resolve_splits
 
@@ -72,12 +72,13 @@ _targets = _evaluation.targets
 def _validate(
     model: nn.Module, dataset: ShardDataset, k: int, batch_size: int, device: torch.device
 ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """The selection split's mean metrics at k = K, and its per-sample ones at k in {1, K}."""
+    """The selection split's per-sample metrics at k in {1, K}, and their means at k = K
+    (the means :func:`trajbench.metrics.compute_metrics` gives, from the same pass)."""
     traj, prob = predict_dataset(model, dataset, k, batch_size, device)
     future, mask = _targets(dataset)
-    metrics = compute_metrics(traj, prob, future, mask, ks=(k,))
     per_sample = compute_per_sample_metrics(traj, prob, future, mask, ks=sorted({1, k}))
-    return {name: float(value) for name, value in metrics.items()}, per_sample
+    means = {f"{name}_{k}": float(per_sample[f"{name}_{k}"].mean()) for name in METRIC_NAMES}
+    return means, per_sample
 
 
 def train(
@@ -375,10 +376,6 @@ def _train(
                     )
                     selection_record.append(step, per_sample)
                     selection_record.write(out)
-                if values is not None and selection_key not in values:
-                    raise TrajbenchError(
-                        f"compute_metrics gave no {selection_key} ({sorted(values)})"
-                    )
                 state.history.append(
                     {
                         "step": step,
