@@ -48,9 +48,13 @@ class FakeRunner:
         (run_dir / "DONE").write_text("{}")
         return run_dir
 
-    def evaluate(self, run_dir: Path, split: str) -> dict[str, Any]:
+    def evaluate(
+        self, run_dir: Path, split: str, checkpoint: str = "best", out_dir: Path | None = None
+    ) -> dict[str, Any]:
         """Per-sample values base * w_i (w averages to 1 over the split's samples), so the
-        metrics are their means, as trajbench.evaluation writes them."""
+        metrics are their means, as trajbench.evaluation writes them. Only the selected
+        checkpoint is faked: ``checkpoint`` must be "best" and ``out_dir`` the run's."""
+        assert checkpoint == "best" and out_dir in (None, run_dir), (checkpoint, out_dir)
         import pandas as pd
 
         from trajbench.data import ShardDataset

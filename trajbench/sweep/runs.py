@@ -159,11 +159,8 @@ def _run_job(job: _Job) -> RunResult:
         except (ValueError, DataError):
             metrics = None  # an older or partial file: evaluate again
     if metrics is None:
-        values = (
-            job.runner.evaluate(run_dir, val_split, checkpoint="last", out_dir=eval_dir)
-            if job.settings.report_checkpoint == "last"
-            else job.runner.evaluate(run_dir, val_split)
-        )
+        checkpoint = "last" if job.settings.report_checkpoint == "last" else "best"
+        values = job.runner.evaluate(run_dir, val_split, checkpoint=checkpoint, out_dir=eval_dir)
         metrics = pick_metrics(values, job.spec.k, f"{run_dir} ({val_split})")
     return _run_result(job, run_dir, metrics, reused, val_split)
 
