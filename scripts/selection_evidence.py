@@ -26,7 +26,6 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from trajbench.experiment.selection_record import (
     read_selection_record,
     split_half_gain,
 )
+from trajbench.run_record import is_finished
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,7 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
     records = sorted(
-        p for folder in args.runs for p in folder.rglob(FILE_NAME) if (p.parent / "DONE").is_file()
+        p for folder in args.runs for p in folder.rglob(FILE_NAME) if is_finished(p.parent)
     )
     if not records:
         print(f"no finished run with {FILE_NAME} under {args.runs}", file=sys.stderr)
@@ -61,15 +61,15 @@ def main(argv: list[str] | None = None) -> int:
     all_gains_1: list[float] = []
     for path in records:
         record = read_selection_record(path)
-        k = json.loads((path.parent / "DONE").read_text()).get("k")
-        key = next(n for n in record if n.startswith("minADE_") and n != "minADE_1")
+        k = max(int(name[len("minADE_") :]) for name in record if name.startswith("minADE_"))
+        key = f"minADE_{k}"  # the record holds k = 1 and K: K is the larger
         errors, top1 = record[key], record["minADE_1"]
         gains, gains_1 = split_half_gain(errors, top1, args.halves, args.seed)
         full_pick = int(record["step"][int(np.argmin(errors.mean(axis=1)))])
         all_gains.append(float(gains.mean()))
         all_gains_1.append(float(gains_1.mean()))
         lines.append(
-            f"| {path.parent.name} | {k if k is not None else key[7:]} | {errors.shape[1]} "
+            f"| {path.parent.name} | {k} | {errors.shape[1]} "
             f"| {errors.shape[0]} | {full_pick} | {gains.mean():+.3f} "
             f"| {(gains > 0).mean():.2f} | {gains_1.mean():+.3f} |"
         )
