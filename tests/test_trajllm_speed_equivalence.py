@@ -137,18 +137,7 @@ def test_interaction_state_equals_reference_row_on_padded_junk() -> None:
     batch = pad_batch(_batch(), extra_agents=3, extra_lanes=4)
     assert model.interaction is not None
     with torch.no_grad():
-        h, f = model.encoder(
-            batch.agent_history,
-            batch.agent_history_mask,
-            batch.agent_mask,
-            batch.agent_type,
-            batch.lane_points,
-            batch.lane_point_mask,
-            batch.lane_mask,
-            batch.lane_is_connector,
-            batch.lane_has_predecessor,
-        )
-        g = torch.cat([h, f], 1)
+        _, _, g = model.encode(batch)
         fast = model.interaction(g, batch.agent_mask, batch.lane_mask)
         reference = model.interaction.forward_reference(g, batch.agent_mask, batch.lane_mask)
     assert fast.shape == reference[:, 0].shape

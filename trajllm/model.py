@@ -65,8 +65,9 @@ class TrajLLM(nn.Module):
         self.lane: LaneAwareModule | None = LaneAwareModule(config) if config.uses_lane else None
         self.decoder = LaplaceDecoder(config)
 
-    def forward(self, batch: Batch) -> TrajLLMOutput:
-        self._check_batch(batch)
+    def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Sparse context joint encoding of ``batch``: agent tokens h [B, N, D], lane
+        tokens f [B, L, D] and their concatenation g = [h; f] [B, N + L, D]."""
         h, f = self.encoder(
             batch.agent_history,
             batch.agent_history_mask,
@@ -78,7 +79,11 @@ class TrajLLM(nn.Module):
             batch.lane_is_connector,
             batch.lane_has_predecessor,
         )
-        g = torch.cat([h, f], 1)
+        return h, f, torch.cat([h, f], 1)
+
+    def forward(self, batch: Batch) -> TrajLLMOutput:
+        self._check_batch(batch)
+        _, f, g = self.encode(batch)
         g_target = g[:, 0]
         s_target = (
             g_target
