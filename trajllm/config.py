@@ -17,6 +17,7 @@ BACKBONES = ("gpt2", "minilm", "random-gpt2")
 VARIANTS = ("full", "no_llm", "no_lora", "no_lane")
 LANE_SCANS = ("concat", "per_step", "shared")
 MODE_TARGETS = ("winner", "soft")
+MODE_PRIORS = ("none", "constant_velocity")
 # Values of the fields added after checkpoints without them were written: a stored model
 # config that lacks one of these keys was trained (and is rebuilt) with this value.
 LEGACY_VALUES: dict[str, Any] = {
@@ -25,6 +26,7 @@ LEGACY_VALUES: dict[str, Any] = {
     "mode_target": "winner",
     "mode_temperature": 1.0,
     "detach_mode_head": False,
+    "mode_prior": "none",
 }
 VARIANT_NAMES = {
     "full": "traj-llm",
@@ -85,6 +87,12 @@ class TrajLLMConfig:
       cross-entropy against ``softmax_k(-ADE_k / mode_temperature)`` (ADE in metres).
     - ``detach_mode_head``: the probability head reads the mode features detached, so
       the classification loss trains the head only and never the mode features.
+    - ``mode_prior`` (beyond the paper; ``none`` in every preset): ``constant_velocity``
+      adds ``-beta * d_k`` to each mode's logit, with ``d_k`` the mean distance (in units
+      of ``POSITION_SCALE``) between mode k's detached locations and the target's
+      constant-velocity extrapolation, and ``beta = softplus(w) >= 0`` one learned scalar
+      (see :mod:`trajllm.mode_prior`). One scalar cannot memorise the training scenes,
+      which the head's MLP does (``docs/mode-head-diagnosis.md``).
 
     :meth:`from_dict` fills a missing field of that list with :data:`LEGACY_VALUES`
     (the behaviour a checkpoint written before the field existed was trained with).
@@ -124,6 +132,7 @@ class TrajLLMConfig:
     mode_target: str = "winner"
     mode_temperature: float = 1.0
     detach_mode_head: bool = False
+    mode_prior: str = "none"
     # losses
     lane_loss_weight: float = 0.9
     variant: str = "full"
@@ -174,6 +183,8 @@ class TrajLLMConfig:
             raise ConfigError(
                 f"mode_target must be one of {MODE_TARGETS}, got {self.mode_target!r}"
             )
+        if self.mode_prior not in MODE_PRIORS:
+            raise ConfigError(f"mode_prior must be one of {MODE_PRIORS}, got {self.mode_prior!r}")
         if not self.mode_temperature > 0.0:
             raise ConfigError(f"mode_temperature must be > 0 (metres), got {self.mode_temperature}")
 

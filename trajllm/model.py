@@ -28,6 +28,7 @@ from trajllm.lane import LaneAwareModule
 from trajllm.llm import InteractionModule
 from trajllm.llm import backbone_label as _backbone_label
 from trajllm.losses import lane_loss, regression_and_classification
+from trajllm.mode_prior import ConstantVelocityPrior
 
 
 @dataclass
@@ -64,6 +65,10 @@ class TrajLLM(nn.Module):
         )
         self.lane: LaneAwareModule | None = LaneAwareModule(config) if config.uses_lane else None
         self.decoder = LaplaceDecoder(config)
+        # built only when used, so checkpoints without the option keep their keys
+        self.mode_prior: ConstantVelocityPrior | None = (
+            ConstantVelocityPrior() if config.mode_prior == "constant_velocity" else None
+        )
 
     def encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Sparse context joint encoding of ``batch``: agent tokens h [B, N, D], lane
@@ -98,6 +103,10 @@ class TrajLLM(nn.Module):
             )
         else:
             loc, scale, mode_logits = self.decoder(g_target, s_target)
+        if self.mode_prior is not None:
+            mode_logits = mode_logits + self.mode_prior(
+                loc, batch.target_history, batch.target_history_mask
+            )
         return TrajLLMOutput(loc, scale, mode_logits, lane_logits, cand_index, cand_prob)
 
     def loss(self, batch: Batch, output: TrajLLMOutput | None = None) -> dict[str, torch.Tensor]:
