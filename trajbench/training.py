@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -86,6 +86,10 @@ class TrainingOptions:
       the reported checkpoint): default ``train_val`` when the data has it, else none;
       ``"none"`` turns selection off (the last checkpoint is reported).
       ``report_split``: default ``val``, else ``mini_val``.
+    - ``model_options``: Traj-LLM model-config fields set over the preset and the variant
+      (``{"mode_target": "soft"}``; typed values, checked by
+      :func:`trajbench.sweep.model_options.check_model_options`). The LSTM baseline
+      refuses them (it has its own config).
     """
 
     preset: str = "tiny"
@@ -109,6 +113,7 @@ class TrainingOptions:
     train_split: str | None = None
     select_split: str | None = None
     report_split: str | None = None
+    model_options: dict[str, Any] = field(default_factory=dict)
 
     def validate(self) -> None:
         """Raise a one-line :class:`ConfigError` for a value that cannot work."""

@@ -192,6 +192,21 @@ ReportSplit = Annotated[
         "--report-split", "--val-split", help=_help("Split that is reported", "val, else mini_val")
     ),
 ]
+ModelOptions = Annotated[
+    list[str] | None,
+    typer.Option(
+        "--model-option",
+        metavar="KEY=VALUE",
+        help="Set a Traj-LLM model-config field (trajllm/config.py TrajLLMConfig) over the "
+        "preset and the variant, e.g. --model-option mode_target=soft --model-option "
+        "detach_mode_head=true; repeatable. VALUE by the field's type: true/false/1/0, "
+        "integer, number, text, 'none' for an optional field. Part of each Traj-LLM run's "
+        "identity and stated in every table. Not for fields with their own flags (variant, "
+        "num_modes = --k, seed, backbone, lr, weight_decay, batch_size, epochs = --steps) "
+        "or fixed by the data (history_steps, future_steps, num_agent_types). Traj-LLM "
+        "only: the LSTM baseline has its own config and takes none (default: none).",
+    ),
+]
 
 # every TrainingOptions field, in the dataclass's order, with its flag's alias
 TRAINING_FLAGS: dict[str, Any] = {
@@ -216,13 +231,18 @@ TRAINING_FLAGS: dict[str, Any] = {
     "train_split": TrainSplit,
     "select_split": SelectSplit,
     "report_split": ReportSplit,
+    "model_options": ModelOptions,
 }
 assert tuple(TRAINING_FLAGS) == TRAINING_OPTION_NAMES, "declare every training option once"
 
 
 def options_from_cli(base: TrainingOptions | None = None, **given: Any) -> TrainingOptions:
     """``base`` (default: ``TrainingOptions()``) with every flag that was given (not None)
-    put over it. Raises :class:`~trajbench.errors.ConfigError` via ``validate``."""
+    put over it. ``model_options`` is given as the ``--model-option`` texts
+    (``["mode_target=soft"]``); they are parsed by the fields' types and set over the
+    base's own model options. Raises :class:`~trajbench.errors.ConfigError` via
+    ``validate`` and, when there are model options, their check against the preset
+    (:func:`trajbench.sweep.model_options.check_model_options`; torch is imported then)."""
     from dataclasses import replace
 
     unknown = sorted(set(given) - set(TRAINING_OPTION_NAMES))
@@ -231,8 +251,16 @@ def options_from_cli(base: TrainingOptions | None = None, **given: Any) -> Train
     chosen = {name: value for name, value in given.items() if value is not None}
     if "backbone_path" in chosen:
         chosen["backbone_path"] = str(chosen["backbone_path"])
-    options = replace(base if base is not None else TrainingOptions(), **chosen)
+    base = base if base is not None else TrainingOptions()
+    texts = chosen.pop("model_options", None)
+    options = replace(base, **chosen)
     options.validate()
+    if texts or options.model_options:
+        from trajbench.sweep import model_options as mo
+
+        parsed = mo.parse_model_options(texts) if texts else {}
+        merged = {**options.model_options, **parsed}
+        options = replace(options, model_options=mo.check_model_options(merged, options.preset))
     return options
 
 
@@ -259,6 +287,8 @@ def with_training_options(func: F) -> F:
     @functools.wraps(func)
     def wrapper(**kwargs: Any) -> Any:
         given = {name: kwargs.pop(name) for name in TRAINING_FLAGS}
+        if not given["model_options"]:  # a repeatable flag not given: [] or None
+            given["model_options"] = None
         kwargs["training"] = options_from_cli(**given)
         if wants_given:
             kwargs["training_given"] = {n: v for n, v in given.items() if v is not None}

@@ -12,6 +12,7 @@ from pathlib import Path
 import typer
 
 from trajbench.commands import options as o
+from trajbench.errors import ConfigError
 from trajbench.training import TrainingOptions
 
 
@@ -48,6 +49,11 @@ def register(app: typer.Typer) -> None:
         (one row per evaluation), checkpoints/ (best on the selection split, last), DONE."""
         from trajbench.experiment import RunConfig, train
 
+        if model != "trajllm" and training.model_options:
+            raise ConfigError(
+                f"--model-option applies to Traj-LLM only; --model {model} has its own config "
+                "(drop the --model-option flags)"
+            )
         config = RunConfig(
             shards=str(shards),
             out=str(out),

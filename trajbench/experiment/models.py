@@ -4,7 +4,7 @@ rebuilds it (:func:`register_model`; ``trajllm`` and ``lstm`` are registered her
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, fields, replace
 from typing import Any
 
 from torch import nn
@@ -49,7 +49,9 @@ def register_model(
     _MODEL_FACTORIES[name] = ModelFactory(build, rebuild)
 
 
-def _trajllm_config(config: RunConfig) -> Any:
+def _trajllm_config(config: RunConfig, model_options: bool = True) -> Any:
+    """The preset with the run's variant, K, seed, backbone and top_c, then (unless
+    ``model_options`` is False) the training options' ``model_options`` over them."""
     overrides: dict[str, Any] = {
         "variant": config.variant,
         "num_modes": config.k,
@@ -63,7 +65,13 @@ def _trajllm_config(config: RunConfig) -> Any:
     ):
         if value is not None:
             overrides[name] = value
-    return preset(config.training.preset, **overrides)
+    built = preset(config.training.preset, **overrides)
+    given = dict(config.training.model_options) if model_options else {}
+    unknown = sorted(set(given) - {f.name for f in fields(TrajLLMConfig)})
+    if unknown:
+        raise ConfigError(f"--model-option: unknown Traj-LLM config keys {unknown}")
+    # replace, not preset(): a None value (e.g. backbone_dropout=none) is a value here
+    return replace(built, **given) if given else built
 
 
 def _build_trajllm(config: RunConfig) -> BuiltModel:
@@ -83,7 +91,12 @@ def _rebuild_trajllm(values: Mapping[str, Any]) -> nn.Module:
 
 def _build_lstm(config: RunConfig) -> BuiltModel:
     """The learned baseline (the preset's hidden size), trained with the same options."""
-    hyper = _trajllm_config(config)
+    if config.training.model_options:
+        raise ConfigError(
+            f"--model-option {sorted(config.training.model_options)}: Traj-LLM model options "
+            "do not apply to the LSTM baseline (it has its own config)"
+        )
+    hyper = _trajllm_config(config, model_options=False)
     values = {"k": config.k, "hidden": int(hyper.hidden)}
     return BuiltModel(
         module=build_learned_baseline(**values),

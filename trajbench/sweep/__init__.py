@@ -4,7 +4,8 @@ evaluate the baselines on the same split, and write the paper's tables and curve
 Layout of a sweep's output folder ``OUT``::
 
     OUT/runs/<preset>-<settings hash>/<model>-<variant>-k<K>-f<fraction>-s<seed>/
-                                  one trainer run dir each (config.json, DONE, metrics_*)
+                                  one trainer run dir each (config.json, DONE, metrics_*);
+                                  a Traj-LLM run with --model-option ends in -mo<hash>
     OUT/baselines/<val split>/<name>-k<K>.json   baseline metrics on the val split
     OUT/tables/ablation_k<K>.{md,csv,json,tex}   Tables V / VI
     OUT/tables/fewshot_k<K>.{md,csv,json,tex}    Tables VII / VIII
@@ -15,7 +16,9 @@ The settings hash covers everything that changes what a run learns (data folder,
 splits, preset, step budget, batch size, lr, schedule, caps, backbone...), so a run directory is reused only
 for the same settings: a sweep that was interrupted continues where it stopped, and
 an ablation and a few-shot sweep written to the same ``OUT`` share their full-data
-runs. A run counts as finished only when its ``DONE`` file exists.
+runs. A run counts as finished only when its ``DONE`` file exists. The Traj-LLM model
+options (:mod:`~trajbench.sweep.model_options`) are not in the settings hash but in the
+Traj-LLM run names, so the LSTM's runs are shared by sweeps that differ only in them.
 
 Spread over seeds is the sample standard deviation (ddof = 1); with one seed there is
 no spread and none is printed.
@@ -51,6 +54,7 @@ from trajbench.sweep.settings import (
     SweepSettings,
     parse_ratios,
     resolve_splits,
+    run_name,
     split_size,
 )
 from trajbench.sweep.study import (
@@ -102,6 +106,7 @@ __all__ = [
     "run_ablation",
     "run_demo",
     "run_fewshot",
+    "run_name",
     "split_size",
     "sweep_caps",
     "synthetic_shards",

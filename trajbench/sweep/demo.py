@@ -14,6 +14,7 @@ from trajbench import report
 from trajbench.schema import atomic_write_bytes
 from trajbench.sweep.ablation import AblationConfig, run_ablation
 from trajbench.sweep.fewshot import FewshotConfig, run_fewshot
+from trajbench.sweep.model_options import describe as describe_model_options
 from trajbench.sweep.runs import Runner
 from trajbench.sweep.settings import SweepSettings, resolve_splits
 from trajbench.sweep.study import SweepOutcome
@@ -126,7 +127,13 @@ def run_demo(
         "",
         f"Synthetic data ({config.scenes} scenes, seed {config.seed}), preset "
         f"{config.training.preset}, backbone {config.training.backbone}, {settings.steps} "
-        f"optimizer steps, K = {list(config.ks)}. These numbers "
+        f"optimizer steps, K = {list(config.ks)}"
+        + (
+            f", Traj-LLM model options {describe_model_options(config.training.model_options)}"
+            if config.training.model_options
+            else ""
+        )
+        + ". These numbers "
         "show the pipeline working; they are not the paper's (see the published columns).",
         "",
         f"Reproduce: `trajbench demo --out {out}` (finished runs are reused).",

@@ -3,6 +3,7 @@ variant, the backbone (and whether it is pretrained) and the provenance block.""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -10,6 +11,8 @@ from typing import Any
 from trajbench import provenance as prov
 from trajbench import tables
 from trajbench.sweep.baseline_eval import sweep_caps
+from trajbench.sweep.model_options import apply_model_options
+from trajbench.sweep.model_options import describe as describe_model_options
 from trajbench.sweep.settings import RunResult, RunSpec, SweepSettings, split_size
 from trajllm.config import preset as make_preset
 from trajllm.llm import backbone_label
@@ -27,6 +30,7 @@ def trainable_parameters(spec: RunSpec, settings: SweepSettings) -> int | None:
         spec.k,
         settings.backbone,
         None if settings.backbone_path is None else str(settings.backbone_path),
+        json.dumps(settings.training.model_options, sort_keys=True),
     )
 
 
@@ -34,25 +38,33 @@ _PARAMETER_CACHE: dict[tuple[Any, ...], int] = {}
 
 
 def _trajllm_parameters(
-    preset: str, variant: str, k: int, backbone: str | None, backbone_path: str | None
+    preset: str,
+    variant: str,
+    k: int,
+    backbone: str | None,
+    backbone_path: str | None,
+    model_options: str = "{}",
 ) -> int:
-    key = (preset, variant, k, backbone, backbone_path)
+    """``model_options``: the model options as JSON (hashable, for the cache key)."""
+    key = (preset, variant, k, backbone, backbone_path, model_options)
     if key not in _PARAMETER_CACHE:
         config = make_preset(
             preset, variant=variant, num_modes=k, backbone=backbone, backbone_path=backbone_path
         )
+        config = apply_model_options(config, json.loads(model_options))
         _PARAMETER_CACHE[key] = count_trainable_parameters(build_model(config))
     return _PARAMETER_CACHE[key]
 
 
 def backbone_text(settings: SweepSettings) -> str:
-    """The backbone of the LLM variants, with whether its weights are pretrained."""
+    """The backbone of the LLM variants, with whether its weights are pretrained (the
+    model options included: they may set e.g. ``backbone_layers``)."""
     config = make_preset(
         settings.preset,
         backbone=settings.backbone,
         backbone_path=None if settings.backbone_path is None else str(settings.backbone_path),
     )
-    return backbone_label(config)
+    return backbone_label(apply_model_options(config, settings.training.model_options))
 
 
 def make_provenance(
@@ -90,6 +102,7 @@ def make_provenance(
             else "preset default"
         ),
         "caps": f"{max_agents} agents, {max_lanes} lane segments per sample (models and baselines)",
+        "model options": _model_options_text(training),
     }
     details.update(extra or {})
     return prov.Provenance(
@@ -102,3 +115,11 @@ def make_provenance(
         command=prov.command_line(),
         extra=details,
     )
+
+
+def _model_options_text(training: Any) -> str:
+    """The provenance line's value: the ``--model-option`` settings of the Traj-LLM runs
+    (``"mode_target=soft"``), ``"none"`` without any."""
+    options = getattr(training, "model_options", None) or {}
+    text = describe_model_options(options)
+    return text if not options else f"{text} (Traj-LLM runs only; the baselines are unchanged)"

@@ -29,6 +29,7 @@ from trajbench.sweep.settings import (
     RunResult,
     RunSpec,
     SweepSettings,
+    run_name,
 )
 
 
@@ -49,6 +50,8 @@ class ExperimentRunner:
         training = settings.training
         if spec.steps is not None:
             training = replace(training, steps=spec.steps)
+        if spec.model != "trajllm":  # the Traj-LLM model options are not the baselines'
+            training = replace(training, model_options={})
         config = experiment.RunConfig(
             shards=str(settings.shards),
             out=str(run_dir),
@@ -201,7 +204,9 @@ def execute_runs(
     runner = runner or ExperimentRunner()
     runs_dir = settings.runs_dir()
     threads = max(1, (os.cpu_count() or 1) // settings.jobs)
-    jobs = [_Job(spec, settings, runs_dir / spec.name, runner, threads) for spec in specs]
+    jobs = [
+        _Job(spec, settings, runs_dir / run_name(spec, settings), runner, threads) for spec in specs
+    ]
     results: dict[RunSpec, RunResult] = {}
     failures: list[str] = []
     columns = [

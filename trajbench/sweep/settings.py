@@ -9,12 +9,13 @@ import hashlib
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from trajbench.errors import ConfigError
 from trajbench.metrics import METRIC_NAMES
 from trajbench.schema import split_row_count
+from trajbench.sweep.model_options import check_model_options, identity_suffix
 from trajbench.training import Splits, TrainingOptions, TrainingViews
 from trajbench.training import resolve_splits as _resolve_run_splits
 from trajllm.config import VARIANT_LABELS, VARIANT_PARTS, VARIANT_TABLE_ORDER
@@ -144,17 +145,26 @@ class SweepSettings(TrainingViews):
                 f"got {self.report_checkpoint!r}"
             )
         self.training.validate()
+        self.training = replace(
+            self.training,
+            model_options=check_model_options(self.training.model_options, self.preset),
+        )
         if not Path(self.shards).is_dir():
             raise ConfigError(f"--shards {self.shards}: no such folder")
 
     def fingerprint(self) -> str:
         """Short hash of the settings that change what a run learns: the data folder and
         every training option but device, threads and the report split
-        (:meth:`TrainingOptions.learning_key`), preset values resolved, caps included."""
+        (:meth:`TrainingOptions.learning_key`), preset values resolved, caps included.
+
+        The Traj-LLM model options are left out: they are in the Traj-LLM runs' names
+        (:func:`run_name`), so the baselines' runs (the LSTM) keep their folder, and a
+        sweep without model options has the hash it had before they existed."""
         key = {
             "shards": str(Path(self.shards).resolve()),
             **self.training.resolved().learning_key(),
         }
+        key.pop("model_options", None)
         return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
 
     def runs_dir(self) -> Path:
@@ -202,6 +212,15 @@ class RunResult:
     checkpoint: str = "selected"  # SweepSettings.report_checkpoint of the evaluation
 
 
+def run_name(spec: RunSpec, settings: SweepSettings) -> str:
+    """The run's folder name under :meth:`SweepSettings.runs_dir`: ``spec.name``, plus
+    the model options' :func:`~trajbench.sweep.model_options.identity_suffix` for a
+    Traj-LLM run (``trajllm-full-k5-f1-s0-mo1a2b3c4d``; no suffix without options)."""
+    if spec.model != "trajllm":
+        return spec.name
+    return spec.name + identity_suffix(settings.training.model_options)
+
+
 def resolve_splits(settings: SweepSettings) -> Splits:
     """The sweep's train / selection / report splits
     (:func:`trajbench.training.resolve_splits`: defaults, and a missing or overlapping
@@ -228,5 +247,6 @@ __all__ = [
     "SweepSettings",
     "parse_ratios",
     "resolve_splits",
+    "run_name",
     "split_size",
 ]
