@@ -195,6 +195,20 @@ def test_cli_exits_2_before_any_run(
     assert not out.exists()
 
 
+@pytest.mark.parametrize("command", ["demo", "regress"])
+def test_demo_and_regress_take_the_flag_and_exit_2_on_a_bad_one(
+    command: str,
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    where = tmp_path / "w"
+    place = ["--out", str(where)] if command == "demo" else ["--workdir", str(where)]
+    assert _exit_code([command, *place, "--model-option", "top_c=many"], monkeypatch) == 2
+    assert "--model-option top_c=many: top_c expects an integer" in capsys.readouterr().err
+    assert not where.exists()
+
+
 def test_train_refuses_model_options_for_the_lstm(
     shards: Path,
     tmp_path: Path,
@@ -368,14 +382,15 @@ def test_the_tables_say_which_model_options_were_set(
         markdown = outcome.tables["ablation_k5"]["md"].read_text()
         provenance = json.loads(outcome.tables["ablation_k5"]["json"].read_text())["provenance"]
         if options:
-            assert "model options: mode_target=soft (Traj-LLM runs only" in markdown
-            assert provenance["extra"]["model options"].startswith("mode_target=soft")
+            assert "- model options: mode_target=soft\n" in markdown
+            assert "Model options (mode_target=soft): set by --model-option" in markdown
+            assert provenance["extra"]["model options"] == "mode_target=soft"
             trajllm = [n for n in runner.trained if n.startswith("trajllm-")]
             assert len(trajllm) == 2 and all("-mo" in n for n in trajllm)
             assert all(runner.trained[n] == {"mode_target": "soft"} for n in trajllm)
             assert "lstm-full-k5-f1-s0" in runner.trained  # the LSTM's folder is unchanged
         else:
-            assert "model options: none" in markdown
+            assert "- model options: none\n" in markdown and "Model options (" not in markdown
             assert provenance["extra"]["model options"] == "none"
             assert sorted(runner.trained) == [
                 "lstm-full-k5-f1-s0",

@@ -36,6 +36,10 @@ DATA_SOURCE_SCENARIONET = TABLE_SCENARIONET
 DATA_SOURCE_NUSCENES_MINI = TABLE_NUSCENES_MINI
 DATA_SOURCE_NUSCENES_FULL = TABLE_NUSCENES_FULL
 
+# Provenance.extra entry naming the Traj-LLM model-config fields a sweep set with
+# --model-option ("mode_target=soft"; "none" without any): tables and figures state it.
+MODEL_OPTIONS_KEY = "model options"
+
 _MINI_SPLITS = frozenset({"mini_train", "mini_val"})
 _MINI_VERSION = "v1.0-mini"
 

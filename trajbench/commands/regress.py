@@ -45,6 +45,7 @@ def register(app: typer.Typer) -> None:
         compare every metric with the baseline (lower is better; tolerance abs + rel * |b|,
         stored in the baseline). Exit 1 and a table of what got worse on a regression."""
         from trajbench import regress as r
+        from trajbench.sweep.model_options import describe
 
         console = Console()
         baseline = baseline or r.DEFAULT_BASELINE
@@ -62,7 +63,12 @@ def register(app: typer.Typer) -> None:
             f"regress: {config.preset} Traj-LLM ({config.variant}, K={config.k}, "
             f"{config.training.steps} steps, {config.fraction:g} of {config.train_split}) and baselines "
             f"{', '.join(config.baselines)} on {config.scenes} synthetic scenes (seed "
-            f"{config.synth_seed}), evaluated on {config.val_split}",
+            f"{config.synth_seed}), evaluated on {config.val_split}"
+            + (
+                f"; Traj-LLM model options {describe(config.training.model_options)}"
+                if config.training.model_options
+                else ""
+            ),
             highlight=False,
             soft_wrap=True,
         )

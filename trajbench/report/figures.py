@@ -19,7 +19,7 @@ import numpy as np
 
 from trajbench.bootstrap import Interval
 from trajbench.io import atomic_write_bytes
-from trajbench.provenance import Provenance
+from trajbench.provenance import MODEL_OPTIONS_KEY, Provenance
 from trajbench.report.table import Stat
 
 
@@ -158,9 +158,11 @@ def fewshot_figure(
         axis.set_ylabel(f"{ylabel}, K={k}")
         axis.grid(alpha=0.3)
     axes[0].legend(fontsize=7)
+    options = provenance.extra.get(MODEL_OPTIONS_KEY, "none")
     figure.suptitle(
         f"Few-shot study, K={k} | {provenance.data_source} | {provenance.backbone} | "
-        f"preset {provenance.preset} | commit {provenance.commit}",
+        f"preset {provenance.preset} | commit {provenance.commit}"
+        + ("" if options == "none" else f" | model options {options}"),
         fontsize=8,
     )
     return save_figure(figure, stem)

@@ -102,7 +102,7 @@ def make_provenance(
             else "preset default"
         ),
         "caps": f"{max_agents} agents, {max_lanes} lane segments per sample (models and baselines)",
-        "model options": _model_options_text(training),
+        prov.MODEL_OPTIONS_KEY: _model_options_text(training),
     }
     details.update(extra or {})
     return prov.Provenance(
@@ -120,6 +120,4 @@ def make_provenance(
 def _model_options_text(training: Any) -> str:
     """The provenance line's value: the ``--model-option`` settings of the Traj-LLM runs
     (``"mode_target=soft"``), ``"none"`` without any."""
-    options = getattr(training, "model_options", None) or {}
-    text = describe_model_options(options)
-    return text if not options else f"{text} (Traj-LLM runs only; the baselines are unchanged)"
+    return describe_model_options(getattr(training, "model_options", None) or {})

@@ -53,6 +53,12 @@ def _published_columns(k: int) -> list[Column]:
     ]
 
 
+MODEL_OPTIONS_NOTE = (
+    "Model options ({options}): set by --model-option on every Traj-LLM row over the "
+    "preset and the variant; the baselines (the LSTM included) are trained and evaluated "
+    "without them."
+)
+
 GROUPS = {"measured": "this project (measured)", "published": "paper (published, nuScenes val)"}
 
 
@@ -76,9 +82,12 @@ def study_table(
 ) -> Table:
     """A study's :class:`~trajbench.report.Table` (label ``tab:<name>``, the sweep's
     groups): ``notes``, then ``offroad_note`` when the table has the off-road column,
-    then ``last_notes``."""
+    then the model options' note when the provenance names some, then ``last_notes``."""
     if offroad_note and any(c.key == "offroad_rate" for c in columns):
         notes = [*notes, offroad_note]
+    options = provenance.extra.get(prov.MODEL_OPTIONS_KEY, "none")
+    if options != "none":
+        notes = [*notes, MODEL_OPTIONS_NOTE.format(options=options)]
     return Table(
         name=name,
         title=title,
