@@ -1,11 +1,14 @@
-"""The target-row backbone forward equals the Hugging Face forward on the whole sequence.
+"""The fast training paths equal the code they replaced, to float round-off.
 
 ``InteractionModule.forward`` computes only the target's row (trailing padding dropped,
 one query row in the last layer, dropout noise drawn at the reference's shapes); the
 reference is ``forward_reference`` (the HF model on every packed token, the code before
-the speed change). Same weights, same seeded generator: outputs, losses and gradients
-agree to float round-off (max abs diff <= 1e-5), in training with dropout on, with it
-off, and in eval; the generator ends in the same state.
+the speed change). ``LaneAwareModule`` scans only the first ``max valid_count`` packed
+lanes with a sequential CPU recurrence; its reference (``set_reference_path(True)``)
+scans every lane slot with mambapy's parallel scan. Same weights, same seeded
+generator: outputs, losses and gradients agree to float round-off (max abs diff
+<= 1e-5), in training with dropout on, with it off, and in eval; the generator ends in
+the same state.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ from torch import nn
 
 from trajbench.data import Batch
 from trajllm import TrajLLM, build_model, preset
+from trajllm.lane import linear_recurrence
 from trajllm.llm import LoRASlices, pack_order
 from trajllm.target_forward import used_length
 
@@ -32,10 +36,12 @@ GPT2_SMALL = dict(
 
 
 def _batch() -> Batch:
-    """make_batch with a sample that has no lanes and one that has a single agent."""
+    """make_batch with a sample that has no lanes, one that has a single agent and one
+    with a padded lane between valid ones (the last lane slot is padding everywhere)."""
     batch = make_batch(b=4, n=5, lanes=7)
     lane_mask = batch.lane_mask.clone()
     lane_mask[1] = False
+    lane_mask[3, 2] = False
     agent_mask = batch.agent_mask.clone()
     agent_mask[2, 1:] = False
     return dataclasses.replace(batch, lane_mask=lane_mask, agent_mask=agent_mask)
@@ -54,10 +60,15 @@ def _model(**overrides: Any) -> TrajLLM:
     return model
 
 
-def _step(model: TrajLLM, batch: Batch, reference: bool, seed: int) -> dict[str, Any]:
-    """Forward, loss and backward from a seeded generator; what they produced."""
-    assert model.interaction is not None
-    model.interaction.use_reference_path = reference
+def _step(
+    model: TrajLLM, batch: Batch, reference: bool, seed: int, lane_reference: bool | None = None
+) -> dict[str, Any]:
+    """Forward, loss and backward from a seeded generator; what they produced.
+    ``reference``: both reference paths (``lane_reference``, if given, for the lanes)."""
+    if model.interaction is not None:
+        model.interaction.use_reference_path = reference
+    if model.lane is not None:
+        model.lane.set_reference_path(reference if lane_reference is None else lane_reference)
     model.zero_grad(set_to_none=True)
     torch.manual_seed(seed)
     output = model(batch)
@@ -149,7 +160,7 @@ def test_active_lora_dropout_uses_the_reference_forward() -> None:
     model = _model(lora_dropout=0.2).train()
     assert any(isinstance(m, nn.Dropout) for m in model.interaction.backbone.modules())  # type: ignore[union-attr]
     batch = _batch()
-    reference = _step(model, batch, reference=True, seed=5)
+    reference = _step(model, batch, reference=True, seed=5, lane_reference=False)
     fast = _step(model, batch, reference=False, seed=5)
     for key, value in reference["tensors"].items():
         assert torch.equal(fast["tensors"][key], value)
@@ -167,3 +178,83 @@ def test_bf16_autocast_keeps_the_stream_and_bf16_round_off() -> None:
     for key in ("loss.total", "loss.reg", "loss.cls", "loss.lane"):
         a, b = fast["tensors"][key], reference["tensors"][key]
         assert float((a - b).abs()) <= 2e-2 * max(1.0, float(b.abs()))
+
+
+@pytest.mark.parametrize(
+    "overrides",
+    [
+        {"variant": "no_llm"},
+        {"variant": "no_llm", "lane_scan": "per_step", "mamba_layers": 2},
+        {"lane_scan": "shared", "mamba_layers": 2, "lane_checkpoint": False},
+    ],
+    ids=["concat", "per-step-checkpointed", "shared"],
+)
+def test_trimmed_sequential_lane_scan_equals_parallel_scan_of_every_slot(
+    overrides: dict[str, Any],
+) -> None:
+    """Lane dropout on (its noise drawn at the untrimmed shape), two Mamba layers
+    recomputed in backward, every scan mode: same outputs, gradients and stream."""
+    model = _model(dropout=0.1, backbone_dropout=0.0, **overrides).train()
+    batch = _batch()
+    assert model.lane is not None
+    assert int(batch.lane_mask.sum(1).max()) < batch.lane_mask.shape[1]  # trimming happens
+    fast = _assert_equivalent(model, batch)
+    assert all(float(g.abs().max()) > 0 for n, g in fast["grads"].items() if "lane." in n)
+    other = _step(model, batch, reference=False, seed=4)  # the lane dropout is live
+    assert _max_diff(other["tensors"], fast["tensors"]) > 1e-3
+    model.eval()
+    _assert_equivalent(model, batch)
+
+
+def test_lanes_beyond_every_valid_one_do_not_matter() -> None:
+    """Junk in extra padded lane slots: the trimmed scan never reads them."""
+    from test_trajllm import pad_batch
+
+    model = _model(dropout=0.0, backbone_dropout=0.0).eval()
+    batch = _batch()
+    with torch.no_grad():
+        plain = model(batch)
+        padded = model(pad_batch(batch, extra_agents=0, extra_lanes=5))
+    lanes = batch.lane_mask.shape[1]
+    assert plain.lane_logits is not None and padded.lane_logits is not None
+    assert float((padded.lane_logits[..., :lanes] - plain.lane_logits).abs().max()) <= TOLERANCE
+    assert bool((padded.lane_logits[..., lanes:] == -1e9).all())
+    assert float((padded.loc - plain.loc).abs().max()) <= TOLERANCE
+
+
+def test_a_batch_without_lanes_still_gives_every_lane_parameter_a_gradient() -> None:
+    """n >= 1: the lane module stays in the graph (zero gradients, as the full scan gives),
+    so AdamW updates the same parameters either way."""
+    model = _model(dropout=0.0, backbone_dropout=0.0).train()
+    batch = _batch()
+    batch = dataclasses.replace(batch, lane_mask=torch.zeros_like(batch.lane_mask))
+    fast = _assert_equivalent(model, batch)
+    lane_grads = {n: g for n, g in fast["grads"].items() if n.startswith("lane.")}
+    assert lane_grads and len(lane_grads) == len(
+        [n for n, p in model.named_parameters() if n.startswith("lane.") and p.requires_grad]
+    )
+
+
+@pytest.mark.parametrize("steps", [1, 2, 5, 24])
+def test_linear_recurrence_equals_mambapy_parallel_scan(steps: int) -> None:
+    """h_t = a_t h_{t-1} + x_t, values and both gradients, in float64 (lengths that are
+    and are not powers of 2)."""
+    from mambapy.pscan import pscan
+
+    g = torch.Generator().manual_seed(steps)
+    a = torch.rand(3, steps, 4, 2, generator=g, dtype=torch.float64).requires_grad_()
+    x = torch.randn(3, steps, 4, 2, generator=g, dtype=torch.float64).requires_grad_()
+    weight = torch.randn(3, steps, 4, 2, generator=g, dtype=torch.float64)
+    expected = pscan(a, x)
+    got = linear_recurrence(a, x)
+    assert float((got - expected).detach().abs().max()) <= 1e-12
+    for ours, theirs in zip(
+        torch.autograd.grad((got * weight).sum(), (a, x)),
+        torch.autograd.grad((expected * weight).sum(), (a, x)),
+        strict=True,
+    ):
+        assert float((ours - theirs).abs().max()) <= 1e-12
+    manual = x.detach().clone()
+    for t in range(1, steps):
+        manual[:, t] += a.detach()[:, t] * manual[:, t - 1]
+    assert float((got.detach() - manual).abs().max()) <= 1e-12

@@ -10,8 +10,14 @@ One Mamba layer, on a sequence X [M, S, D]:
 ``IN`` is instance normalisation of every token over its D features without affine
 parameters (what ``nn.InstanceNorm1d`` computes when handed [M, S, D] with S read as
 channels): it never mixes tokens, so padded lanes cannot leak into valid ones. The
-Mamba block is :class:`mambapy.mamba.MambaBlock` (pure PyTorch parallel scan); with
-``mamba_ssm`` importable and the input on CUDA, its fused selective-scan kernel is used.
+Mamba block is :class:`mambapy.mamba.MambaBlock`; its selective scan
+
+    dA_t = exp(delta_t A),   h_t = dA_t * h_{t-1} + (delta_t B_t) x_t,   y_t = h_t C_t + D x_t
+
+runs, on CPU, as the plain sequential recurrence :func:`linear_recurrence` (S small
+in-place steps with a hand-written backward; mambapy's Blelloch scan pads S to a power
+of 2 and costs about 3x more on CPU at S = 24); on CUDA mambapy's parallel scan, or the
+fused ``mamba_ssm`` kernel when importable. The two scans agree to float round-off.
 
 Sequence and step conditioning (design choice, see ``TrajLLMConfig.lane_scan``):
 
@@ -30,20 +36,28 @@ Sequence and step conditioning (design choice, see ``TrajLLMConfig.lane_scan``):
 
 Valid lanes are packed to the front (in their given order, nearest first from the
 converters) before the scan, so padding never precedes a valid lane in the causal
-scan. Scores: ``p_{l,t} = softmax_l(MLP(S_l))`` over valid lanes; invalid lanes get
+scan. The scan then runs on the first ``n = max_b valid_count_b`` packed lanes only
+(at least one): every operation of a Mamba layer is per token or causal, so the valid
+lanes' states do not depend on the padding after them, and padded lanes' logits are
+masked anyway. In training, dropout noise is drawn at the full [M, S, D] shape and cut
+to the kept tokens, so the random stream is the one the untrimmed scan draws. Scores: ``p_{l,t} = softmax_l(MLP(S_l))`` over valid lanes; invalid lanes get
 the logit ``MASKED_LOGIT`` = -1e9 (a sample without lanes yields a uniform, finite row).
 Top-c candidates per step are returned with their probabilities.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 import torch.nn.functional as F
+from mambapy.mamba import MambaBlock, MambaConfig
 from torch import nn
 from torch.utils.checkpoint import checkpoint
 
 from trajllm.config import TrajLLMConfig
 from trajllm.encoder import MLP
+from trajllm.target_forward import dropout_noise
 
 MASKED_LOGIT = -1e9  # logit of a padded lane: softmax weight exactly 0, sums stay finite
 
@@ -61,24 +75,99 @@ def _mamba_ssm_available() -> bool:
     return True
 
 
+class LinearRecurrence(torch.autograd.Function):
+    """``h_t = a_t * h_{t-1} + x_t`` along dim 1, ``h_0 = x_0`` (``a_0`` unused).
+
+    Backward, with G = dL/dh: ``g_{S-1} = G_{S-1}``, ``g_t = G_t + a_{t+1} * g_{t+1}``;
+    ``dL/dx = g``, ``dL/da_t = g_t * h_{t-1}`` (0 for t = 0).
+    """
+
+    @staticmethod
+    def forward(ctx: Any, a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+        h = torch.empty_like(x)
+        if x.shape[1]:
+            h[:, 0] = x[:, 0]
+        for t in range(1, x.shape[1]):
+            torch.addcmul(x[:, t], a[:, t], h[:, t - 1], out=h[:, t])
+        ctx.save_for_backward(a, h)
+        return h
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        a, h = ctx.saved_tensors
+        steps = h.shape[1]
+        g = torch.empty_like(h)
+        if steps:
+            g[:, steps - 1] = grad[:, steps - 1]
+        for t in range(steps - 2, -1, -1):
+            torch.addcmul(grad[:, t], a[:, t + 1], g[:, t + 1], out=g[:, t])
+        grad_a = torch.zeros_like(a)
+        torch.mul(g[:, 1:], h[:, :-1], out=grad_a[:, 1:])
+        return grad_a, g
+
+
+def linear_recurrence(a: torch.Tensor, x: torch.Tensor) -> torch.Tensor:
+    """The scan ``h_t = a_t * h_{t-1} + x_t`` over dim 1 of [M, S, ...] tensors
+    (what mambapy's ``pscan(a, x)`` computes), sequentially."""
+    out: torch.Tensor = LinearRecurrence.apply(a, x)
+    return out
+
+
+class SequentialScanMambaBlock(MambaBlock):  # type: ignore[misc]
+    """mambapy's block (same modules and parameters) whose CPU selective scan is
+    :func:`linear_recurrence`; on CUDA, or with ``parallel_scan`` set (the reference the
+    tests compare with), it is mambapy's own."""
+
+    parallel_scan = False
+
+    def selective_scan(
+        self,
+        x: torch.Tensor,
+        delta: torch.Tensor,
+        A: torch.Tensor,  # noqa: N803 (the paper's names)
+        B: torch.Tensor,  # noqa: N803
+        C: torch.Tensor,  # noqa: N803
+        D: torch.Tensor,  # noqa: N803
+    ) -> torch.Tensor:
+        """x, delta [M, S, ED], A [ED, N], B, C [M, S, N], D [ED] -> y [M, S, ED]:
+        ``h_t = exp(delta_t A) * h_{t-1} + (delta_t B_t) x_t``, ``y_t = h_t C_t + D x_t``."""
+        if x.is_cuda or self.parallel_scan:
+            y: torch.Tensor = super().selective_scan(x, delta, A, B, C, D)
+            return y
+        decay = torch.exp(delta.unsqueeze(-1) * A)  # [M, S, ED, N]
+        drive = delta.unsqueeze(-1) * B.unsqueeze(2) * x.unsqueeze(-1)  # [M, S, ED, N]
+        hs = linear_recurrence(decay, drive)
+        return (hs @ C.unsqueeze(-1)).squeeze(3) + D * x
+
+
+def _dropout(module: nn.Module, x: torch.Tensor, full_length: int | None) -> torch.Tensor:
+    """``module(x)`` for x [M, S, D]; with ``full_length`` the noise is drawn at
+    [M, full_length, D] (what the untrimmed sequence draws) and cut to the first S tokens."""
+    if full_length is None or full_length == x.shape[1]:
+        out: torch.Tensor = module(x)
+        return out
+    noise = dropout_noise(module, (x.shape[0], full_length, x.shape[2]), x)
+    return x if noise is None else x * noise[:, : x.shape[1]]
+
+
 class MambaLayer(nn.Module):
     """Algorithm 1, lines 1-14: Mamba block, dropout, residuals, feed-forward, IN."""
 
     def __init__(self, hidden: int, expand: int, state: int, conv: int, dropout: float) -> None:
         super().__init__()
-        from mambapy.mamba import MambaBlock, MambaConfig
-
         self.mamba_config = MambaConfig(
             d_model=hidden, n_layers=1, d_state=state, expand_factor=expand, d_conv=conv
         )
-        self.block = MambaBlock(self.mamba_config)
+        self.block = SequentialScanMambaBlock(self.mamba_config)
         self._cuda_kernel = _mamba_ssm_available()
         self.drop = nn.Dropout(dropout)
         self.ffn = nn.Sequential(
             nn.Linear(hidden, 4 * hidden), nn.ReLU(inplace=True), nn.Linear(4 * hidden, hidden)
         )
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
+    def forward(self, x: torch.Tensor, full_length: int | None = None) -> torch.Tensor:
+        """x [M, S, D] -> [M, S, D]; ``full_length`` (>= S): the sequence length whose
+        dropout noise is drawn (x being its first S tokens)."""
         use_cuda = self._cuda_kernel and x.is_cuda and x.dtype == torch.float32
         if use_cuda != self.block.config.use_cuda:
             self.block.config.use_cuda = use_cuda
@@ -87,8 +176,8 @@ class MambaLayer(nn.Module):
 
                 self.block.selective_scan_cuda = selective_scan_fn
         q = self.block(instance_norm(x))
-        q_res = instance_norm(self.drop(q)) + x
-        return instance_norm(self.drop(self.ffn(q_res))) + q_res
+        q_res = instance_norm(_dropout(self.drop, q, full_length)) + x
+        return instance_norm(_dropout(self.drop, self.ffn(q_res), full_length)) + q_res
 
 
 def pack_valid(mask: torch.Tensor) -> torch.Tensor:
@@ -121,10 +210,19 @@ class LaneAwareModule(nn.Module):
             for _ in range(config.mamba_layers)
         )
         self.score = MLP(width, config.future_steps if self.scan == "concat" else 1)
+        self.use_reference_path = False
 
-    def _scan(self, seq: torch.Tensor) -> torch.Tensor:
+    def set_reference_path(self, on: bool) -> None:
+        """``on``: scan every lane slot with mambapy's parallel scan (the code before the
+        trimmed sequential scan, kept as the reference it is tested against)."""
+        self.use_reference_path = on
+        for layer in self.layers:
+            assert isinstance(layer, MambaLayer)
+            layer.block.parallel_scan = on
+
+    def _scan(self, seq: torch.Tensor, full_length: int | None = None) -> torch.Tensor:
         """The Mamba layers; recomputed in backward when ``lane_checkpoint`` is set and
-        there are two or more layers.
+        there are two or more layers. ``full_length``: see :meth:`MambaLayer.forward`.
 
         Checkpointing bounds the saved scan tensors to one layer's at a time; with a single
         layer that is what training keeps anyway (its recomputed tensors live beside every
@@ -135,9 +233,9 @@ class LaneAwareModule(nn.Module):
         recompute = self.checkpoint and len(self.layers) > 1
         for layer in self.layers:
             if recompute and self.training and torch.is_grad_enabled():
-                seq = checkpoint(layer, seq, use_reentrant=False)
+                seq = checkpoint(layer, seq, full_length, use_reentrant=False)
             else:
-                seq = layer(seq)
+                seq = layer(seq, full_length)
         return seq
 
     def forward(
@@ -147,24 +245,31 @@ class LaneAwareModule(nn.Module):
         b, num_lanes, d = lanes.shape
         steps = self.future_steps
         order = pack_valid(lane_mask)
-        packed = torch.gather(lanes, 1, order[..., None].expand(-1, -1, d))
+        # the first n packed lanes hold every valid one (n >= 1 keeps every parameter in
+        # the graph, so each gets a gradient, zero when no sample has a lane)
+        n = num_lanes
+        if b and not self.use_reference_path:
+            n = min(num_lanes, max(1, int(lane_mask.sum(1).max().item())))
+        packed = torch.gather(lanes, 1, order[:, :n, None].expand(-1, -1, d))
         if self.scan == "concat":
             if num_lanes == 0:
                 packed_logits = lanes.new_zeros(b, steps, 0).float()
             else:
-                seq = torch.cat([target[:, None].expand(-1, num_lanes, -1), packed], -1)
-                packed_logits = self.score(self._scan(seq)).transpose(1, 2).float()  # [B, F, L]
+                seq = torch.cat([target[:, None].expand(-1, n, -1), packed], -1)
+                packed_logits = self.score(self._scan(seq, num_lanes)).transpose(1, 2).float()
         else:
             assert self.step_embedding is not None
             if self.scan == "per_step":
                 first = target[:, None, :] + self.step_embedding[None]  # [B, F, D]
                 seq = torch.cat([first[:, :, None], packed[:, None].expand(-1, steps, -1, -1)], 2)
-                seq = self._scan(seq.reshape(b * steps, num_lanes + 1, d))
-                lane_states = seq[:, 1:].reshape(b, steps, num_lanes, d)
+                seq = self._scan(seq.reshape(b * steps, n + 1, d), num_lanes + 1)
+                lane_states = seq[:, 1:].reshape(b, steps, n, d)
             else:
-                seq = self._scan(torch.cat([target[:, None], packed], 1))
-                lane_states = seq[:, None, 1:] + self.step_embedding[None, :, None]  # [B,F,L,D]
-            packed_logits = self.score(lane_states).squeeze(-1).float()  # [B, F, L]
+                seq = self._scan(torch.cat([target[:, None], packed], 1), num_lanes + 1)
+                lane_states = seq[:, None, 1:] + self.step_embedding[None, :, None]  # [B,F,n,D]
+            packed_logits = self.score(lane_states).squeeze(-1).float()  # [B, F, n]
+        if n < num_lanes:  # the trimmed lanes are padding in every sample: masked below
+            packed_logits = F.pad(packed_logits, (0, num_lanes - n))
         logits = torch.empty_like(packed_logits)
         logits.scatter_(2, order[:, None].expand(-1, steps, -1), packed_logits)
         logits = logits.masked_fill(~lane_mask[:, None], MASKED_LOGIT)
