@@ -268,7 +268,9 @@ def _train(
     groups, no_decay_names = _training.parameter_groups(
         named, float(options.weight_decay or 0.0), options.decay_exclusions
     )
-    optimizer = torch.optim.AdamW(groups, lr=options.lr)
+    # foreach: one multi-tensor update per group instead of a Python loop over the ~110
+    # parameter tensors (on CPU 17 -> 7 ms per tiny step, bit-identical parameters)
+    optimizer = torch.optim.AdamW(groups, lr=options.lr, foreach=True)
     scaler = torch.amp.GradScaler("cuda") if options.precision == "fp16" else None
     counts = {
         "train_samples_total": len(full_train),
