@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
 from converters.common import (
@@ -346,3 +347,127 @@ def test_pruned_lane_labels_equal_scoring_every_segment(seed: int) -> None:
     every = nearest_segment_labels(future, kwargs["target_future_mask"], local, seg_mask[sorted_])
     np.testing.assert_array_equal(row["lane_label"], every)
     assert (every >= 0).sum() == kwargs["target_future_mask"].sum() and segments.shape[0] > 10
+
+
+# --------------------------------------------------------------------------- shard rows
+
+
+def _dense_rows() -> list[dict]:
+    """Rows of varied neighbour and lane counts, one without neighbours or lanes."""
+    rows = []
+    for seed in range(4):
+        kwargs, tracks = _dense_case(seed)
+        some = tracks[: 6 + 20 * seed]  # fewer candidates, fewer neighbours kept
+        rows.append(dict(build_sample(neighbors=some, **kwargs), sample_id=f"r{seed}"))
+    kwargs, _ = _dense_case(4)
+    kwargs["lane_map"] = LaneMap.build([], 10)
+    rows.append(dict(build_sample(neighbors=[], **kwargs), sample_id="empty"))
+    assert rows[-1]["neighbor_count"] == 0 and rows[-1]["lane_count"] == 0
+    assert len({r["lane_count"] for r in rows}) > 2 and len({r["neighbor_count"] for r in rows}) > 2
+    return rows
+
+
+def _table_value_by_value(rows: list[dict]) -> pa.Table:
+    """The schema table built row by row with pyarrow (the reference of rows_to_table)."""
+    from trajbench.schema.columns import _LIST_DTYPES
+
+    columns = {}
+    for name in schema.COLUMNS:
+        field = schema.ARROW_SCHEMA.field(name)
+        values = [row[name] for row in rows]
+        if name in _LIST_DTYPES:
+            values = [np.asarray(v, dtype=_LIST_DTYPES[name]).reshape(-1).tolist() for v in values]
+        elif name in ("neighbor_id", "lane_token"):
+            values = [list(v) for v in values]
+        columns[name] = pa.array(values, type=field.type)
+    return pa.table(columns, schema=schema.ARROW_SCHEMA)
+
+
+def test_rows_to_table_equals_the_value_by_value_table() -> None:
+    rows = _dense_rows()
+    rows[1] = dict(
+        rows[1], instance_token="ä-ünïcode", neighbor_id=["ø", *rows[1]["neighbor_id"][1:]]
+    )
+    expected = _table_value_by_value(rows)
+    table = schema.rows_to_table(rows)
+    assert table.equals(expected) and table.schema.equals(expected.schema)
+    # the general path (lists, tuples, other dtypes, numpy scalars) gives the same table
+    general = [
+        {
+            **row,
+            "lane_points": row["lane_points"].astype(np.float64).tolist(),
+            "target_history_mask": row["target_history_mask"].astype(np.int64),
+            "lane_token": tuple(row["lane_token"]),
+            "origin_x": np.float64(row["origin_x"]),
+            "neighbor_count": np.int32(row["neighbor_count"]),
+        }
+        for row in rows
+    ]
+    assert schema.rows_to_table(general).equals(expected)
+    assert schema.rows_to_table([]).equals(_table_value_by_value([]))
+
+
+def _broken(rows: list[dict], index: int, **changes: object) -> list[dict]:
+    rows = [dict(row) for row in rows]
+    rows[index].update(changes)
+    return rows
+
+
+def _bad_cases(rows: list[dict]) -> list[list[dict]]:
+    """Row lists with one or two bad rows, each kind of fault validate_row names."""
+    history = rows[2]["neighbor_history"].copy()
+    history[0, 1, 0] = np.nan
+    lanes = rows[3]["lane_points"].copy()
+    lanes[-1, -1, -1] = np.inf
+    missing = [dict(row) for row in rows]
+    del missing[2]["lane_label"]
+    return [
+        _broken(rows, 1, neighbor_history=history[:, :3]),  # wrong size
+        _broken(rows, 2, neighbor_history=history),  # NaN coordinate
+        _broken(rows, 3, lane_points=lanes),  # infinite lane point
+        _broken(rows, 0, origin_yaw=float("inf")),  # non-finite scalar
+        _broken(rows, 2, neighbor_count=rows[2]["neighbor_count"] + 1),  # count and lists disagree
+        _broken(rows, 1, lane_token=rows[1]["lane_token"][:-1]),  # one token short
+        _broken(rows, 4, target_future=np.zeros((11, 2), np.float32)),
+        missing,
+        _broken(_broken(rows, 3, rotation=float("nan")), 1, lane_label=np.zeros(3, np.int32)),
+    ]
+
+
+def _row_by_row_error(rows: list[dict]) -> str:
+    with pytest.raises(DataError) as caught:
+        for row in rows:
+            schema.validate_row(row, 10, "shard.parquet")
+    return str(caught.value)
+
+
+def test_validate_rows_names_the_first_bad_row_as_validate_row_does(tmp_path) -> None:
+    from trajbench.schema.columns import validate_rows
+
+    rows = _dense_rows()
+    validate_rows(rows, 10, "shard.parquet")  # good rows pass
+    for i, case in enumerate(_bad_cases(rows)):
+        message = _row_by_row_error(case)
+        with pytest.raises(DataError) as caught:
+            validate_rows(case, 10, "shard.parquet")
+        assert str(caught.value) == message
+        with pytest.raises(DataError) as written:
+            schema.write_shard(case, tmp_path / f"shard-{i}.parquet", 10, where="shard.parquet")
+        assert str(written.value) == message
+        assert not list(tmp_path.iterdir())  # nothing written
+    # the second bad row of the last case is the one named (row order kept)
+    assert "sample r1: field lane_label has 3 values" in _row_by_row_error(_bad_cases(rows)[-1])
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast")
+def test_validate_rows_checks_the_rows_own_values_not_their_float32_cast() -> None:
+    from trajbench.schema.columns import validate_rows
+
+    rows = _dense_rows()
+    lanes = rows[0]["lane_points"].astype(np.float64)
+    lanes[0, 0, 0] = 1e39  # finite, but infinite once cast to float32
+    case = _broken(rows, 0, lane_points=lanes)
+    for row in case:
+        schema.validate_row(row, 10, "x")  # the row check accepts it ...
+    validate_rows(case, 10, "x")  # ... and so does the column check
+    assert np.isinf(schema.rows_to_table(case).column("lane_points")[0].values[0].as_py())

@@ -12,6 +12,7 @@ shapes (:func:`reshape_row`, :func:`iter_samples`).
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -135,25 +136,290 @@ def validate_row(row: Mapping[str, Any], lane_segment_points: int, where: str) -
 
 
 def rows_to_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
-    """Build an Arrow table (ARROW_SCHEMA) from sample dicts holding numpy arrays."""
+    """Build an Arrow table (ARROW_SCHEMA) from sample dicts holding numpy arrays.
+
+    Each column is built at once from flat buffers: a list column's values are the
+    rows' arrays flattened in row-major order and concatenated, with offsets
+    ``o_0 = 0, o_{r+1} = o_r + size_r``; a string column is its UTF-8 bytes with
+    offsets. A column whose values do not have the plain forms a converter writes
+    (numeric arrays or lists, ``str``, lists of ``str``, Python / NumPy scalars) is
+    converted value by value by pyarrow instead, as before; both give the same table.
+    """
+    return _table_of(_FlatRows.of(rows))
+
+
+def validate_rows(rows: Sequence[Mapping[str, Any]], lane_segment_points: int, where: str) -> None:
+    """:func:`validate_row` of every row, in order, checked column by column.
+
+    The rows pass when every column holds its expected number of values per row
+    (from ``neighbor_count``, ``lane_count`` and P) and every float is finite, which
+    whole-column NumPy checks decide; otherwise (or when a column has an unusual form)
+    :func:`validate_row` runs row by row and raises for the first bad row, so the
+    error is the one the row-by-row check gives.
+    """
+    _check_flat(_FlatRows.of(rows), rows, lane_segment_points, where)
+
+
+def checked_table(
+    rows: Sequence[Mapping[str, Any]], lane_segment_points: int, where: str
+) -> pa.Table:
+    """:func:`validate_rows` then :func:`rows_to_table`, flattening the columns once."""
+    flat = _FlatRows.of(rows)
+    _check_flat(flat, rows, lane_segment_points, where)
+    return _table_of(flat)
+
+
+_STRING_LISTS = ("neighbor_id", "lane_token")
+_FLOAT_SCALARS = ("origin_x", "origin_y", "origin_yaw", "rotation")
+_INT_SCALARS: dict[str, Any] = {
+    "timestamp": np.int64,
+    "target_type": np.int8,
+    "neighbor_count": np.int32,
+    "lane_count": np.int32,
+}
+_MAX_OFFSET = 2**31 - 1  # int32 offsets of Arrow's list and string arrays
+
+
+class _FlatRows:
+    """The rows' columns as flat NumPy buffers (``None`` where a column keeps pyarrow's path).
+
+    ``lists[name]`` = (values of all rows cast to the column's dtype and concatenated;
+    values per row), ``string_lists[name]`` = (all strings as one pyarrow string array;
+    strings per row), ``scalars[name]``
+    = one array of the rows' values; ``values[name]`` = the column as given.
+    """
+
+    def __init__(self, rows: Sequence[Mapping[str, Any]]) -> None:
+        self.count = len(rows)
+        self.values: dict[str, list[Any]] = {}
+        self.lists: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
+        self.string_lists: dict[str, tuple[pa.Array, np.ndarray] | None] = {}
+        self.scalars: dict[str, np.ndarray | None] = {}
+        self.complete = True  # every row has every column
+        for name in COLUMNS:
+            try:
+                values = [row[name] for row in rows]
+            except KeyError:
+                self.complete = False
+                return
+            self.values[name] = values
+            if name in _LIST_DTYPES:
+                self.lists[name] = _flat_numbers(values, _LIST_DTYPES[name])
+            elif name in _STRING_LISTS:
+                self.string_lists[name] = _flat_string_lists(values)
+            elif name not in _STRING_COLUMNS:
+                self.scalars[name] = _scalars(values)
+
+    @classmethod
+    def of(cls, rows: Sequence[Mapping[str, Any]]) -> _FlatRows:
+        return cls(rows)
+
+
+def _flat_numbers(values: list[Any], dtype: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """(values of all rows cast to ``dtype`` and concatenated, values per row), or None.
+
+    One ``np.concatenate(values, dtype=dtype, casting="unsafe")``: each row's array is
+    cast as ``np.asarray(value, dtype)`` casts it and the rows are joined along their
+    first axis, which needs the same trailing shape in every row, so that the values
+    per row are ``len(value) * prod(trailing shape)``. None (pyarrow's value-by-value
+    path) where the rows do not have that form (no rows, scalars, mixed ranks).
+    """
+    if not values:
+        return None
+    try:
+        data = np.concatenate(values, dtype=dtype, casting="unsafe")
+    except (TypeError, ValueError):
+        return None
+    if data.ndim == 0 or data.size > _MAX_OFFSET:
+        return None
+    per_item = int(np.prod(data.shape[1:], dtype=np.int64))
+    sizes = np.fromiter(map(len, values), dtype=np.int64, count=len(values)) * per_item
+    return data.reshape(-1), sizes
+
+
+def _flat_string_lists(values: list[Any]) -> tuple[pa.Array, np.ndarray] | None:
+    """(string array of all strings, strings per row) of a list-of-strings column, or None.
+
+    None unless every row's value is a list of ``str``.
+    """
+    if not all(type(v) is list for v in values):
+        return None
+    strings = _string_array(list(chain.from_iterable(values)))
+    if strings is None:
+        return None
+    return strings, np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+
+
+def _scalars(values: list[Any]) -> np.ndarray | None:
+    """The values of a numeric scalar column as one 1-D array, or None."""
+    try:
+        array = np.asarray(values)
+    except (TypeError, ValueError):
+        return None
+    if array.ndim != 1 or array.dtype.kind not in "iuf":
+        return None
+    return array
+
+
+def _check_flat(
+    flat: _FlatRows, rows: Sequence[Mapping[str, Any]], lane_segment_points: int, where: str
+) -> None:
+    """Raise what ``validate_row`` raises for the first bad row, if any row is bad."""
+    if _rows_pass(flat, lane_segment_points):
+        return
+    for row in rows:
+        validate_row(row, lane_segment_points, where)
+
+
+def _rows_pass(flat: _FlatRows, lane_segment_points: int) -> bool:
+    """Whether every row passes :func:`validate_row`, decided column by column.
+
+    True only when it is certain: the per-row sizes equal those validate_row expects,
+    every value of the float list columns and the float scalars is finite.
+    """
+    if not flat.complete:
+        return False
+    n, lanes = flat.scalars["neighbor_count"], flat.scalars["lane_count"]
+    if n is None or lanes is None or n.dtype.kind not in "iu" or lanes.dtype.kind not in "iu":
+        return False
+    n, lanes = n.astype(np.int64), lanes.astype(np.int64)
+    ones = np.ones(flat.count, dtype=np.int64)
+    expected = {
+        "target_history": ones * (HISTORY_STEPS * 2),
+        "target_history_mask": ones * HISTORY_STEPS,
+        "target_future": ones * (FUTURE_STEPS * 2),
+        "target_future_mask": ones * FUTURE_STEPS,
+        "neighbor_id": n,
+        "neighbor_type": n,
+        "neighbor_history": n * (HISTORY_STEPS * 2),
+        "neighbor_history_mask": n * HISTORY_STEPS,
+        "lane_points": lanes * (lane_segment_points * 2),
+        "lane_point_mask": lanes * lane_segment_points,
+        "lane_token": lanes,
+        "lane_is_connector": lanes,
+        "lane_has_predecessor": lanes,
+        "lane_predecessor": lanes,
+        "lane_label": ones * FUTURE_STEPS,
+    }
+    for name, size in expected.items():
+        column = flat.lists.get(name) if name in _LIST_DTYPES else flat.string_lists.get(name)
+        if column is None or not np.array_equal(column[1], size):
+            return False
+    for name in _FLOAT_ARRAYS:
+        column = flat.lists[name]
+        assert column is not None  # checked above
+        # finite after the cast to float32 implies finite before it (NaN and infinity
+        # stay what they are); a value that only the cast made infinite is left to
+        # validate_row, which checks the row's own values
+        if not np.isfinite(column[0]).all():
+            return False
+    for name in _FLOAT_SCALARS:
+        values = flat.scalars[name]
+        if values is None or not np.isfinite(values.astype(np.float64)).all():
+            return False
+    return True
+
+
+def _offsets(sizes: np.ndarray) -> pa.Buffer:
+    """int32 offsets ``0, s_0, s_0 + s_1, ...`` of the per-row sizes."""
+    offsets = np.zeros(len(sizes) + 1, dtype=np.int32)
+    np.cumsum(sizes, out=offsets[1:])
+    return pa.py_buffer(offsets)
+
+
+def _string_array(values: list[Any]) -> pa.Array | None:
+    """A pyarrow string array of ``values`` from their UTF-8 bytes, or None (not all str)."""
+    try:
+        text = "".join(values)
+    except TypeError:
+        return None
+    if text.isascii():
+        data = text.encode("ascii")
+        sizes = np.fromiter(map(len, values), dtype=np.int64, count=len(values))
+    else:
+        try:
+            encoded = [v.encode("utf-8") for v in values]
+        except UnicodeEncodeError:
+            return None
+        data = b"".join(encoded)
+        sizes = np.fromiter(map(len, encoded), dtype=np.int64, count=len(encoded))
+    if len(data) > _MAX_OFFSET:
+        return None
+    return pa.Array.from_buffers(
+        pa.string(), len(values), [None, _offsets(sizes), pa.py_buffer(data)]
+    )
+
+
+def _numeric_array(data: np.ndarray, type_: pa.DataType) -> pa.Array:
+    """A pyarrow array of a 1-D NumPy array already of the type's dtype (no nulls)."""
+    if pa.types.is_boolean(type_):
+        buffer = pa.py_buffer(np.packbits(data, bitorder="little"))
+    else:
+        buffer = pa.py_buffer(np.ascontiguousarray(data))
+    return pa.Array.from_buffers(type_, len(data), [None, buffer])
+
+
+def _list_array(type_: pa.DataType, sizes: np.ndarray, values: pa.Array) -> pa.Array:
+    return pa.Array.from_buffers(type_, len(sizes), [None, _offsets(sizes)], children=[values])
+
+
+def _table_of(flat: _FlatRows) -> pa.Table:
+    if not flat.complete:
+        raise KeyError(next(c for c in COLUMNS if c not in flat.values))
     columns: dict[str, Any] = {}
     for name in COLUMNS:
-        values = [row[name] for row in rows]
+        field_type = ARROW_SCHEMA.field(name).type
+        values = flat.values[name]
+        column: pa.Array | None = None
         if name in _LIST_DTYPES:
-            dtype = _LIST_DTYPES[name]
-            flat = [np.asarray(v, dtype=dtype).reshape(-1) for v in values]
-            lengths = np.array([len(v) for v in flat], dtype=np.int32)
-            offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
-            data = np.concatenate(flat) if flat else np.zeros(0, dtype=dtype)
-            value_type = ARROW_SCHEMA.field(name).type.value_type
-            columns[name] = pa.ListArray.from_arrays(
-                pa.array(offsets), pa.array(data, type=value_type)
-            )
-        elif name in ("neighbor_id", "lane_token"):
-            columns[name] = pa.array([list(v) for v in values], type=pa.list_(pa.string()))
+            numbers = flat.lists[name]
+            if numbers is not None:
+                data, sizes = numbers
+                column = _list_array(field_type, sizes, _numeric_array(data, field_type.value_type))
+            else:
+                column = _list_column(values, _LIST_DTYPES[name], field_type)
+        elif name in _STRING_LISTS:
+            strings = flat.string_lists[name]
+            if strings is not None:
+                column = _list_array(field_type, strings[1], strings[0])
+            else:
+                column = pa.array([list(v) for v in values], type=field_type)
+        elif name in _STRING_COLUMNS:
+            column = _string_array(values)
+            if column is None:
+                column = pa.array(values, type=field_type)
         else:
-            columns[name] = pa.array(values, type=ARROW_SCHEMA.field(name).type)
+            column = _scalar_array(flat.scalars[name], name, field_type)
+            if column is None:
+                column = pa.array(values, type=field_type)
+        columns[name] = column
     return pa.table(columns, schema=ARROW_SCHEMA)
+
+
+def _scalar_array(values: np.ndarray | None, name: str, type_: pa.DataType) -> pa.Array | None:
+    """A numeric scalar column from its array, or None where pyarrow should convert it."""
+    if values is None:
+        return None
+    if name in _INT_SCALARS:
+        dtype = _INT_SCALARS[name]
+        info = np.iinfo(dtype)
+        if values.dtype.kind not in "iu" or (
+            len(values) and (values.min() < info.min or values.max() > info.max)
+        ):
+            return None
+        return _numeric_array(values.astype(dtype), type_)
+    if values.dtype.kind != "f":
+        return None
+    return _numeric_array(values.astype(np.float64), type_)
+
+
+def _list_column(values: list[Any], dtype: Any, type_: pa.DataType) -> pa.Array:
+    """A numeric list column value by value (the general path of :func:`rows_to_table`)."""
+    flat = [np.asarray(v, dtype=dtype).reshape(-1) for v in values]
+    lengths = np.array([len(v) for v in flat], dtype=np.int32)
+    offsets = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int32)
+    data = np.concatenate(flat) if flat else np.zeros(0, dtype=dtype)
+    return pa.ListArray.from_arrays(pa.array(offsets), pa.array(data, type=type_.value_type))
 
 
 def file_metadata(

@@ -30,9 +30,8 @@ from trajbench.schema.columns import (
     COLUMNS,
     FLOAT_COLUMNS,
     SCHEMA_VERSION,
+    checked_table,
     file_metadata,
-    rows_to_table,
-    validate_row,
 )
 from trajbench.schema.manifest import MANIFEST_FILE, Manifest, ShardEntry
 
@@ -49,9 +48,9 @@ def write_shard(
     The shard appears under its final name only once it is complete: it is written
     to a hidden temporary file in the same directory and renamed. Returns the row count.
     """
-    for row in rows:
-        validate_row(row, lane_segment_points, where or str(path))
-    table = rows_to_table(rows)
+    # validate_row of every row, checked column by column (validate_rows), then
+    # rows_to_table, from one flattening of the columns
+    table = checked_table(rows, lane_segment_points, where or str(path))
     table = table.replace_schema_metadata(file_metadata(lane_segment_points, extra_metadata))
     # dictionary-encode only the (repetitive) string columns: numeric lists gain
     # nothing from it and it doubles the write time
