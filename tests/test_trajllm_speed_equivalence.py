@@ -258,3 +258,39 @@ def test_linear_recurrence_equals_mambapy_parallel_scan(steps: int) -> None:
     for t in range(1, steps):
         manual[:, t] += a.detach()[:, t] * manual[:, t - 1]
     assert float((got.detach() - manual).abs().max()) <= 1e-12
+
+
+def test_masked_gru_shortcuts_equal_the_stepwise_select() -> None:
+    """Rows never valid skipped, the select skipped at all-valid steps: the state is the
+    stepwise ``where(valid, cell(x, h), h)`` over every row bit for bit, gradients to
+    round-off; with no valid row at all the cell still gets a (zero) gradient."""
+    from trajllm.encoder import MaskedGRU
+
+    g = torch.Generator().manual_seed(0)
+    gru = MaskedGRU(5, 8)
+    x = torch.randn(9, 6, 5, generator=g)
+    valid = torch.ones(9, 6, dtype=torch.bool)
+    valid[2] = False  # a padded row
+    valid[4, :3] = False  # a short past
+    valid[5, 3] = False  # a gap
+    valid[7:] = False
+
+    def stepwise(x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        state = x.new_zeros(x.shape[0], 8)
+        for step in range(x.shape[1]):
+            state = torch.where(valid[:, step, None], gru.cell(x[:, step], state), state)
+        return state
+
+    for mask in (valid, torch.ones_like(valid), torch.zeros_like(valid)):
+        weight = torch.randn(9, 8, generator=g)
+        results = []
+        for run in (stepwise, gru):
+            gru.zero_grad(set_to_none=True)
+            out = run(x, mask)
+            (out * weight).sum().backward()
+            results.append((out.detach(), [p.grad for p in gru.parameters()]))
+        (ref, ref_grads), (fast, fast_grads) = results
+        assert torch.equal(fast, ref)
+        for a, b in zip(fast_grads, ref_grads, strict=True):
+            assert a is not None and b is not None
+            assert float((a - b).abs().max()) <= 1e-6

@@ -75,7 +75,13 @@ def masked_attention(
 
 
 class MaskedGRU(nn.Module):
-    """A GRU over [M, S, C] that carries its state over invalid steps; returns [M, hidden]."""
+    """A GRU over [M, S, C] that carries its state over invalid steps; returns [M, hidden].
+
+    ``h_0 = 0``, ``h_s = valid_s ? GRUCell(x_s, h_{s-1}) : h_{s-1}``. Two exact
+    shortcuts: a row that is never valid (a padded agent or lane) keeps ``h = 0`` and is
+    not run (unless no row is valid, so the cell always gets its, then zero, gradient);
+    at a step where every run row is valid the update is taken without the select.
+    """
 
     def __init__(self, in_features: int, hidden: int) -> None:
         super().__init__()
@@ -83,10 +89,19 @@ class MaskedGRU(nn.Module):
         self.hidden = hidden
 
     def forward(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
+        used = valid.any(1)  # [M]
+        if bool(used.all()) or not bool(used.any()):
+            return self._run(x, valid)
+        keep = used.nonzero()[:, 0]
+        state = self._run(x[keep], valid[keep])
+        return x.new_zeros(x.shape[0], self.hidden).index_copy(0, keep, state)
+
+    def _run(self, x: torch.Tensor, valid: torch.Tensor) -> torch.Tensor:
         state = x.new_zeros(x.shape[0], self.hidden)
+        every = valid.all(0).tolist()  # [S]: steps where no row needs the select
         for step in range(x.shape[1]):
             updated = self.cell(x[:, step], state)
-            state = torch.where(valid[:, step, None], updated, state)
+            state = updated if every[step] else torch.where(valid[:, step, None], updated, state)
         return state
 
 
