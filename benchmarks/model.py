@@ -20,8 +20,15 @@ Cases (each runs in its own subprocess so that its peak RSS is its own):
   interaction, lane scans, decoder, loss, backward, optimizer; top operators) into
   ``results/model-profile.json`` and ``.md``.
 
-- ``--case paths:<preset>:cpu``: the target-row backbone forward against its full-sequence
-  reference, interleaved on one model in one process (CPU time per training step).
+- ``--case paths:<preset>:cpu``: the fast training paths (the target-row backbone forward,
+  the trimmed sequential lane scan) against their references (the full-sequence HF
+  forward, mambapy's parallel scan of every lane slot), interleaved on one model in one
+  process (CPU time per training step).
+- ``--compare-with TREE``: issue 11's training-speed goal. CPU time per ``tiny`` training
+  step of this tree and of another checkout (e.g. a worktree of 5cdb454, "today's code"
+  when the issue was filed), in alternating subprocesses, one torch thread, into
+  ``results/model-issue11.json``. The step case (``--case step:<preset>:cpu:<optimizer>``)
+  imports only ``trajllm`` and ``trajbench.data``, so it runs on either tree.
 
 Synthetic batches are built directly as :class:`trajbench.data.Batch` tensors with a
 realistic fill (N agents, L lane segments of P points, a few padded).
@@ -44,10 +51,10 @@ from typing import Any
 import torch
 
 from trajbench.data import Batch
-from trajbench.io import atomic_write_bytes
 
 RESULTS = Path(__file__).resolve().parent / "results" / "model.json"
 PROFILE = Path(__file__).resolve().parent / "results" / "model-profile.json"
+ISSUE11 = Path(__file__).resolve().parent / "results" / "model-issue11.json"
 LOAD_AT_IMPORT = os.getloadavg()
 PAPER_MS_PER_BATCH_OF_12 = 98.0
 
@@ -85,6 +92,15 @@ def synthetic_batch(
         location=["synthetic"] * b,
     )
     return batch.to(device)
+
+
+def training_optimiser(model: torch.nn.Module, foreach: bool = True) -> torch.optim.Optimizer:
+    """AdamW(lr 1e-3, weight decay 0.01) on the trainable parameters; ``foreach`` as the
+    training loop (``trajbench.experiment.loop``) builds it since issue 11. ``foreach=False``
+    is the plain AdamW of the code before (a Python loop over the parameter tensors; the
+    parameters it produces are bit-identical)."""
+    trainable = [p for p in model.parameters() if p.requires_grad]
+    return torch.optim.AdamW(trainable, lr=1e-3, weight_decay=0.01, foreach=foreach)
 
 
 def _sync(device: str) -> None:
@@ -158,8 +174,7 @@ def _train_times(
 
     On a loaded machine the CPU time is the figure to compare: it counts the work done,
     not the time spent waiting for a core."""
-    trainable = [p for p in model.parameters() if p.requires_grad]
-    optimiser = torch.optim.AdamW(trainable, lr=1e-3, weight_decay=0.01)
+    optimiser = training_optimiser(model)
     times, cpu_times = [], []
     for i in range(steps + 1):
         _sync(device)
@@ -219,25 +234,27 @@ def run_training(preset_name: str, steps: int, device: str = "cpu") -> dict[str,
 
 
 def run_path_comparison(preset_name: str, steps: int) -> dict[str, Any]:
-    """CPU time per training step of the backbone's target-row forward against its
-    reference (the Hugging Face forward on every token, ``use_reference_path``), on one
-    model and batch in one process, the two interleaved step by step so that both see
-    the same load; and the w/o-LLM variant's step in the same process."""
+    """CPU time per training step of the fast paths against their references, on one
+    model and batch in one process, interleaved step by step so that all see the same
+    load: ``reference_paths`` (the Hugging Face forward on every token and mambapy's
+    parallel scan of every lane slot), ``reference_lane_scan`` (only the lane scan's
+    reference), ``fast_paths`` (target-row backbone forward, trimmed sequential lane
+    scan); and the w/o-LLM variant's step in the same process."""
     from trajllm import build_model, preset
 
     config = preset(preset_name)
     torch.manual_seed(0)
     model = build_model(config).train()
-    assert model.interaction is not None
+    assert model.interaction is not None and model.lane is not None
     lanes = 32 if preset_name == "tiny" else 64
     batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
-    optimiser = torch.optim.AdamW(
-        [p for p in model.parameters() if p.requires_grad], lr=1e-3, weight_decay=0.01
-    )
-    cpu: dict[str, list[float]] = {"reference_path": [], "target_rows": []}
+    optimiser = training_optimiser(model)
+    names = ("reference_paths", "reference_lane_scan", "fast_paths")
+    cpu: dict[str, list[float]] = {name: [] for name in names}
     for i in range(steps + 1):
         for name in cpu:
-            model.interaction.use_reference_path = name == "reference_path"
+            model.interaction.use_reference_path = name == "reference_paths"
+            model.lane.set_reference_path(name != "fast_paths")
             start = time.process_time()
             optimiser.zero_grad(set_to_none=True)
             model.loss(batch)["total"].backward()
@@ -256,7 +273,8 @@ def run_path_comparison(preset_name: str, steps: int) -> dict[str, Any]:
         "lanes": lanes,
         "steps": steps,
         "cpu_s_per_step_median": medians,
-        "speedup_target_rows": medians["reference_path"] / medians["target_rows"],
+        "speedup_fast_paths": medians["reference_paths"] / medians["fast_paths"],
+        "speedup_lane_scan": medians["reference_lane_scan"] / medians["fast_paths"],
         "no_llm_cpu_s_per_step_median": no_llm_s,
         "cpu_ratio_to_no_llm": {k: v / no_llm_s for k, v in medians.items()},
         "load_average_at_end": os.getloadavg(),
@@ -284,9 +302,7 @@ def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
     model = build_model(config).train()
     lanes = 32 if preset_name == "tiny" else 64
     batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
-    optimiser = torch.optim.AdamW(
-        [p for p in model.parameters() if p.requires_grad], lr=1e-3, weight_decay=0.01
-    )
+    optimiser = training_optimiser(model)
     starts: dict[str, float] = {}
     spent: dict[str, float] = {}
 
@@ -424,11 +440,146 @@ def write_profile(path: Path, steps: int) -> None:
                 f"| `{op['name']}` | {op['calls']} | {op['self_cpu_ms']:.1f} | {100 * op['share']:.0f} % |"
             )
         lines.append("")
-    atomic_write_bytes(path.with_suffix(".md"), ("\n".join(lines) + "\n").encode())
+    _write_bytes(path.with_suffix(".md"), ("\n".join(lines) + "\n").encode())
 
 
-def run_case(case: str, quick: bool) -> dict[str, Any]:
+def run_step_cpu(preset_name: str, steps: int, optimiser_kind: str) -> dict[str, Any]:
+    """Process CPU time (and wall time) per training step (zero_grad, loss, backward,
+    AdamW step) of ``preset_name`` on CPU, one warm-up step, medians; ``optimiser_kind``
+    ``foreach`` (the training loop's since issue 11) or ``plain`` (AdamW's default on
+    CPU, the loop's before). Uses only ``trajllm`` and ``trajbench.data`` (both exist in
+    older trees), so :func:`compare_with` can run it on another checkout."""
+    from trajllm import build_model, preset
+
+    if optimiser_kind not in ("foreach", "plain"):
+        raise SystemExit(f"optimiser must be foreach or plain, got {optimiser_kind!r}")
+    config = preset(preset_name)
+    torch.manual_seed(0)
+    model = build_model(config).train()
+    lanes = 32 if preset_name == "tiny" else 64
+    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
+    optimiser = training_optimiser(model, foreach=optimiser_kind == "foreach")
+    wall, cpu = [], []
+    for i in range(steps + 1):
+        start, cpu_start = time.perf_counter(), time.process_time()
+        optimiser.zero_grad(set_to_none=True)
+        model.loss(batch)["total"].backward()  # type: ignore[operator]
+        optimiser.step()
+        if i >= 1:
+            wall.append(time.perf_counter() - start)
+            cpu.append(time.process_time() - cpu_start)
+    import trajllm
+
+    return {
+        "kind": "step",
+        "preset": preset_name,
+        "batch": config.batch_size,
+        "optimiser": optimiser_kind,
+        "trajllm": str(Path(trajllm.__file__).resolve().parent),
+        "torch_threads": torch.get_num_threads(),
+        "steps": len(cpu),
+        "cpu_ms_median": 1000 * statistics.median(cpu),
+        "cpu_ms_min": 1000 * min(cpu),
+        "wall_ms_median": 1000 * statistics.median(wall),
+        "samples_per_cpu_s": config.batch_size / statistics.median(cpu),
+        "samples_per_s": config.batch_size / statistics.median(wall),
+        "load_average_at_end": os.getloadavg(),
+    }
+
+
+def _tree_revision(tree: Path) -> str:
+    try:
+        return subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"],
+            cwd=tree,
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def compare_with(
+    other: Path, rounds: int, steps: int, output: Path, other_optimiser: str = "plain"
+) -> dict[str, Any]:
+    """Issue 11: CPU time per ``tiny`` step, this tree against ``other``, alternating.
+
+    Each round runs the step case in a fresh subprocess for this tree (``foreach``
+    AdamW, as its training loop) and then for ``other`` (``other_optimiser``: ``plain``,
+    the AdamW of 5cdb454's training loop), one torch thread, with ``PYTHONPATH`` and the
+    working directory set to the tree. Reported: every run, the median over rounds of
+    each tree's per-run median and min, and their ratio (other / this = speed-up), with
+    the load average before and after.
+    """
+    here = Path(__file__).resolve().parent.parent
+    other = other.resolve()
+    load_at_start = os.getloadavg()
+    runs: dict[str, list[dict[str, Any]]] = {"this": [], "other": []}
+    for index in range(rounds):
+        for name, tree, kind in (("this", here, "foreach"), ("other", other, other_optimiser)):
+            command = [
+                sys.executable,
+                __file__,
+                "--case",
+                f"step:tiny:cpu:{kind}",
+                "--threads",
+                "1",
+                "--steps",
+                str(steps),
+            ]
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            print(f"round {index + 1}/{rounds}: {name} ({tree}) ...", file=sys.stderr, flush=True)
+            done = subprocess.run(
+                command, cwd=tree, env=env, capture_output=True, text=True, check=False
+            )
+            if done.returncode != 0:
+                raise SystemExit(f"step case on {tree} failed:\n{done.stderr[-4000:]}")
+            result = json.loads(done.stdout.strip().splitlines()[-1])
+            if Path(result["trajllm"]) != tree / "trajllm":
+                raise SystemExit(f"{tree}: the step case imported trajllm from {result['trajllm']}")
+            runs[name].append(result)
+
+    def summary(rows: list[dict[str, Any]]) -> dict[str, float]:
+        return {
+            "cpu_ms_median": statistics.median(r["cpu_ms_median"] for r in rows),
+            "cpu_ms_min": min(r["cpu_ms_min"] for r in rows),
+            "samples_per_cpu_s": statistics.median(r["samples_per_cpu_s"] for r in rows),
+            "samples_per_s": statistics.median(r["samples_per_s"] for r in rows),
+        }
+
+    this, ref = summary(runs["this"]), summary(runs["other"])
+    payload = {
+        "goal": "issue 11 item 5: tiny training samples/s >= 1.5x today's code (5cdb454)",
+        "this": {"tree": str(here), "revision": source_revision(), **this},
+        "other": {"tree": str(other), "revision": _tree_revision(other), **ref},
+        "speedup_cpu_median": ref["cpu_ms_median"] / this["cpu_ms_median"],
+        "speedup_cpu_min": ref["cpu_ms_min"] / this["cpu_ms_min"],
+        "speedup_samples_per_s": this["samples_per_s"] / ref["samples_per_s"],
+        "rounds": rounds,
+        "steps_per_run": steps,
+        "method": compare_with.__doc__,
+        "machine": {
+            "platform": platform.platform(),
+            "cpu_count": os.cpu_count(),
+            "torch": torch.__version__,
+            "load_average_at_start": load_at_start,
+            "load_average_at_end": os.getloadavg(),
+        },
+        "runs": runs,
+    }
+    write_atomic(output, payload)
+    return payload
+
+
+def run_case(case: str, quick: bool, steps: int | None = None) -> dict[str, Any]:
     kind, preset_name, device, *rest = case.split(":")
+    if kind == "step":
+        if device != "cpu":
+            raise SystemExit("the step case runs on cpu only")
+        return run_step_cpu(
+            preset_name, steps or (5 if quick else 15), rest[0] if rest else "foreach"
+        )
     if kind == "paths":
         return run_path_comparison(preset_name, 3 if quick else 8)
     if kind == "infer":
@@ -452,7 +603,15 @@ def cases() -> list[str]:
 def write_atomic(path: Path, payload: dict[str, Any]) -> None:
     """``payload`` as indented JSON in its own key order (not sorted, as the committed
     results are), written through :func:`trajbench.io.atomic_write_bytes`."""
-    atomic_write_bytes(path, (json.dumps(payload, indent=2) + "\n").encode())
+    _write_bytes(path, (json.dumps(payload, indent=2) + "\n").encode())
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    """:func:`trajbench.io.atomic_write_bytes`, imported here: the step case runs on trees
+    without ``trajbench.io``."""
+    from trajbench.io import atomic_write_bytes
+
+    atomic_write_bytes(path, data)
 
 
 def print_table(results: list[dict[str, Any]]) -> None:
@@ -503,15 +662,33 @@ def main() -> None:
     parser.add_argument(
         "--profile", action="store_true", help=f"profile tiny and small steps into {PROFILE.name}"
     )
+    parser.add_argument("--steps", type=int, help="timed steps of the step case")
+    parser.add_argument(
+        "--compare-with",
+        type=Path,
+        metavar="TREE",
+        help=f"tiny step CPU time against the checkout TREE, alternating, into {ISSUE11.name}",
+    )
+    parser.add_argument("--rounds", type=int, default=3, help="alternations of --compare-with")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.compare_with:
+        out = args.output if args.output != RESULTS else ISSUE11
+        r = compare_with(args.compare_with, args.rounds, args.steps or 15, out)
+        print(
+            f"this {r['this']['revision']}: {r['this']['cpu_ms_median']:.1f} CPU ms/step, "
+            f"{r['other']['revision']}: {r['other']['cpu_ms_median']:.1f}; speed-up "
+            f"{r['speedup_cpu_median']:.2f}x (CPU median), {r['speedup_cpu_min']:.2f}x (min), "
+            f"{r['speedup_samples_per_s']:.2f}x samples/s; wrote {out}"
+        )
+        return
     if args.profile:
         write_profile(PROFILE, 3 if args.quick else 5)
         print(f"wrote {PROFILE} and {PROFILE.with_suffix('.md')}")
         return
     if args.case:
-        print(json.dumps(run_case(args.case, args.quick)))
+        print(json.dumps(run_case(args.case, args.quick, args.steps)))
         return
     load_at_start = os.getloadavg()
     results: list[dict[str, Any]] = []
