@@ -281,7 +281,7 @@ def run_path_comparison(preset_name: str, steps: int) -> dict[str, Any]:
     }
 
 
-def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
+def profile_step(preset_name: str, steps: int, foreach: bool = True) -> dict[str, Any]:
     """Where one CPU training step of a preset spends its time.
 
     Phases, timed in process CPU time (``time.process_time``; the machine may be loaded,
@@ -302,7 +302,7 @@ def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
     model = build_model(config).train()
     lanes = 32 if preset_name == "tiny" else 64
     batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
-    optimiser = training_optimiser(model)
+    optimiser = training_optimiser(model, foreach=foreach)
     starts: dict[str, float] = {}
     spent: dict[str, float] = {}
 
@@ -371,9 +371,13 @@ def profile_step(preset_name: str, steps: int) -> dict[str, Any]:
 
 
 def source_revision() -> str:
-    """``git describe``-style revision of the tree that ran (``<short hash>[-dirty]``, the
-    suffix when trajllm/ or benchmarks/ differ from that commit); ``unknown`` outside git."""
-    root = Path(__file__).resolve().parent.parent
+    """``git describe``-style revision of the tree whose ``trajllm`` ran (``<short
+    hash>[-dirty]``, the suffix when its trajllm/ or benchmarks/model.py differ from that
+    commit); ``unknown`` outside git. With ``PYTHONPATH`` set to another checkout that is
+    the checkout's revision, not this script's."""
+    import trajllm
+
+    root = Path(trajllm.__file__).resolve().parent.parent
     try:
         head = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"],
@@ -394,12 +398,15 @@ def source_revision() -> str:
     return f"{head}-dirty" if dirty else head
 
 
-def write_profile(path: Path, steps: int) -> None:
+def write_profile(
+    path: Path, steps: int, presets: tuple[str, ...] = ("tiny", "small"), foreach: bool = True
+) -> None:
     """Profile tiny and small steps; JSON at ``path`` and a markdown table beside it."""
-    results = [profile_step(name, steps) for name in ("tiny", "small")]
+    results = [profile_step(name, steps, foreach) for name in presets]
     revision = source_revision()
     payload = {
         "revision": revision,
+        "adamw": "foreach" if foreach else "plain (no foreach)",
         "machine": {
             "platform": platform.platform(),
             "cpu_count": os.cpu_count(),
@@ -417,7 +424,8 @@ def write_profile(path: Path, steps: int) -> None:
         "",
         f"`python benchmarks/model.py --profile` at {revision} (load average "
         f"{LOAD_AT_IMPORT[0]:.1f} at start, {os.getloadavg()[0]:.1f} at end on "
-        f"{os.cpu_count()} cores; torch threads {torch.get_num_threads()}).",
+        f"{os.cpu_count()} cores; torch threads {torch.get_num_threads()}; AdamW "
+        f"{'foreach' if foreach else 'plain, no foreach'}).",
         "Synthetic batches: 12 agents, 32 (tiny) / 64 (small) lane segments of 10 points.",
         "Phases in process CPU time (medians over the steps); operators from torch.profiler",
         "(per-thread wall time: under load read the shares, not the milliseconds).",
@@ -663,6 +671,12 @@ def main() -> None:
         "--profile", action="store_true", help=f"profile tiny and small steps into {PROFILE.name}"
     )
     parser.add_argument("--steps", type=int, help="timed steps of the step case")
+    parser.add_argument("--presets", help="presets of --profile (default: tiny,small)")
+    parser.add_argument(
+        "--plain-adamw",
+        action="store_true",
+        help="--profile with AdamW's default (no foreach): the training loop before issue 11",
+    )
     parser.add_argument(
         "--compare-with",
         type=Path,
@@ -684,8 +698,10 @@ def main() -> None:
         )
         return
     if args.profile:
-        write_profile(PROFILE, 3 if args.quick else 5)
-        print(f"wrote {PROFILE} and {PROFILE.with_suffix('.md')}")
+        path = args.output if args.output != RESULTS else PROFILE
+        presets = tuple(args.presets.split(",")) if args.presets else ("tiny", "small")
+        write_profile(path, 3 if args.quick else 5, presets, not args.plain_adamw)
+        print(f"wrote {path} and {path.with_suffix('.md')}")
         return
     if args.case:
         print(json.dumps(run_case(args.case, args.quick, args.steps)))
