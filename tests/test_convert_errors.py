@@ -16,6 +16,7 @@ from typing import Any
 
 import pytest
 
+from converters.common import ConvertConfig
 from converters.nuscenes import convert_nuscenes
 from converters.synthetic import SynthConfig, write_dataroot
 from trajbench.cli import app
@@ -76,11 +77,23 @@ def edit(
 
 
 def assert_fails(
-    root: Path, tmp_path: Path, error: type[Exception], pattern: str, split: str = SPLIT
+    root: Path,
+    tmp_path: Path,
+    error: type[Exception],
+    pattern: str,
+    split: str = SPLIT,
+    workers: int = 1,
 ) -> None:
     out = tmp_path / "out"
     with pytest.raises(error, match=pattern):
-        convert_nuscenes(root, out, version=VERSION, splits=[split], progress=False)
+        convert_nuscenes(
+            root,
+            out,
+            version=VERSION,
+            splits=[split],
+            progress=False,
+            config=ConvertConfig(workers=workers),
+        )
     left = list(out.rglob("*")) if out.exists() else []
     assert [p for p in left if p.suffix == ".parquet"] == []
     assert left == [], "nothing may be written on bad input"
@@ -363,29 +376,36 @@ def map_file(root: Path) -> Path:
     return root / "maps" / "expansion" / f"{LOCATION}.json"
 
 
-def test_missing_map_location(root: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_missing_map_location(root: Path, tmp_path: Path, workers: int) -> None:
     map_file(root).unlink()
     assert_fails(
         root,
         tmp_path,
         DataError,
         rf"{LOCATION}\.json: map expansion file of location '{LOCATION}' not found .*log\.json",
+        workers=workers,
     )
 
 
-def test_invalid_map_json(root: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_invalid_map_json(root: Path, tmp_path: Path, workers: int) -> None:
     map_file(root).write_text("{")
-    assert_fails(root, tmp_path, DataError, rf"{LOCATION}\.json: invalid JSON")
+    assert_fails(root, tmp_path, DataError, rf"{LOCATION}\.json: invalid JSON", workers=workers)
 
 
-def test_map_without_a_layer(root: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_map_without_a_layer(root: Path, tmp_path: Path, workers: int) -> None:
     data = json.loads(map_file(root).read_text())
     del data["arcline_path_3"]
     map_file(root).write_text(json.dumps(data))
-    assert_fails(root, tmp_path, DataError, r"lacks the layers \['arcline_path_3'\]")
+    assert_fails(
+        root, tmp_path, DataError, r"lacks the layers \['arcline_path_3'\]", workers=workers
+    )
 
 
-def test_non_finite_map_node(root: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_non_finite_map_node(root: Path, tmp_path: Path, workers: int) -> None:
     data = json.loads(map_file(root).read_text())
     data["node"][4]["x"] = float("nan")
     map_file(root).write_text(json.dumps(data))
@@ -395,10 +415,12 @@ def test_non_finite_map_node(root: Path, tmp_path: Path) -> None:
         tmp_path,
         DataError,
         rf"{LOCATION}\.json: node\[4\] \(token '{token}'\) has a non-finite coordinate",
+        workers=workers,
     )
 
 
-def test_non_finite_arcline(root: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_non_finite_arcline(root: Path, tmp_path: Path, workers: int) -> None:
     data = json.loads(map_file(root).read_text())
     lane = data["lane"][2]["token"]
     data["arcline_path_3"][lane][0]["start_pose"][1] = float("inf")
@@ -408,17 +430,40 @@ def test_non_finite_arcline(root: Path, tmp_path: Path) -> None:
         tmp_path,
         DataError,
         rf"arcline_path_3\['{lane}'\]\[0\]: start_pose must be 3 finite numbers",
+        workers=workers,
     )
 
 
-def test_unknown_arcline_shape(root: Path, tmp_path: Path) -> None:
+@pytest.mark.parametrize("workers", [1, 2])
+def test_unknown_arcline_shape(root: Path, tmp_path: Path, workers: int) -> None:
     data = json.loads(map_file(root).read_text())
     lane = data["lane_connector"][0]["token"]
     data["arcline_path_3"][lane][0]["shape"] = "SSS"
     map_file(root).write_text(json.dumps(data))
     assert_fails(
-        root, tmp_path, DataError, rf"arcline_path_3\['{lane}'\]\[0\]: unknown shape 'SSS'"
+        root,
+        tmp_path,
+        DataError,
+        rf"arcline_path_3\['{lane}'\]\[0\]: unknown shape 'SSS'",
+        workers=workers,
     )
+
+
+def test_broken_map_of_an_unused_location_is_not_read(root: Path, tmp_path: Path) -> None:
+    """2 workers parse every map log.json names beside the tables; one no scene uses is
+    never waited for, so its damage does not matter (as with 1 worker, which never reads it)."""
+    edit(root, "log", lambda logs: logs.append({**logs[0], "token": "unused-log", "location": "x"}))
+    (root / "maps" / "expansion" / "x.json").write_text("{")
+    one = convert_nuscenes(root, tmp_path / "one", version=VERSION, splits=[SPLIT], progress=False)
+    two = convert_nuscenes(
+        root,
+        tmp_path / "two",
+        version=VERSION,
+        splits=[SPLIT],
+        progress=False,
+        config=ConvertConfig(workers=2),
+    )
+    assert one["shards"] == two["shards"] and one["fingerprint"] == two["fingerprint"]
 
 
 # ----------------------------------------------------------------------------- CLI

@@ -40,13 +40,16 @@ _EXTRACTOR: Callable[[ShardJob], list[dict[str, Any]]] | None = None
 _SHARD_CONTEXT: dict[str, Any] = {}
 
 
-def _write_job(job: ShardJob) -> tuple[ShardJob, int]:
+def _write_job(job: ShardJob) -> tuple[ShardJob, int, str]:
+    """Extract and write one shard; returns the job, its row count and the file's sha256
+    (hashed here, in the worker, while the file is fresh in the page cache)."""
     assert _EXTRACTOR is not None
     out: Path = _SHARD_CONTEXT["out"]
     rows = _EXTRACTOR(job)
+    path = job.path(out)
     count = schema.write_shard(
         rows,
-        job.path(out),
+        path,
         lane_segment_points=_SHARD_CONTEXT["lane_segment_points"],
         where=f"{_SHARD_CONTEXT['source_label']} ({job.split}, scenes {job.scenes[0]}..{job.scenes[-1]})",
         extra_metadata={
@@ -55,7 +58,7 @@ def _write_job(job: ShardJob) -> tuple[ShardJob, int]:
             SHARD_CONFIG_KEY: _SHARD_CONTEXT["config_text"],
         },
     )
-    return job, count
+    return job, count, schema.file_sha256(path)
 
 
 def _earlier_entries(manifest: Manifest | None) -> dict[tuple[str, str], ShardEntry]:
@@ -253,22 +256,27 @@ def _convert_and_commit(
         TextColumn("shards"),
         TimeRemainingColumn(),
     ]
+    digests: dict[Path, str | None] = dict(done)  # shard -> sha256 (None: not computed yet)
     with Progress(*columns, disable=not request.progress, transient=False) as bar:
         task = bar.add_task("convert", total=len(jobs), completed=len(jobs) - len(todo))
         if config.workers > 1 and len(todo) > 1:
             context = multiprocessing.get_context("fork")
+            # the shards with most scenes first, so that no long one is left for the end
+            # while the other workers idle (the shards do not depend on the order)
+            ordered = sorted(todo, key=lambda job: -len(job.scenes))
             with context.Pool(min(config.workers, len(todo))) as pool:
-                for _ in pool.imap_unordered(_write_job, todo):
+                for job, _, digest in pool.imap_unordered(_write_job, ordered):
+                    digests[job.path(out)] = digest
                     bar.advance(task)
         else:
             for job in todo:
-                _write_job(job)
+                _, _, digests[job.path(out)] = _write_job(job)
                 bar.advance(task)
 
     counts: dict[str, int] = {}
     records: dict[str, list[dict[str, Any]]] = {}
     for job in jobs:
-        record = schema.shard_record(job.path(out), done.get(job.path(out)))
+        record = schema.shard_record(job.path(out), digests.get(job.path(out)))
         counts[job.split] = counts.get(job.split, 0) + int(record["rows"])
         records.setdefault(job.split, []).append(record)
     empty = [split for split, n in counts.items() if n == 0]

@@ -8,11 +8,24 @@ the dataroot holds the generator's ``SYNTHETIC.json``, else "nuScenes <version>"
 fingerprint covers the six tables read, the split file and the map file of every
 location the version's logs name (not just this run's), so splits converted one at a
 time into one folder agree.
+
+Overlap
+-------
+With ``config.workers > 1`` the fixed costs run side by side on the cores: one forked
+process parses the map files of the locations ``log.json`` names (largest first)
+while this process parses the metadata tables, and a thread hashes the source files
+for the fingerprint while the splits and chains are resolved. The results are taken,
+and their errors raised, at the point where the serial run reaches them, so a bad
+input fails with the same message; a map that no used scene needs is never waited for.
 """
 
 from __future__ import annotations
 
+import json
+import multiprocessing
+import multiprocessing.pool
 from collections.abc import Callable, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +60,61 @@ def data_source_of(dataroot: Path, version: str) -> str:
     return nuscenes_manifest_label(version, (Path(dataroot) / SYNTHETIC_MARKER).is_file())
 
 
+class MapPreload:
+    """Map files parsed in one forked process while the caller parses the tables.
+
+    :meth:`start` reads ``log.json`` (a few kB) for the locations and starts one
+    :func:`~converters.nuscenes_map.load_location_map` per location whose map file
+    exists, largest file first. Nothing is checked here: when ``log.json`` does not
+    read, nothing is started and the table reader reports it. :meth:`take` returns
+    the maps of the given locations, raising a load's own error (the one the serial
+    load gives); a location that was not started is loaded in this process.
+    """
+
+    def __init__(
+        self,
+        dataroot: Path,
+        resolution: float,
+        pool: multiprocessing.pool.Pool | None,
+        pending: dict[str, multiprocessing.pool.AsyncResult[LocationMap]],
+    ) -> None:
+        self.dataroot, self.resolution = Path(dataroot), resolution
+        self.pool, self.pending = pool, pending
+
+    @classmethod
+    def start(cls, dataroot: Path, version: str, resolution: float) -> MapPreload:
+        try:
+            logs = json.loads((Path(dataroot) / version / "log.json").read_text(encoding="utf-8"))
+            named = {r["location"] for r in logs if isinstance(r.get("location"), str)}
+            files = {loc: map_path(dataroot, loc) for loc in named}
+            sizes = {loc: path.stat().st_size for loc, path in files.items() if path.is_file()}
+        except (OSError, ValueError, TypeError, AttributeError):
+            return cls(dataroot, resolution, None, {})
+        if not sizes:
+            return cls(dataroot, resolution, None, {})
+        pool = multiprocessing.get_context("fork").Pool(1)
+        pending = {
+            location: pool.apply_async(load_location_map, (dataroot, location, resolution))
+            for location in sorted(sizes, key=lambda loc: (-sizes[loc], loc))
+        }
+        return cls(dataroot, resolution, pool, pending)
+
+    def take(self, locations: Sequence[str]) -> list[LocationMap]:
+        return [
+            self.pending[location].get()
+            if location in self.pending
+            else load_location_map(self.dataroot, location, self.resolution)
+            for location in locations
+        ]
+
+    def close(self) -> None:
+        """Stop the process (and any load still running that nothing took)."""
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+            self.pool = None
+
+
 def convert_nuscenes(
     dataroot: Path,
     out: Path,
@@ -71,9 +139,45 @@ def convert_nuscenes(
         raise DataError(f"{dataroot}: dataroot not found")
 
     say(f"reading {dataroot / version}")
+    overlap = config.workers > 1
+    preload = MapPreload.start(dataroot, version, config.lane_resolution) if overlap else None
+    hashing = ThreadPoolExecutor(1) if overlap else None
+    try:
+        return _convert(dataroot, out, version, chosen, config, progress, say, preload, hashing)
+    finally:
+        if preload is not None:
+            preload.close()
+        if hashing is not None:
+            hashing.shutdown(wait=True)
+
+
+def _convert(
+    dataroot: Path,
+    out: Path,
+    version: str,
+    chosen: Sequence[str],
+    config: ConvertConfig,
+    progress: bool,
+    say: Callable[[str], None],
+    preload: MapPreload | None,
+    hashing: ThreadPoolExecutor | None,
+) -> dict[str, Any]:
+    """:func:`convert_nuscenes` after the argument checks; ``preload`` / ``hashing`` (both
+    or neither) run the map loads and the fingerprint beside this process's work."""
     tables = read_tables(dataroot, version)
     prediction_path = dataroot / PREDICTION_FILE
     prediction = read_prediction_file(dataroot)
+    # every map the version's logs name (not only this run's): one fingerprint for every
+    # split, so splits converted one at a time into one folder agree
+    named_maps = {map_path(dataroot, location) for location in set(tables.scene_location)}
+    fingerprint_paths = [
+        *tables.paths,
+        prediction_path,
+        *sorted(p for p in named_maps if p.is_file()),
+    ]
+    fingerprint_job: Future[str] | None = None
+    if hashing is not None:
+        fingerprint_job = hashing.submit(fingerprint_files, fingerprint_paths, dataroot)
     lookup = AnnotationLookup(tables)
     plans = {
         split: plan_split(split, version, tables, lookup, prediction, prediction_path)
@@ -117,16 +221,15 @@ def convert_nuscenes(
     location_maps: dict[str, LocationMap] = {}
     lane_maps: dict[str, LaneMap] = {}
     say(f"maps {', '.join(locations)}")
-    map_jobs = [(dataroot, location, config.lane_resolution) for location in locations]
-    if config.workers > 1 and len(locations) > 1:
-        # parse the map files in parallel, largest first (JSON parsing is most of the cost)
-        import multiprocessing
-
-        map_jobs.sort(key=lambda job: -map_path(job[0], job[1]).stat().st_size)
-        with multiprocessing.get_context("fork").Pool(min(config.workers, len(map_jobs))) as pool:
-            loaded = pool.starmap(load_location_map, map_jobs, chunksize=1)
+    if preload is not None:
+        # parsed beside the tables, largest first (JSON parsing is most of the cost)
+        by_size = sorted(locations, key=lambda loc: (-map_path(dataroot, loc).stat().st_size, loc))
+        loaded = preload.take(by_size)
+        preload.close()
     else:
-        loaded = [load_location_map(*job) for job in map_jobs]
+        loaded = [
+            load_location_map(dataroot, location, config.lane_resolution) for location in locations
+        ]
     loaded_by_location = {location_map.location: location_map for location_map in loaded}
     for location in locations:
         location_maps[location] = loaded_by_location[location]
@@ -153,12 +256,11 @@ def convert_nuscenes(
     jobs = plan_shards(
         {split: list(plan.entries) for split, plan in plans.items()}, config.scenes_per_shard
     )
-    # every map the version's logs name (not only this run's): one fingerprint for every
-    # split, so splits converted one at a time into one folder agree
-    named_maps = {map_path(dataroot, location) for location in set(tables.scene_location)}
-    fingerprint = fingerprint_files(
-        [*tables.paths, prediction_path, *sorted(p for p in named_maps if p.is_file())], dataroot
-    )
+    if fingerprint_job is not None and hashing is not None:
+        fingerprint = fingerprint_job.result()
+        hashing.shutdown(wait=True)  # no idle thread in the process the shard workers fork from
+    else:
+        fingerprint = fingerprint_files(fingerprint_paths, dataroot)
     # splits converted into this folder by an earlier run (same settings) stay listed
     earlier = Manifest.read_existing(out)
     earlier_fields = earlier.extra if earlier is not None else {}
