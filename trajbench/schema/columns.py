@@ -4,9 +4,11 @@ The column table (names, types, shapes, meaning) is in :mod:`trajbench.schema`'s
 docstring. Here: the constants (``SCHEMA_VERSION``, ``HISTORY_STEPS``, ``FUTURE_STEPS``,
 ``AGENT_TYPES``, the loading caps ``MAX_AGENTS`` / ``MAX_LANES``, ...), ``ARROW_SCHEMA`` and its flattened list columns; one sample's
 check (:func:`validate_row`: shapes from ``neighbor_count``, ``lane_count`` and P, finite
-coordinates); sample dicts -> Arrow table (:func:`rows_to_table`, arrays flattened in
-row-major order); the file metadata; and back, Arrow rows -> arrays of their documented
-shapes (:func:`reshape_row`, :func:`iter_samples`).
+coordinates) and the same check of many rows column by column (:func:`validate_rows`);
+sample dicts -> Arrow table (:func:`rows_to_table`, arrays flattened in row-major order,
+built from flat NumPy buffers; :func:`checked_table` = both, flattening once); the file
+metadata; and back, Arrow rows -> arrays of their documented shapes
+(:func:`reshape_row`, :func:`iter_samples`).
 """
 
 from __future__ import annotations
