@@ -378,21 +378,11 @@ def source_revision() -> str:
     import trajllm
 
     root = Path(trajllm.__file__).resolve().parent.parent
+    head = _tree_revision(root)
+    if head == "unknown":
+        return head
     try:
-        head = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "status", "--porcelain", "--", "trajllm", "benchmarks/model.py"],
-            cwd=root,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
+        dirty = _git(root, "status", "--porcelain", "--", "trajllm", "benchmarks/model.py")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
     return f"{head}-dirty" if dirty else head
@@ -495,15 +485,17 @@ def run_step_cpu(preset_name: str, steps: int, optimiser_kind: str) -> dict[str,
     }
 
 
+def _git(tree: Path, *args: str) -> str:
+    """stdout of ``git ARGS`` run in ``tree``, stripped; raises on failure."""
+    return subprocess.run(
+        ["git", *args], cwd=tree, capture_output=True, text=True, check=True
+    ).stdout.strip()
+
+
 def _tree_revision(tree: Path) -> str:
+    """The short commit hash checked out in ``tree``; ``unknown`` outside git."""
     try:
-        return subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"],
-            cwd=tree,
-            capture_output=True,
-            text=True,
-            check=True,
-        ).stdout.strip()
+        return _git(tree, "rev-parse", "--short", "HEAD")
     except (OSError, subprocess.CalledProcessError):
         return "unknown"
 
