@@ -17,10 +17,16 @@ result: a half has half the samples of the real selection split (noisier picks, 
 selection), and both halves come from the same scenes (correlated halves, in favour of
 selection).
 
+With ``--criteria``, the same halves also compare selection criteria
+(:data:`trajbench.experiment.selection_record.SELECTION_CRITERIA`): for each criterion c,
+s*_A = argmin_s mean_{i in A} c[s, i], scored on B in minADE_K and in minADE_1 against the
+last evaluation. Every criterion sees the same R halves of a run (one seed), so their
+gains are paired.
+
 Usage::
 
     python scripts/selection_evidence.py RUNS_DIR [RUNS_DIR ...] [--halves 1000] [--seed 0]
-        [--out FILE.md]
+        [--criteria minADE_K minADE_K+minADE_1 brier_minFDE_K] [--out FILE.md]
 """
 
 from __future__ import annotations
@@ -33,7 +39,10 @@ import numpy as np
 
 from trajbench.experiment.selection_record import (
     FILE_NAME,
+    SELECTION_CRITERIA,
+    criterion_errors,
     read_selection_record,
+    record_k,
     split_half_gain,
 )
 from trajbench.run_record import is_finished
@@ -45,6 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--halves", type=int, default=1000)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path)
+    parser.add_argument("--criteria", nargs="+", choices=SELECTION_CRITERIA, default=[])
     args = parser.parse_args(argv)
     records = sorted(
         p for folder in args.runs for p in folder.rglob(FILE_NAME) if is_finished(p.parent)
@@ -59,10 +69,16 @@ def main(argv: list[str] | None = None) -> int:
     ]
     all_gains: list[float] = []
     all_gains_1: list[float] = []
+    by_criterion: dict[str, list[tuple[float, float]]] = {c: [] for c in args.criteria}
     for path in records:
         record = read_selection_record(path)
-        k = max(int(name[len("minADE_") :]) for name in record if name.startswith("minADE_"))
-        key = f"minADE_{k}"  # the record holds k = 1 and K: K is the larger
+        k = record_k(record)
+        key = f"minADE_{k}"
+        for criterion in args.criteria:
+            chooser = criterion_errors(record, criterion)
+            _, gain_k = split_half_gain(chooser, record[key], args.halves, args.seed)
+            _, gain_1 = split_half_gain(chooser, record["minADE_1"], args.halves, args.seed)
+            by_criterion[criterion].append((float(gain_k.mean()), float(gain_1.mean())))
         errors, top1 = record[key], record["minADE_1"]
         gains, gains_1 = split_half_gain(errors, top1, args.halves, args.seed)
         full_pick = int(record["step"][int(np.argmin(errors.mean(axis=1)))])
@@ -83,6 +99,22 @@ def main(argv: list[str] | None = None) -> int:
         "Biases: halves are half the selection split (against selection); halves share "
         "scenes (for selection).",
     ]
+    if by_criterion:
+        lines += [
+            "",
+            "Selection criteria on the same halves (mean over runs of each run's mean gain_B "
+            "against the last checkpoint; runs with a positive gain in brackets):",
+            "",
+            "| criterion | gain_B minADE_K | gain_B minADE_1 |",
+            "| :--- | ---: | ---: |",
+        ]
+        for criterion, pairs in by_criterion.items():
+            gk = np.asarray([p[0] for p in pairs])
+            g1 = np.asarray([p[1] for p in pairs])
+            lines.append(
+                f"| {criterion} | {gk.mean():+.3f} ({(gk > 0).sum()}/{len(gk)}) "
+                f"| {g1.mean():+.3f} ({(g1 > 0).sum()}/{len(g1)}) |"
+            )
     text = "\n".join(lines) + "\n"
     if args.out is not None:
         args.out.write_text(text)

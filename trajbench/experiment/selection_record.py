@@ -107,3 +107,43 @@ def split_half_gain(
         gains[h] = errors[-1, b].mean() - errors[chosen, b].mean()
         gains_scored[h] = scored[-1, b].mean() - scored[chosen, b].mean()
     return gains, gains_scored
+
+
+#: Checkpoint-selection criteria that :func:`criterion_errors` can build from a record:
+#: ``minADE_K`` (the trainer's), ``minADE_K+minADE_1`` (the set and the top mode with equal
+#: weight, both in metres) and ``brier_minFDE_K``.
+SELECTION_CRITERIA = ("minADE_K", "minADE_K+minADE_1", "brier_minFDE_K")
+
+
+def record_k(record: Mapping[str, np.ndarray]) -> int:
+    """The record's K: the largest k of its ``minADE_{k}`` arrays (it holds k = 1 and K)."""
+    ks = [int(name[len("minADE_") :]) for name in record if name.startswith("minADE_")]
+    if not ks:
+        raise DataError("a selection record without minADE_{k} arrays")
+    return max(ks)
+
+
+def criterion_errors(record: Mapping[str, np.ndarray], criterion: str) -> np.ndarray:
+    """The [E, N] per-sample values of a selection ``criterion`` (lower is better):
+
+    - ``minADE_K``: m[s, i] = minADE_K[s, i];
+    - ``minADE_K+minADE_1``: m[s, i] = minADE_K[s, i] + minADE_1[s, i];
+    - ``brier_minFDE_K``: m[s, i] = brier_minFDE_K[s, i].
+
+    Since the split-half pick minimises the mean over a half, a sum criterion picks the
+    checkpoint with the lowest sum of the two half means.
+    """
+    k = record_k(record)
+    parts = {
+        "minADE_K": [f"minADE_{k}"],
+        "minADE_K+minADE_1": [f"minADE_{k}", "minADE_1"],
+        "brier_minFDE_K": [f"brier_minFDE_{k}"],
+    }.get(criterion)
+    if parts is None:
+        raise ValueError(
+            f"unknown selection criterion {criterion!r}; choose one of {SELECTION_CRITERIA}"
+        )
+    missing = [name for name in parts if name not in record]
+    if missing:
+        raise DataError(f"the selection record has no {missing} for criterion {criterion!r}")
+    return np.sum([np.asarray(record[name], dtype=np.float64) for name in parts], axis=0)
