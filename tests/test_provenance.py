@@ -162,3 +162,39 @@ def test_data_source_reads_typed_fields_not_the_text(tmp_path: Path) -> None:
         _write(tmp_path, {**nuscenes, "nuscenes_version": "v1.0-trainval"})
     )
     assert by_version.label == provenance.DATA_SOURCE_NUSCENES_FULL
+
+
+def test_data_fingerprint_names_the_data_not_the_folder(tmp_path: Path) -> None:
+    """Tables print `data fingerprint`: the same manifest in two folders gives the same
+    text; one shard's sha256 changed gives another shards digest; the source fingerprint
+    is its first 16 hex digits; a manifest without shard hashes says so."""
+    import hashlib
+
+    from trajbench.sweep.describe import data_fingerprint_text
+
+    def folder(name: str, manifest: dict[str, Any]) -> Path:
+        root = tmp_path / name
+        root.mkdir()
+        atomic_write_json(root / "manifest.json", manifest)
+        return root
+
+    text = data_fingerprint_text(folder("a", CONVERTED))
+    assert text == data_fingerprint_text(folder("b", CONVERTED))
+    lines = "".join(
+        f"{split}/{entry['file']}:{entry['sha256']}\n"
+        for split in ("train", "val")
+        for entry in CONVERTED["shards"][split]
+    )
+    assert (
+        text == f"source files {'ab' * 8}, shards {hashlib.sha256(lines.encode()).hexdigest()[:16]}"
+    )
+    changed = json.loads(json.dumps(CONVERTED))
+    changed["shards"]["val"][0]["sha256"] = "f" * 64
+    other = data_fingerprint_text(folder("c", changed))
+    assert other.startswith(f"source files {'ab' * 8}, shards ") and other != text
+    unhashed = json.loads(json.dumps(CONVERTED))
+    del unhashed["shards"]["val"][0]["sha256"]
+    del unhashed["fingerprint"]
+    assert data_fingerprint_text(folder("d", unhashed)) == (
+        "source files not recorded, shards not recorded"
+    )

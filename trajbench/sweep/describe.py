@@ -3,6 +3,7 @@ variant, the backbone (and whether it is pretrained) and the provenance block.""
 
 from __future__ import annotations
 
+import hashlib
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -10,6 +11,7 @@ from typing import Any
 
 from trajbench import provenance as prov
 from trajbench import tables
+from trajbench.manifest import Manifest
 from trajbench.sweep.baseline_eval import sweep_caps
 from trajbench.sweep.model_options import apply_model_options
 from trajbench.sweep.model_options import describe as describe_model_options
@@ -67,6 +69,25 @@ def backbone_text(settings: SweepSettings) -> str:
     return backbone_label(apply_model_options(config, settings.training.model_options))
 
 
+def data_fingerprint_text(root: Path) -> str:
+    """Which data, independent of where the folder lives: the manifest's ``fingerprint``
+    (sha256 of the converter's source files) and a digest of the shards themselves,
+    sha256 over ``"<split>/<file>:<sha256>\\n"`` of every shard the manifest lists (splits
+    and files in sorted order); 16 hex digits each. Equal digests: byte-identical shards."""
+    manifest = Manifest.read(root)
+    source = (manifest.fingerprint or "")[:16] or "not recorded"
+    entries = [
+        f"{split}/{entry.file}:{entry.sha256}\n"
+        for split in sorted(manifest.shards or {})
+        for entry in sorted((manifest.shards or {})[split], key=lambda e: e.file)
+    ]
+    if entries and all(not line.endswith(":None\n") for line in entries):
+        shards = hashlib.sha256("".join(entries).encode()).hexdigest()[:16]
+    else:
+        shards = "not recorded"
+    return f"source files {source}, shards {shards}"
+
+
 def make_provenance(
     settings: SweepSettings,
     train_split: str,
@@ -84,6 +105,7 @@ def make_provenance(
     epochs = getattr(settings, "epochs", None)
     details = {
         "data folder": str(settings.shards),
+        "data fingerprint": data_fingerprint_text(Path(settings.shards)),
         "train split": f"{train_split} ({split_size(Path(settings.shards), train_split)} samples)",
         "reported split": f"{val_split} ({split_size(Path(settings.shards), val_split)} samples)",
         "checkpoint selection": (
