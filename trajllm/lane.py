@@ -18,6 +18,10 @@ runs, on CPU, as the plain sequential recurrence :func:`linear_recurrence` (S sm
 in-place steps with a hand-written backward; mambapy's Blelloch scan pads S to a power
 of 2 and costs about 3x more on CPU at S = 24); on CUDA mambapy's parallel scan, or the
 fused ``mamba_ssm`` kernel when importable. The two scans agree to float round-off.
+:meth:`LaneAwareModule.set_scan_kernel` forces one (``mambapy`` / ``mamba_ssm``; the
+tests compare them on the same weights). The scan is never traced by ``torch.compile``
+(``--compile``): its S-step loop would specialise on S and recompile for every lane
+count, so it runs eager between the compiled graphs.
 
 Sequence and step conditioning (design choice, see ``TrajLLMConfig.lane_scan``):
 
@@ -60,6 +64,8 @@ from trajllm.encoder import MLP
 from trajllm.target_forward import dropout_noise
 
 MASKED_LOGIT = -1e9  # logit of a padded lane: softmax weight exactly 0, sums stay finite
+# selective scans of set_scan_kernel: the default choice, mambapy's parallel scan, mamba_ssm's
+SCAN_KERNELS = ("auto", "mambapy", "mamba_ssm")
 
 
 def instance_norm(x: torch.Tensor, eps: float = 1e-5) -> torch.Tensor:
@@ -120,6 +126,7 @@ class SequentialScanMambaBlock(MambaBlock):  # type: ignore[misc]
 
     parallel_scan = False
 
+    @torch.compiler.disable  # type: ignore[misc]  # eager under torch.compile (module doc)
     def selective_scan(
         self,
         x: torch.Tensor,
@@ -160,6 +167,7 @@ class MambaLayer(nn.Module):
         )
         self.block = SequentialScanMambaBlock(self.mamba_config)
         self._cuda_kernel = _mamba_ssm_available()
+        self.kernel = "auto"  # see LaneAwareModule.set_scan_kernel
         self.drop = nn.Dropout(dropout)
         self.ffn = nn.Sequential(
             nn.Linear(hidden, 4 * hidden), nn.ReLU(inplace=True), nn.Linear(4 * hidden, hidden)
@@ -169,12 +177,17 @@ class MambaLayer(nn.Module):
         """x [M, S, D] -> [M, S, D]; ``full_length`` (>= S): the sequence length whose
         dropout noise is drawn (x being its first S tokens)."""
         use_cuda = self._cuda_kernel and x.is_cuda and x.dtype == torch.float32
+        if self.kernel == "mamba_ssm" and not use_cuda:
+            raise RuntimeError(
+                f"the mamba_ssm scan kernel was forced but the input is {x.dtype} on {x.device}; "
+                "it runs float32 CUDA tensors only"
+            )
         if use_cuda != self.block.config.use_cuda:
             self.block.config.use_cuda = use_cuda
             if use_cuda:
                 from mamba_ssm.ops.selective_scan_interface import selective_scan_fn
 
-                self.block.selective_scan_cuda = selective_scan_fn
+                self.block.selective_scan_cuda = torch.compiler.disable(selective_scan_fn)
         q = self.block(instance_norm(x))
         q_res = instance_norm(_dropout(self.drop, q, full_length)) + x
         return instance_norm(_dropout(self.drop, self.ffn(q_res), full_length)) + q_res
@@ -211,6 +224,7 @@ class LaneAwareModule(nn.Module):
         )
         self.score = MLP(width, config.future_steps if self.scan == "concat" else 1)
         self.use_reference_path = False
+        self.scan_kernel = "auto"
 
     def set_reference_path(self, on: bool) -> None:
         """``on``: scan every lane slot with mambapy's parallel scan (the code before the
@@ -218,7 +232,31 @@ class LaneAwareModule(nn.Module):
         self.use_reference_path = on
         for layer in self.layers:
             assert isinstance(layer, MambaLayer)
-            layer.block.parallel_scan = on
+            layer.block.parallel_scan = on or self.scan_kernel == "mambapy"
+
+    def set_scan_kernel(self, kernel: str) -> None:
+        """Which selective scan the Mamba layers run (same parameters either way):
+
+        - ``auto`` (the default): on CPU :func:`linear_recurrence`; on CUDA the fused
+          ``mamba_ssm`` kernel for float32 inputs when it imports, else mambapy's
+          parallel scan;
+        - ``mambapy``: mambapy's parallel scan on every device;
+        - ``mamba_ssm``: the fused kernel; RuntimeError here when it does not import,
+          and in ``forward`` for an input that is not float32 on CUDA.
+        """
+        if kernel not in SCAN_KERNELS:
+            raise ValueError(f"unknown scan kernel {kernel!r}; choose one of {SCAN_KERNELS}")
+        available = _mamba_ssm_available()
+        if kernel == "mamba_ssm" and not available:
+            raise RuntimeError(
+                "the mamba_ssm scan kernel was asked for, but mamba_ssm does not import"
+            )
+        self.scan_kernel = kernel
+        for layer in self.layers:
+            assert isinstance(layer, MambaLayer)
+            layer.kernel = kernel
+            layer._cuda_kernel = available if kernel == "auto" else kernel == "mamba_ssm"
+            layer.block.parallel_scan = self.use_reference_path or kernel == "mambapy"
 
     def _scan(self, seq: torch.Tensor, full_length: int | None = None) -> torch.Tensor:
         """The Mamba layers; recomputed in backward when ``lane_checkpoint`` is set and
