@@ -1,9 +1,10 @@
 """The regression check: passes on the committed baseline, catches planted regressions.
 
 The one full measurement of a CI run is ``trajbench regress`` in scripts/test.sh (the
-unperturbed run must reproduce the committed baseline). Here one cheap real run plants a
-regression in the model and in the baselines, and the other tests check the comparison,
-the table and ``--update`` on planted numbers.
+unperturbed run must reproduce the committed baseline). Here one cheap real run (the
+committed seeds, 8 steps each) plants a regression in the model and in the baselines,
+and the other tests check the comparison, the seed mean, the measured tolerance, the
+table, format-1 baselines and ``--update`` on planted numbers.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typer.testing import CliRunner
 
 from trajbench import regress
 from trajbench.cli import _app
-from trajbench.errors import ConfigError
+from trajbench.errors import ConfigError, DataError
 from trajbench.interface import Prediction
 from trajbench.sweep import evaluate_predictor
 
@@ -49,6 +50,7 @@ def measured(committed: dict[str, Any]) -> regress.Measurement:
         metrics={name: float(value) for name, value in committed["metrics"].items()},
         data_fingerprint=str(committed["data_fingerprint"]),
         seconds=0.0,
+        per_seed={int(s): dict(v) for s, v in committed["per_seed"].items()},
     )
 
 
@@ -78,8 +80,10 @@ def planted_run(
     seen: list[regress.Measurement] = []
     real_measure = regress.measure
 
-    def measure(config: regress.RegressConfig, workdir: Any = None, progress: bool = False) -> Any:
-        seen.append(real_measure(config, workdir, progress))
+    def measure(
+        config: regress.RegressConfig, workdir: Any = None, progress: bool = False, **kwargs: Any
+    ) -> Any:
+        seen.append(real_measure(config, workdir, progress, **kwargs))
         return seen[-1]
 
     def turned_baseline(name: str, **kwargs: Any) -> Turned:
@@ -107,6 +111,21 @@ def test_a_planted_regression_moves_every_checked_number(
     assert result.exit_code == 1, result.output
     n = len(committed["metrics"])
     assert f"{n} of {n} metrics got worse" in " ".join(result.output.split())
+
+
+def test_the_model_is_checked_as_the_mean_over_the_committed_seeds(
+    planted_run: tuple[Any, regress.Measurement, Path], committed: dict[str, Any]
+) -> None:
+    _, measurement, workdir = planted_run
+    seeds = tuple(committed["config"]["seeds"])
+    assert len(seeds) >= 2 and tuple(measurement.per_seed) == seeds  # the check's seeds only
+    assert all((workdir / f"run-seed{s}").is_dir() for s in seeds)
+    model = sorted(n for n in measurement.metrics if n.startswith("trajllm_"))
+    assert len(model) == 3
+    for name in model:
+        values = [measurement.per_seed[s][name] for s in seeds]
+        assert len(set(values)) == len(values), name  # the seeds give different runs
+        assert measurement.metrics[name] == pytest.approx(sum(values) / len(values), rel=1e-12)
 
 
 def test_the_unperturbed_baselines_reproduce_the_committed_numbers(
@@ -150,12 +169,43 @@ def test_the_committed_baseline_checks_only_numbers_that_can_fail(
     assert not any("MR_nuscenes" in n for n in committed["metrics"])
 
 
+def test_the_committed_baseline_holds_its_seeds_and_measured_spread(
+    committed: dict[str, Any],
+) -> None:
+    config = regress.RegressConfig.from_dict(committed["config"])
+    per_seed = {int(s): v for s, v in committed["per_seed"].items()}
+    assert sorted(per_seed) == sorted(config.spread_seeds)
+    assert len(config.spread_seeds) > len(config.seeds) >= 2
+    mean = regress.seed_mean(per_seed, config.seeds)
+    assert sorted(mean) == sorted(n for n in committed["metrics"] if n.startswith("trajllm_"))
+    for name, value in mean.items():
+        assert committed["metrics"][name] == pytest.approx(value, rel=1e-12), name
+    spread = committed["spread"]
+    assert (spread["z"], spread["n"], spread["seeds"]) == (
+        regress.SPREAD_Z,
+        len(config.seeds),
+        list(config.spread_seeds),
+    )
+    again = regress.spread_tolerance(per_seed, config.spread_seeds, len(config.seeds))
+    assert spread["sd"] == pytest.approx(again["sd"]) and spread["allowed"] == pytest.approx(
+        again["allowed"]
+    )
+    # the model's tolerance is the measured one where it is above the floor; the
+    # baselines (exact numbers) keep the floor
+    for c in regress.compare(committed["metrics"], committed):
+        floor = 0.02 + 0.01 * abs(c.baseline or 0.0)
+        expected = max(floor, spread["allowed"].get(c.name, 0.0))
+        assert c.allowed == pytest.approx(expected), c.name
+        if c.name.startswith("baseline_"):
+            assert c.allowed == pytest.approx(floor), c.name
+
+
 def test_update_refuses_a_rate_that_could_never_fail(
     measured: regress.Measurement, committed: dict[str, Any]
 ) -> None:
     config = regress.RegressConfig.from_dict(committed["config"])
     stuck = dict(measured.metrics, **{"trajllm_full/MR_endpoint_5": 0.98})  # a rate added
-    planted = regress.Measurement(stuck, measured.data_fingerprint, 0.0)
+    planted = regress.Measurement(stuck, measured.data_fingerprint, 0.0, {}, measured.per_seed)
     with pytest.raises(ConfigError, match="MR_endpoint_5.*could never fail"):
         regress.baseline_payload(config, planted, committed)
     assert regress.unfailable({"m/MR_endpoint_5": 0.96, "m/minFDE_5": 3.0}, {}) == []
@@ -184,9 +234,7 @@ def _planted(
 def _invoke(
     args: list[str], measurement: regress.Measurement, monkeypatch: pytest.MonkeyPatch
 ) -> Any:
-    monkeypatch.setattr(
-        regress, "measure", lambda config, workdir=None, progress=False: measurement
-    )
+    monkeypatch.setattr(regress, "measure", lambda config, *args, **kwargs: measurement)
     return CliRunner().invoke(_app, ["regress", *args])
 
 
@@ -196,9 +244,9 @@ def test_a_planted_regression_fails_with_a_table(
     tmp_path: Path,
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    # a baseline 20 % better than the model can do
+    # a baseline half of what the model can do (past the measured seed spread)
     path = tmp_path / "better.json"
-    path.write_text(json.dumps(_planted(committed, measured.metrics, 0.8, "trajllm_")))
+    path.write_text(json.dumps(_planted(committed, measured.metrics, 0.5, "trajllm_")))
     result = _invoke(["--baseline", str(path)], measured, monkeypatch)
     assert result.exit_code == 1, result.output
     assert "REGRESSION" in result.output and "trajllm_full/minADE_5" in result.output
@@ -206,17 +254,23 @@ def test_a_planted_regression_fails_with_a_table(
     assert "--update" in result.output
 
 
-def test_a_degraded_model_is_caught(
+def test_a_degraded_model_is_caught_past_the_measured_tolerance(
     measured: regress.Measurement, committed: dict[str, Any]
 ) -> None:
-    # the baseline is this very measurement; the model then loses 0.5 m of minFDE
+    # the baseline is this very measurement; the model then loses just over its measured
+    # tolerance of minFDE (caught), or just under it (passes)
     baseline = _planted(committed, measured.metrics, 1.0, "")
-    degraded = dict(measured.metrics)
-    name = next(n for n in degraded if n.startswith("trajllm_full/minFDE_"))
-    degraded[name] += 0.5
-    status = {c.name: c.status for c in regress.compare(degraded, baseline)}
-    assert status[name] == "worse" and {s for n, s in status.items() if n != name} == {"ok"}
-    assert regress.failed(regress.compare(degraded, baseline))
+    name = next(n for n in measured.metrics if n.startswith("trajllm_full/minFDE_"))
+    allowed = committed["spread"]["allowed"][name]
+    assert allowed > 0.02 + 0.01 * measured.metrics[name]  # above the fixed floor
+
+    def status(loss: float) -> dict[str, str]:
+        degraded = dict(measured.metrics, **{name: measured.metrics[name] + loss})
+        return {c.name: c.status for c in regress.compare(degraded, baseline)}
+
+    assert status(1.01 * allowed)[name] == "worse"
+    assert {s for n, s in status(1.01 * allowed).items() if n != name} == {"ok"}
+    assert set(status(0.99 * allowed).values()) == {"ok"}
     assert not regress.failed(regress.compare(measured.metrics, baseline))
 
 
@@ -253,6 +307,8 @@ def test_update_writes_the_measurement_and_keeps_the_tolerance(
     written = json.loads(path.read_text())
     assert written["metrics"] == pytest.approx(measured.metrics)
     assert written["tolerance"] == custom["tolerance"]
+    assert written["spread"]["allowed"] == pytest.approx(committed["spread"]["allowed"])
+    assert written["per_seed"] == committed["per_seed"]
     # the stored configuration is kept (written in the current format: options in "training")
     assert regress.RegressConfig.from_dict(written["config"]) == regress.RegressConfig.from_dict(
         committed["config"]
@@ -288,7 +344,7 @@ def test_training_flags_reach_the_regression_run(
 ) -> None:
     seen: list[regress.RegressConfig] = []
 
-    def fake(config: regress.RegressConfig, workdir: Any = None, progress: bool = False) -> Any:
+    def fake(config: regress.RegressConfig, *args: Any, **kwargs: Any) -> Any:
         seen.append(config)
         return measured
 
@@ -341,3 +397,93 @@ def test_tolerance_is_absolute_plus_relative() -> None:
             {"m/minADE_5": 2.0, "m/MR_endpoint_5": 0.5, "x/minFDE_5": 1.0}, baseline
         )
     } == {"ok", "new"}
+
+
+def test_seed_mean_and_the_measured_tolerance_by_hand() -> None:
+    # three seeds of one wide metric (0, 2, 4 m: mean 2, sd 2) and one narrow (sd 1 mm)
+    per_seed = {
+        0: {"t/minADE_5": 0.0, "t/minFDE_5": 1.000},
+        1: {"t/minADE_5": 2.0, "t/minFDE_5": 1.001},
+        2: {"t/minADE_5": 4.0, "t/minFDE_5": 1.002},
+        7: {"t/minADE_5": 9.0, "t/minFDE_5": 9.0},  # not a check seed
+    }
+    assert regress.seed_mean(per_seed, (0, 1, 2)) == pytest.approx(
+        {"t/minADE_5": 2.0, "t/minFDE_5": 1.001}
+    )
+    assert regress.seed_mean(per_seed, (1,)) == {"t/minADE_5": 2.0, "t/minFDE_5": 1.001}
+    with pytest.raises(DataError, match=r"no measurement for seeds \[5\]"):
+        regress.seed_mean(per_seed, (0, 5))
+    spread = regress.spread_tolerance(per_seed, (0, 1, 2), n=2, z=3.0)
+    assert spread["sd"] == pytest.approx({"t/minADE_5": 2.0, "t/minFDE_5": 0.001})
+    # z * sd * sqrt(2 / n) = 3 * 2 * 1 = 6 m; 3 * 0.001 * 1 = 3 mm
+    assert spread["allowed"] == pytest.approx({"t/minADE_5": 6.0, "t/minFDE_5": 0.003})
+    assert regress.spread_tolerance(per_seed, (0, 1, 2), n=8)["allowed"][
+        "t/minADE_5"
+    ] == pytest.approx(3.0)  # 3 * 2 * sqrt(2 / 8)
+    baseline = {
+        "metrics": {"t/minADE_5": 2.0, "t/minFDE_5": 1.001, "b/minADE_5": 2.0},
+        "tolerance": {"distance": {"abs": 0.02, "rel": 0.01}},
+        "spread": spread,
+    }
+
+    def status(ade: float, fde: float, base: float) -> dict[str, tuple[str, float]]:
+        measured = {"t/minADE_5": ade, "t/minFDE_5": fde, "b/minADE_5": base}
+        return {c.name: (c.status, c.allowed) for c in regress.compare(measured, baseline)}
+
+    # the wide metric: 6 m measured; the narrow one and the spread-less one: the floor
+    # 0.02 + 0.01 * |b| (0.03001 and 0.04 m) is the larger
+    ok = status(7.99, 1.031, 2.039)
+    assert ok == {
+        "t/minADE_5": ("ok", pytest.approx(6.0)),
+        "t/minFDE_5": ("ok", pytest.approx(0.03001)),
+        "b/minADE_5": ("ok", pytest.approx(0.04)),
+    }
+    assert {n: s for n, (s, _) in status(8.01, 1.032, 2.041).items()} == dict.fromkeys(ok, "worse")
+    assert status(-4.01, 1.0, 2.0)["t/minADE_5"][0] == "better"
+
+
+def test_regress_config_checks_its_seeds() -> None:
+    default = regress.RegressConfig()
+    assert set(default.seeds) < set(default.spread_seeds)
+    with pytest.raises(ConfigError, match="include the seeds"):
+        regress.RegressConfig(seeds=(0, 9))
+    with pytest.raises(ConfigError, match="distinct"):
+        regress.RegressConfig(seeds=(1, 1))
+    with pytest.raises(ConfigError, match="at least 3"):
+        regress.RegressConfig(seeds=(0,), spread_seeds=(0, 1))
+    with pytest.raises(ConfigError, match="include"):
+        regress.measure(default, seeds=(0, 1))  # refused before any work
+
+
+def _format1(committed: dict[str, Any]) -> dict[str, Any]:
+    """The committed baseline as the one-seed format 1 wrote it."""
+    old = {k: v for k, v in committed.items() if k not in ("spread", "per_seed")}
+    config = {k: v for k, v in committed["config"].items() if k not in ("seeds", "spread_seeds")}
+    return dict(old, format=1, config=dict(config, seed=0))
+
+
+def test_a_format1_baseline_is_refused_by_the_check_and_upgraded_by_update(
+    measured: regress.Measurement,
+    committed: dict[str, Any],
+    tmp_path: Path,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    path = tmp_path / "old.json"
+    path.write_text(json.dumps(_format1(committed)))
+    with pytest.raises(DataError, match="format-1 .*one seed.*--update"):
+        regress.load_baseline(path)
+    result = _invoke(["--baseline", str(path)], measured, monkeypatch)
+    assert result.exit_code != 0 and isinstance(result.exception, DataError)
+    assert f"trajbench regress --baseline {path} --update" in str(result.exception)
+    upgraded = regress.load_baseline(path, upgrade=True)
+    assert upgraded["upgraded_from"] == 1 and "seed" not in upgraded["config"]
+    assert regress.RegressConfig.from_dict(upgraded["config"]) == regress.RegressConfig()
+    # --update reads it and writes the current format, with the measured spread
+    result = _invoke(["--baseline", str(path), "--update"], measured, monkeypatch)
+    assert result.exit_code == 0, result.output
+    assert "format-1 (one-seed) baseline" in " ".join(result.output.split())
+    written = regress.load_baseline(path)
+    assert written["format"] == regress.BASELINE_FORMAT == 2
+    assert written["config"]["seeds"] == list(regress.RegressConfig().seeds)
+    assert written["spread"]["allowed"] == pytest.approx(committed["spread"]["allowed"])
+    assert written["tolerance"] == committed["tolerance"]

@@ -42,16 +42,25 @@ def register(app: typer.Typer) -> None:
         progress: bool = typer.Option(False, "--progress", help="Show training progress."),
     ) -> None:
         """Train and evaluate a fixed tiny configuration on fixed seeded synthetic data and
-        compare every metric with the baseline (lower is better; tolerance abs + rel * |b|,
-        stored in the baseline). Exit 1 and a table of what got worse on a regression."""
+        compare every metric with the baseline (lower is better; Traj-LLM's: the mean over
+        the baseline's seeds; tolerance abs + rel * |b|, for Traj-LLM at least z * sd *
+        sqrt(2 / n) from the seed spread measured at --update, all stored in the
+        baseline). Exit 1 and a table of what got worse on a regression."""
         from trajbench import regress as r
         from trajbench.sweep.model_options import describe
 
         console = Console()
         baseline = baseline or r.DEFAULT_BASELINE
-        previous = r.load_baseline(baseline) if baseline.is_file() else None
+        previous = r.load_baseline(baseline, upgrade=update) if baseline.is_file() else None
         if previous is None and not update:
             r.load_baseline(baseline)  # raises with the hint to create it
+        if previous is not None and previous.get("upgraded_from"):
+            console.print(
+                f"note: {baseline} is a format-{previous['upgraded_from']} (one-seed) baseline; "
+                "its settings are kept, its seed is replaced by the default seeds",
+                highlight=False,
+                soft_wrap=True,
+            )
         config = (
             r.RegressConfig()
             if reset_config or previous is None
@@ -72,7 +81,24 @@ def register(app: typer.Typer) -> None:
             highlight=False,
             soft_wrap=True,
         )
-        measurement = r.measure(config, workdir, progress=progress)
+        seeds = config.spread_seeds if update else config.seeds
+        console.print(
+            f"Traj-LLM seeds {', '.join(map(str, seeds))}"
+            + (
+                f" (the spread of all {len(seeds)} sets the tolerance; "
+                f"the baseline is the mean over {', '.join(map(str, config.seeds))})"
+                if update
+                else " (their mean is checked)"
+            ),
+            highlight=False,
+            soft_wrap=True,
+        )
+
+        def on_seed(seed: int, values: Any, seconds: float) -> None:
+            shown = ", ".join(f"{n.split('/')[-1]} {v:.4f}" for n, v in sorted(values.items()))
+            console.print(f"  seed {seed}: {shown} ({seconds:.1f} s)", highlight=False)
+
+        measurement = r.measure(config, workdir, progress=progress, seeds=seeds, on_seed=on_seed)
         console.print(
             f"measured {len(measurement.metrics)} metrics in {measurement.seconds:.1f} s",
             highlight=False,
