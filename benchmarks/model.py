@@ -2,6 +2,7 @@
 
     python benchmarks/model.py            # all cases, table + benchmarks/results/model.json
     python benchmarks/model.py --quick    # fewer repetitions
+    python benchmarks/model.py --compile  # and torch.compile against eager (tiny)
 
 Cases (each runs in its own subprocess so that its peak RSS is its own):
 
@@ -16,6 +17,14 @@ Cases (each runs in its own subprocess so that its peak RSS is its own):
   at their preset batch size (CPU; CUDA too when present); training samples per second,
   the w/o-LLM variant's on the same batch in the same process as the reference, and the
   process' peak RSS (``resource.getrusage``: torch's allocator is invisible to tracemalloc).
+- ``compile-<preset>-<device>`` (``--compile``, or ``--case compile:<preset>:<device>
+  [:<dynamic>]``): the training step and the inference forward compiled (``torch.compile``
+  with the settings ``--compile`` trains with, ``trajbench.experiment.runtime.
+  COMPILE_SETTINGS``; ``<dynamic>`` ``true`` | ``false`` | ``auto`` overrides its
+  ``dynamic``) against eager on one model's weights in one process, interleaved; the
+  one-off compile time (first training step, first inference pass) separately, then a
+  batch of other agent / lane counts (does it recompile?), the steady-state ratio, the
+  graphs compiled and the graph breaks, and how far the compiled outputs are from eager.
 - ``--profile``: one ``tiny`` and one ``small`` CPU step broken down (encoder, LLM
   interaction, lane scans, decoder, loss, backward, optimizer; top operators) into
   ``results/model-profile.json`` and ``.md``.
@@ -370,6 +379,138 @@ def profile_step(preset_name: str, steps: int, foreach: bool = True) -> dict[str
     }
 
 
+def _dynamic(text: str | None) -> bool | None:
+    """``--case compile:...:<dynamic>``: ``true`` | ``false`` | ``auto`` (torch's
+    automatic dynamic shapes: static first, dynamic after a size changed) -> torch.compile's
+    ``dynamic``; None: the training loop's setting."""
+    from trajbench.experiment.runtime import COMPILE_SETTINGS
+
+    choices: dict[str, bool | None] = {"true": True, "false": False, "auto": None}
+    if text is None:
+        value: bool | None = COMPILE_SETTINGS["dynamic"]
+        return value
+    if text not in choices:
+        raise SystemExit(f"dynamic must be one of {sorted(choices)}, got {text!r}")
+    return choices[text]
+
+
+def run_compile(preset_name: str, device: str, steps: int, dynamic: bool | None) -> dict[str, Any]:
+    """torch.compile against eager: one model's weights, one process, interleaved.
+
+    Two models are built from the same seed (same weights); one is compiled in place as
+    ``--compile`` does (``nn.Module.compile`` with ``COMPILE_SETTINGS``, ``dynamic`` from
+    the case). In order: the first eval forward of each (the compiled one's is its
+    inference compile time) and the largest |difference| of their trajectories; the first
+    training step of each (the compiled one's includes the forward and backward compile)
+    and their losses; one step on a batch with other agent and lane counts (a recompile
+    shows here); then ``steps`` training steps and ``steps`` eval forwards, eager and
+    compiled alternating, wall and process-CPU time, medians. Dynamo's counters give the
+    graphs compiled and the graph breaks.
+    """
+    from torch._dynamo.utils import counters
+
+    from trajbench.experiment.runtime import COMPILE_SETTINGS, check_compiler
+    from trajllm import build_model, preset
+
+    settings = {**COMPILE_SETTINGS, "dynamic": dynamic}
+    check_compiler(torch.device(device))
+    config = preset(preset_name)
+    torch.manual_seed(0)
+    eager = build_model(config).to(device)
+    compiled = build_model(config).to(device)
+    compiled.compile(**settings)
+    lanes = 32 if preset_name == "tiny" else 64
+    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes, device=device)
+    other = synthetic_batch(config.batch_size, agents=9, lanes=lanes - 7, seed=1, device=device)
+    optimisers = {"eager": training_optimiser(eager), "compiled": training_optimiser(compiled)}
+    models = {"eager": eager, "compiled": compiled}
+
+    def timed(fn: Any) -> tuple[float, float, Any]:
+        _sync(device)
+        start, cpu_start = time.perf_counter(), time.process_time()
+        value = fn()
+        _sync(device)
+        return time.perf_counter() - start, time.process_time() - cpu_start, value
+
+    def train_step(name: str, b: Batch) -> float:
+        models[name].train()
+        optimisers[name].zero_grad(set_to_none=True)
+        loss = models[name].loss(b)["total"]  # type: ignore[operator]
+        loss.backward()
+        optimisers[name].step()
+        return float(loss.detach())
+
+    def infer(name: str) -> torch.Tensor:
+        models[name].eval()
+        with torch.no_grad():
+            out: torch.Tensor = models[name](batch).loc
+        return out
+
+    first: dict[str, dict[str, float]] = {}
+    outputs: dict[str, torch.Tensor] = {}
+    for name in models:  # the first eval forward (compiled: + its compile)
+        wall, cpu, outputs[name] = timed(lambda name=name: infer(name))
+        first[name] = {"infer_wall_s": wall, "infer_cpu_s": cpu}
+    losses: dict[str, float] = {}
+    for name in models:  # the first training step (compiled: + forward/backward compile)
+        wall, cpu, losses[name] = timed(lambda name=name: train_step(name, batch))
+        first[name].update(train_wall_s=wall, train_cpu_s=cpu)
+    for name in models:  # other agent / lane counts
+        wall, cpu, _ = timed(lambda name=name: train_step(name, other))
+        first[name].update(other_shape_train_wall_s=wall, other_shape_train_cpu_s=cpu)
+    train: dict[str, dict[str, list[float]]] = {n: {"wall": [], "cpu": []} for n in models}
+    infer_times: dict[str, dict[str, list[float]]] = {n: {"wall": [], "cpu": []} for n in models}
+    for _ in range(steps):
+        for name in models:
+            wall, cpu, _ = timed(lambda name=name: train_step(name, batch))
+            train[name]["wall"].append(wall)
+            train[name]["cpu"].append(cpu)
+        for name in models:
+            wall, cpu, _ = timed(lambda name=name: infer(name))
+            infer_times[name]["wall"].append(wall)
+            infer_times[name]["cpu"].append(cpu)
+    med = {
+        what: {n: {k: statistics.median(v) for k, v in times[n].items()} for n in models}
+        for what, times in (("train", train), ("infer", infer_times))
+    }
+    steady = {
+        f"{what}_{kind}_ratio_eager_to_compiled": med[what]["eager"][kind]
+        / med[what]["compiled"][kind]
+        for what in ("train", "infer")
+        for kind in ("wall", "cpu")
+    }
+    return {
+        "kind": "compile",
+        "preset": preset_name,
+        "device": device,
+        "lane_scan": config.lane_scan,
+        "batch": config.batch_size,
+        "agents": 12,
+        "lanes": lanes,
+        "other_shape": {"agents": 9, "lanes": lanes - 7},
+        "compile_settings": {**settings, "dynamic": str(dynamic)},
+        "steps": steps,
+        "first_calls": first,
+        "compile_s": {
+            "train_wall": first["compiled"]["train_wall_s"] - med["train"]["compiled"]["wall"],
+            "infer_wall": first["compiled"]["infer_wall_s"] - med["infer"]["compiled"]["wall"],
+            "other_shape_train_wall": first["compiled"]["other_shape_train_wall_s"]
+            - med["train"]["compiled"]["wall"],
+        },
+        "train_ms_median": {n: {k: 1000 * v for k, v in med["train"][n].items()} for n in models},
+        "infer_ms_median": {n: {k: 1000 * v for k, v in med["infer"][n].items()} for n in models},
+        **steady,
+        "first_loss": losses,
+        "first_loss_abs_difference": abs(losses["eager"] - losses["compiled"]),
+        "fresh_weights_max_abs_loc_difference": float(
+            (outputs["eager"] - outputs["compiled"]).abs().max()
+        ),
+        "graphs_compiled": int(counters["stats"].get("unique_graphs", 0)),
+        "graph_breaks": {str(k): int(v) for k, v in counters["graph_break"].items()},
+        "load_average_at_end": os.getloadavg(),
+    }
+
+
 def source_revision() -> str:
     """``git describe``-style revision of the tree whose ``trajllm`` ran (``<short
     hash>[-dirty]``, the suffix when its trajllm/ or benchmarks/model.py differ from that
@@ -582,6 +723,10 @@ def run_case(case: str, quick: bool, steps: int | None = None) -> dict[str, Any]
         )
     if kind == "paths":
         return run_path_comparison(preset_name, 3 if quick else 8)
+    if kind == "compile":
+        return run_compile(
+            preset_name, device, steps or (2 if quick else 10), _dynamic(rest[0] if rest else None)
+        )
     if kind == "infer":
         return run_inference(
             preset_name, device, rest[0] if rest else "per_step", 3 if quick else 10
@@ -623,6 +768,21 @@ def print_table(results: list[dict[str, Any]]) -> None:
         table.add_column(column)
     for r in results:
         name = f"{r['kind']} {r['preset']} ({r['lane_scan']})"
+        if r["kind"] == "compile":
+            table.add_row(
+                name + f", dynamic={r['compile_settings']['dynamic']}",
+                r["device"],
+                str(r["batch"]),
+                "-",
+                f"compile {r['compile_s']['train_wall']:.0f} s (training), "
+                f"{r['compile_s']['infer_wall']:.0f} s (inference); "
+                f"{r['train_ms_median']['compiled']['cpu']:.0f} vs "
+                f"{r['train_ms_median']['eager']['cpu']:.0f} CPU ms/step",
+                f"eager / compiled: training {r['train_cpu_ratio_eager_to_compiled']:.2f}x, "
+                f"inference {r['infer_cpu_ratio_eager_to_compiled']:.2f}x (CPU time)",
+                "-",
+            )
+            continue
         if r["kind"] == "inference":
             value = f"{r['ms_per_batch_median']:.1f} ms/batch"
             ratio = (
@@ -676,6 +836,11 @@ def main() -> None:
         help=f"tiny step CPU time against the checkout TREE, alternating, into {ISSUE11.name}",
     )
     parser.add_argument("--rounds", type=int, default=3, help="alternations of --compare-with")
+    parser.add_argument(
+        "--compile",
+        action="store_true",
+        help="also time torch.compile against eager (the compile:tiny:<device> cases)",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -701,6 +866,9 @@ def main() -> None:
     load_at_start = os.getloadavg()
     results: list[dict[str, Any]] = []
     chosen = cases() if not args.cases else args.cases.split(",")
+    if args.compile:
+        devices = ["cpu", "cuda"] if torch.cuda.is_available() else ["cpu"]
+        chosen += [f"compile:tiny:{d}" for d in devices if f"compile:tiny:{d}" not in chosen]
     for case in chosen:
         command = [sys.executable, __file__, "--case", case] + (["--quick"] if args.quick else [])
         if args.threads:

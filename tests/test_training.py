@@ -362,7 +362,7 @@ def test_every_training_command_takes_every_training_flag() -> None:
         "--preset", "--steps", "--batch-size", "--lr", "--weight-decay", "--lr-schedule",
         "--warmup-steps", "--grad-clip", "--decay-exclusions", "--eval-every",
         "--early-stopping-patience", "--backbone", "--backbone-path", "--device",
-        "--precision", "--threads", "--max-agents", "--max-lanes", "--train-split",
+        "--precision", "--threads", "--compile", "--max-agents", "--max-lanes", "--train-split",
         "--select-split", "--report-split", "--model-option",
     ]  # fmt: skip
     assert len(flags) == len(TRAINING_FLAGS)

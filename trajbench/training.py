@@ -33,6 +33,8 @@ FEWSHOT_BUDGETS = ("equal", "proportional")
 NO_SELECTION = "none"  # select_split value that turns selection off (report the last step)
 CONVERGENCE_TOLERANCE = 0.02
 CONVERGENCE_TAIL = 0.2
+# options that change how fast a run goes, or its float round-off, not what it learns
+NOT_LEARNED = ("device", "threads", "compile", "report_split")
 
 
 @dataclass(frozen=True)
@@ -81,6 +83,13 @@ class TrainingOptions:
     - ``precision``: ``fp32`` | ``bf16`` | ``fp16``: ``torch.autocast`` around forward and
       loss; ``fp16`` adds a gradient scaler and needs CUDA; ``bf16`` works on CPU too.
     - ``threads``: torch intra-op threads during the run (None: torch's setting).
+    - ``compile``: run the model's forward through ``torch.compile`` (inductor,
+      :data:`trajbench.experiment.runtime.COMPILE_SETTINGS`) in the training steps and
+      the selection evaluations. The same weights give the same outputs to float
+      round-off; the state-dict keys are unchanged (the module is compiled in place).
+      Like ``device`` and ``threads`` it is not part of :meth:`learning_key`. A compiler
+      that cannot run (no C++ compiler for CPU kernels, no Triton for CUDA ones) or that
+      fails is a :class:`ConfigError`, never a silent fall-back to eager.
     - ``max_agents`` / ``max_lanes``: the per-sample caps (nearest first).
     - ``train_split``: default ``train``, else ``mini_train``. ``select_split`` (picks
       the reported checkpoint): default ``train_val`` when the data has it, else none;
@@ -108,6 +117,7 @@ class TrainingOptions:
     device: str = "auto"
     precision: str = "fp32"
     threads: int | None = None
+    compile: bool = False
     max_agents: int = MAX_AGENTS
     max_lanes: int = MAX_LANES
     train_split: str | None = None
@@ -144,6 +154,8 @@ class TrainingOptions:
             )
         if self.precision not in PRECISIONS:
             raise ConfigError(f"unknown --precision {self.precision!r}; choose one of {PRECISIONS}")
+        if not isinstance(self.compile, bool):
+            raise ConfigError(f"--compile must be true or false, got {self.compile!r}")
         if self.warmup_steps is not None:
             if isinstance(self.warmup_steps, bool) or int(self.warmup_steps) != self.warmup_steps:
                 raise ConfigError(f"--warmup-steps must be an integer, got {self.warmup_steps}")
@@ -198,9 +210,10 @@ class TrainingOptions:
 
     def learning_key(self) -> dict[str, Any]:
         """The options that change what a run learns (for sweep fingerprints): all but
-        ``device``, ``threads`` and the report split."""
+        ``device``, ``threads``, ``compile`` (round-off only, as the thread count) and the
+        report split."""
         values = self.to_dict()
-        for name in ("device", "threads", "report_split"):
+        for name in NOT_LEARNED:
             values.pop(name)
         return values
 

@@ -159,6 +159,18 @@ Precision = Annotated[
 Threads = Annotated[
     int | None, typer.Option("--threads", help=_help("torch CPU threads per run", "torch's"))
 ]
+Compile = Annotated[
+    bool | None,
+    typer.Option(
+        "--compile/--no-compile",
+        help=_help(
+            "Run the model's forward through torch.compile (inductor; needs a C++ compiler "
+            "on CPU, Triton on CUDA); same weights, same outputs to round-off, not part of "
+            "a run's identity",
+            "off",
+        ),
+    ),
+]
 MaxAgents = Annotated[
     int | None,
     typer.Option(
@@ -226,6 +238,7 @@ TRAINING_FLAGS: dict[str, Any] = {
     "device": Device,
     "precision": Precision,
     "threads": Threads,
+    "compile": Compile,
     "max_agents": MaxAgents,
     "max_lanes": MaxLanes,
     "train_split": TrainSplit,

@@ -56,6 +56,8 @@ from trajbench.experiment.runtime import (
     _LossModule,
     _progress,
     _seed_epoch,
+    compile_errors,
+    compile_model,
     epoch_indices,
 )
 from trajbench.experiment.selection_record import SelectionRecord
@@ -106,6 +108,10 @@ def train(
     ``early_stopping_patience`` P, training stops at the first evaluation P or more
     steps after the best one. ``DONE`` is written last: reported step and metrics,
     ``converged`` (:func:`trajbench.training.converged`), splits.
+
+    With ``compile`` (``--compile``) the model's forward runs through ``torch.compile``
+    (:func:`~trajbench.experiment.runtime.compile_model`), in the training steps and the
+    selection evaluations; a compiler failure is a ConfigError, never an eager fall-back.
 
     ``stop_after_step`` ends the call after the evaluation at that step, without ``DONE``,
     as a kill would (used to test ``resume``). ``on_eval(step, model)`` is called on every
@@ -260,6 +266,8 @@ def _train(
     steps_per_epoch = math.ceil(math.ceil(len(train_set) / dist.world) / per_rank_batch)
 
     model = built.module.to(device)
+    if options.compile:  # in place: the state-dict keys (and checkpoints) stay the eager ones
+        compile_model(model, device)
     frozen = frozen_parameter_names(model)
     frozen_digest = weights_digest(model, frozen)
     named = _training.named_trainable(model)
@@ -359,7 +367,8 @@ def _train(
             if order_epoch != epoch:
                 order = epoch_indices(len(train_set), resolved.seed, epoch, dist.rank, dist.world)
                 order_epoch = epoch
-            seen += _train_step(t, step, order, sums)
+            with compile_errors(options.compile, f"training step {step + 1}"):
+                seen += _train_step(t, step, order, sums)
             lr = float(optimizer.param_groups[0]["lr"])
             step += 1
             elapsed = max(time.perf_counter() - started, 1e-9)
@@ -373,9 +382,10 @@ def _train(
             if dist.main:
                 values: dict[str, float] | None = None
                 if select_set is not None and selection_record is not None:
-                    values, per_sample = _validate(
-                        model, select_set, resolved.k, per_rank_batch, device
-                    )
+                    with compile_errors(options.compile, f"the evaluation at step {step}"):
+                        values, per_sample = _validate(
+                            model, select_set, resolved.k, per_rank_batch, device
+                        )
                     selection_record.append(step, per_sample)
                     selection_record.write(out)
                 state.history.append(

@@ -18,7 +18,7 @@ from trajbench import training as _training
 from trajbench.errors import ConfigError, DataError, TrajbenchError
 from trajbench.experiment.config import RunConfig
 from trajbench.experiment.models import BuiltModel
-from trajbench.experiment.runtime import _Dist
+from trajbench.experiment.runtime import COMPILE_SETTINGS, _Dist
 from trajbench.run_record import CONFIG_FILE, RunDone, RunRecord, is_finished
 from trajbench.training import Splits
 
@@ -47,8 +47,9 @@ def _resolve(config: RunConfig, built: BuiltModel, splits: Splits) -> RunConfig:
     )
 
 
-# may differ between a run and its resumption
-_RESUME_FREE = ("out", "training.device", "training.threads")
+# may differ between a run and its resumption (how fast it runs, or its round-off; a
+# record from before --compile has no training.compile)
+_RESUME_FREE = ("out", "training.device", "training.threads", "training.compile")
 
 
 def _check_out_dir(out: Path, resume: bool) -> str:
@@ -131,6 +132,7 @@ def _run_record(
             "warmup_steps": options.warmup_steps,
             "eval_every": options.eval_every,
             "precision": options.precision,
+            "compile": _json_ready(COMPILE_SETTINGS) if options.compile else None,
             "world_size": dist.world,
             "per_rank_batch_size": per_rank_batch,
             "global_batch_size": per_rank_batch * dist.world,

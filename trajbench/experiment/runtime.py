@@ -1,6 +1,6 @@
 """How a run's process runs: deterministic kernels, the distributed group (torchrun),
-each epoch's seeded order and re-seeding, the loss module DDP wraps, the environment
-record and the progress bar."""
+each epoch's seeded order and re-seeding, the loss module DDP wraps, ``--compile``, the
+environment record and the progress bar."""
 
 from __future__ import annotations
 
@@ -28,6 +28,15 @@ from rich.progress import (
 from torch import nn
 
 from trajbench.data import Batch
+from trajbench.errors import ConfigError
+
+# torch.compile's arguments under --compile (TrainingOptions.compile). ``dynamic=None``
+# (torch's automatic dynamic shapes): the first batch's sizes are specialised, and a size
+# that changes is made symbolic at its first recompile. ``dynamic=True`` (every size
+# symbolic from the start) fails inside inductor on this model at torch 2.13 (measured:
+# ``ValueRangeError: Invalid ranges [0:-1]`` compiling the tiny preset's eval forward;
+# ``python benchmarks/model.py --case compile:tiny:cpu:true``).
+COMPILE_SETTINGS: dict[str, Any] = {"backend": "inductor", "mode": "default", "dynamic": None}
 
 
 @dataclass
@@ -110,6 +119,66 @@ class _LossModule(nn.Module):
     def forward(self, batch: Batch) -> dict[str, torch.Tensor]:
         losses: dict[str, torch.Tensor] = self.model.loss(batch)  # type: ignore[operator]
         return losses
+
+
+def check_compiler(device: torch.device) -> None:
+    """:class:`ConfigError` when inductor cannot build kernels for ``device``: CPU
+    kernels need a C++ compiler (inductor's ``cpp.cxx`` search: ``$CXX``, then ``g++``),
+    CUDA kernels need Triton."""
+    if device.type == "cuda":
+        from torch.utils._triton import has_triton
+
+        if not has_triton():
+            raise ConfigError(
+                f"--compile on {device} needs Triton for inductor's GPU kernels, and it does "
+                "not import here; install the triton that matches torch or run without --compile"
+            )
+        return
+    from torch._inductor import config as inductor_config
+    from torch._inductor.cpp_builder import get_cpp_compiler
+
+    try:
+        get_cpp_compiler()
+    except Exception as error:  # InvalidCxxCompiler: none of the candidates runs
+        raise ConfigError(
+            f"--compile on {device} needs a C++ compiler for inductor's CPU kernels; none of "
+            f"{inductor_config.cpp.cxx} runs here ({type(error).__name__}); install g++ (or set "
+            "CXX) or run without --compile"
+        ) from None
+
+
+def compile_model(model: nn.Module, device: torch.device) -> None:
+    """Compile ``model``'s forward in place (``nn.Module.compile`` with
+    :data:`COMPILE_SETTINGS`): the module, its parameters and its ``state_dict`` keys
+    stay what they were (no ``_orig_mod.`` prefix), so checkpoints are interchangeable
+    with eager runs. Compilation itself happens at the first forward of each kind
+    (training, evaluation); its errors are turned into ConfigErrors by
+    :func:`compile_errors`."""
+    check_compiler(device)
+    model.compile(**COMPILE_SETTINGS)
+
+
+@contextmanager
+def compile_errors(enabled: bool, where: str) -> Iterator[None]:
+    """With ``enabled`` (``--compile``): a torch.compile failure (dynamo's
+    ``TorchDynamoException``: tracing, the backend, inductor's C++ / Triton builds) inside
+    the block is re-raised as a :class:`ConfigError` naming ``where`` and the cause; the
+    run never goes on in eager mode."""
+    if not enabled:
+        yield
+        return
+    from torch._dynamo.exc import TorchDynamoException
+
+    try:
+        yield
+    except TorchDynamoException as error:
+        inner = getattr(error, "inner_exception", None) or error  # the backend's own error
+        lines = str(inner).strip().splitlines()
+        raise ConfigError(
+            f"--compile: torch.compile failed in {where} ({type(error).__name__}, "
+            f"{type(inner).__name__}: {lines[0] if lines else 'no message'}); run without "
+            "--compile (a run directory it left can be resumed without it)"
+        ) from error
 
 
 def _env_info(device: torch.device, world: int) -> dict[str, Any]:
