@@ -118,18 +118,19 @@ def test_the_flag_reaches_train_and_the_sweeps(
 # ------------------------------------------------------------------ failures
 
 
-def test_no_cxx_compiler_is_a_config_error(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_no_cxx_compiler_is_a_config_error() -> None:
     from torch._inductor import config as inductor_config
 
-    monkeypatch.setattr(inductor_config.cpp, "cxx", ("no-such-c++-compiler",))
-    with pytest.raises(ConfigError, match="needs a C\\+\\+ compiler.*no-such-c\\+\\+-compiler"):
-        check_compiler(torch.device("cpu"))
-    with pytest.raises(ConfigError, match="C\\+\\+ compiler"):
-        compile_model(build_model(preset("tiny", **SMALL)), torch.device("cpu"))
+    with inductor_config.patch({"cpp.cxx": ("no-such-c++-compiler",)}):
+        with pytest.raises(ConfigError, match="needs a C\\+\\+ compiler.*no-such-c\\+\\+-compiler"):
+            check_compiler(torch.device("cpu"))
+        with pytest.raises(ConfigError, match="C\\+\\+ compiler"):
+            compile_model(build_model(preset("tiny", **SMALL)), torch.device("cpu"))
+    check_compiler(torch.device("cpu"))  # g++ is back
 
 
 def test_a_failing_compile_is_a_config_error_not_eager(fresh_dynamo: None) -> None:
-    def broken_backend(graph: Any, example_inputs: Any) -> Any:
+    def broken_backend(graph: Any, example_inputs: Any, **_: Any) -> Any:
         raise RuntimeError("backend exploded")
 
     double = torch.compile(lambda x: 2 * x + 1, backend=broken_backend)
@@ -146,12 +147,16 @@ def test_a_failing_compile_is_a_config_error_not_eager(fresh_dynamo: None) -> No
 
 
 def _loss_and_grads(model: torch.nn.Module, batch: Any) -> tuple[float, dict[str, torch.Tensor]]:
+    """Training loss and gradients, the generator seeded first: the decoder samples its
+    latent in training, and compiled runs draw it from torch's generator as eager does
+    (``fallback_random``)."""
+    torch.manual_seed(11)
     model.train()
     model.zero_grad(set_to_none=True)
     loss = model.loss(batch)["total"]  # type: ignore[operator]
     loss.backward()
     grads = {n: p.grad.clone() for n, p in model.named_parameters() if p.grad is not None}
-    return float(loss), grads
+    return float(loss.detach()), grads
 
 
 def test_compiled_model_equals_eager_on_the_same_weights(fresh_dynamo: None) -> None:
@@ -235,7 +240,7 @@ def test_train_with_compile_records_it_and_keeps_the_checkpoint_keys(
     done_c = json.loads((compiled / "DONE").read_text())["best_metrics"]
     assert done_c == pytest.approx(done_e, rel=TOLERANCE, abs=TOLERANCE)
 
-    def broken_backend(graph: Any, example_inputs: Any) -> Any:
+    def broken_backend(graph: Any, example_inputs: Any, **_: Any) -> Any:
         raise RuntimeError("backend exploded")
 
     monkeypatch.setitem(COMPILE_SETTINGS, "backend", broken_backend)

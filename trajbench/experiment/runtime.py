@@ -36,7 +36,15 @@ from trajbench.errors import ConfigError
 # symbolic from the start) fails inside inductor on this model at torch 2.13 (measured:
 # ``ValueRangeError: Invalid ranges [0:-1]`` compiling the tiny preset's eval forward;
 # ``python benchmarks/model.py --case compile:tiny:cpu:true``).
-COMPILE_SETTINGS: dict[str, Any] = {"backend": "inductor", "mode": "default", "dynamic": None}
+# ``fallback_random``: random ops (the decoder's training latent, dropout) draw from
+# torch's own generator as in eager, not inductor's Philox stream, so a seeded compiled
+# run draws the eager run's numbers (torch.compile takes ``options`` or ``mode``, not both:
+# this is mode "default").
+COMPILE_SETTINGS: dict[str, Any] = {
+    "backend": "inductor",
+    "dynamic": None,
+    "options": {"fallback_random": True},
+}
 
 
 @dataclass
@@ -155,7 +163,10 @@ def compile_model(model: nn.Module, device: torch.device) -> None:
     (training, evaluation); its errors are turned into ConfigErrors by
     :func:`compile_errors`."""
     check_compiler(device)
-    model.compile(**COMPILE_SETTINGS)
+    settings = dict(COMPILE_SETTINGS)
+    if isinstance(settings.get("options"), dict):
+        settings["options"] = dict(settings["options"])  # torch.compile pops from it
+    model.compile(**settings)
 
 
 @contextmanager
