@@ -3,9 +3,10 @@
 Tolerance of a compiled model against eager on the same weights: inductor fuses
 elementwise chains and reorders float32 reductions, so values differ by round-off only;
 ``TOLERANCE`` (1e-4, relative and absolute) is about 100x the float32 epsilon times the
-tensors' magnitudes here. The compile itself takes the bulk of this file's time
-(inductor's forward + backward of a hidden-16 w/o-LLM model, then the eval forward:
-about 40-90 CPU-s on the 2-core machine, most of it the one-off C++ builds).
+tensors' magnitudes here. The compile itself takes the bulk of this file's time:
+inductor's forward + backward of a hidden-16 w/o-LLM model, its eval forward and a
+recompile for other sizes took 287 s wall (260 CPU-s) on the 2-core machine, most of it
+the one-off C++ builds, so that test is marked slow; the rest of the file takes ~30 s.
 """
 
 from __future__ import annotations
@@ -159,6 +160,7 @@ def _loss_and_grads(model: torch.nn.Module, batch: Any) -> tuple[float, dict[str
     return float(loss.detach()), grads
 
 
+@pytest.mark.slow  # inductor's C++ builds: 287 s wall / 260 CPU-s on the 2-core machine
 def test_compiled_model_equals_eager_on_the_same_weights(fresh_dynamo: None) -> None:
     """Same seed -> same weights; one batch with a lane-less sample: the training loss
     and every gradient, then the eval trajectories and mode logits (on a batch of other
