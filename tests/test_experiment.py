@@ -120,6 +120,11 @@ def test_run_directory_layout_and_loss_falls(straight: Path, shards: Path) -> No
     )
     env = json.loads((straight / "env.json").read_text())
     assert env["torch"] == torch.__version__ and env["device"] == "cpu"
+    # the unpinned packages that change the numbers are recorded with their versions
+    from importlib import metadata
+
+    assert env["packages"]["transformers"] == metadata.version("transformers")
+    assert env["packages"]["mambapy"] == metadata.version("mambapy")
 
 
 def test_checkpoints_load_with_weights_only(straight: Path) -> None:

@@ -154,8 +154,9 @@ class SweepSettings(TrainingViews):
 
     def fingerprint(self) -> str:
         """Short hash of the settings that change what a run learns: the data folder and
-        every training option but device, threads and the report split
-        (:meth:`TrainingOptions.learning_key`), preset values resolved, caps included.
+        every training option but those of :data:`~trajbench.training.NOT_LEARNED` (device,
+        threads, compile, the report split; :meth:`TrainingOptions.learning_key`), preset
+        values resolved, caps included.
 
         The Traj-LLM model options are left out: they are in the Traj-LLM runs' names
         (:func:`run_name`), so the baselines' runs (the LSTM) keep their folder, and a
