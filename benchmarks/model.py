@@ -68,6 +68,21 @@ LOAD_AT_IMPORT = os.getloadavg()
 PAPER_MS_PER_BATCH_OF_12 = 98.0
 
 
+def _case_header(
+    kind: str, preset_name: str, device: str, lane_scan: str, batch: int, agents: int, lanes: int
+) -> dict[str, Any]:
+    """The fields every timed case's JSON starts with: what was timed, on which batch shape."""
+    return {
+        "kind": kind,
+        "preset": preset_name,
+        "device": device,
+        "lane_scan": lane_scan,
+        "batch": batch,
+        "agents": agents,
+        "lanes": lanes,
+    }
+
+
 def synthetic_batch(
     b: int, agents: int, lanes: int, points: int = 10, seed: int = 0, device: str = "cpu"
 ) -> Batch:
@@ -152,13 +167,7 @@ def run_inference(preset_name: str, device: str, lane_scan: str, repeats: int) -
     )
     reference_times = _forward_times(reference, batch, repeats, device)
     result: dict[str, Any] = {
-        "kind": "inference",
-        "preset": preset_name,
-        "device": device,
-        "lane_scan": lane_scan,
-        "batch": 12,
-        "agents": 16,
-        "lanes": 128,
+        **_case_header("inference", preset_name, device, lane_scan, 12, 16, 128),
         "backbone": backbone_label(config),
         "trainable_params": count_trainable_parameters(model),
         "ms_per_batch_median": 1000 * statistics.median(times),
@@ -217,13 +226,9 @@ def run_training(preset_name: str, steps: int, device: str = "cpu") -> dict[str,
     reference_s = statistics.median(reference_times)
     reference_cpu_s = statistics.median(reference_cpu_times)
     return {
-        "kind": "training",
-        "preset": preset_name,
-        "device": device,
-        "lane_scan": config.lane_scan,
-        "batch": config.batch_size,
-        "agents": 12,
-        "lanes": lanes,
+        **_case_header(
+            "training", preset_name, device, config.lane_scan, config.batch_size, 12, lanes
+        ),
         "backbone": backbone_label(config),
         "trainable_params": count_trainable_parameters(model),
         "s_per_step_median": step_s,
@@ -480,13 +485,9 @@ def run_compile(preset_name: str, device: str, steps: int, dynamic: bool | None)
         for kind in ("wall", "cpu")
     }
     return {
-        "kind": "compile",
-        "preset": preset_name,
-        "device": device,
-        "lane_scan": config.lane_scan,
-        "batch": config.batch_size,
-        "agents": 12,
-        "lanes": lanes,
+        **_case_header(
+            "compile", preset_name, device, config.lane_scan, config.batch_size, 12, lanes
+        ),
         "other_shape": {"agents": 9, "lanes": lanes - 7},
         "compile_settings": {**settings, "dynamic": str(dynamic)},
         "steps": steps,
