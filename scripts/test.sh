@@ -14,7 +14,7 @@ ruff check .
 ruff format --check .
 lint-imports --no-cache
 mypy
-python -m pytest -q -p no:cacheprovider "$@"
+python -m pytest -q -p no:cacheprovider --durations=15 "$@"
 if [ "$#" -eq 0 ]; then
   # The one full regression measurement of a CI run (tests/test_regress.py runs only a
   # cheap 8-step planted regression and the comparison on planted inputs).

@@ -263,7 +263,8 @@ def _hash_before_model_options(settings: sweep.SweepSettings) -> str:
     """The settings hash as it was computed before model options existed (commit
     d15218f): sha256 of the data folder and the learning options, 10 hex digits."""
     values = settings.training.resolved().to_dict()
-    for name in ("device", "threads", "report_split", "model_options"):
+    # ``compile`` came later still and is not learned either: it did not exist then
+    for name in ("device", "threads", "report_split", "model_options", "compile"):
         values.pop(name)
     key = {"shards": str(Path(settings.shards).resolve()), **values}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()[:10]
