@@ -341,6 +341,7 @@ def measure(
             manifest = Manifest.read(shards)
             wanted = checked_metrics(config)
             prefix = f"trajllm_{config.variant}"
+            mine = [n for n in wanted if n.startswith(f"{prefix}/")]
             per_seed: dict[int, dict[str, float]] = {}
             details: dict[str, Any] = {}
             for seed in trained:
@@ -357,7 +358,6 @@ def measure(
                 run_dir = experiment.train(run, resume=True, progress=progress)
                 result = experiment.evaluate(run_dir, split=config.val_split)
                 values = {f"{prefix}/{n}": float(v) for n, v in result["metrics"].items()}
-                mine = [n for n in wanted if n.startswith(f"{prefix}/")]
                 absent = sorted(set(mine) - set(values))
                 if absent:
                     raise DataError(f"{run_dir}: the evaluation gave no {absent}")

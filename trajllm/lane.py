@@ -230,9 +230,15 @@ class LaneAwareModule(nn.Module):
         """``on``: scan every lane slot with mambapy's parallel scan (the code before the
         trimmed sequential scan, kept as the reference it is tested against)."""
         self.use_reference_path = on
+        self._set_parallel_scan()
+
+    def _set_parallel_scan(self) -> None:
+        """mambapy's parallel scan in every layer when the reference path or the
+        ``mambapy`` kernel asks for it (the one place both settings meet)."""
+        parallel = self.use_reference_path or self.scan_kernel == "mambapy"
         for layer in self.layers:
             assert isinstance(layer, MambaLayer)
-            layer.block.parallel_scan = on or self.scan_kernel == "mambapy"
+            layer.block.parallel_scan = parallel
 
     def set_scan_kernel(self, kernel: str) -> None:
         """Which selective scan the Mamba layers run (same parameters either way):
@@ -256,7 +262,7 @@ class LaneAwareModule(nn.Module):
             assert isinstance(layer, MambaLayer)
             layer.kernel = kernel
             layer._cuda_kernel = available if kernel == "auto" else kernel == "mamba_ssm"
-            layer.block.parallel_scan = self.use_reference_path or kernel == "mambapy"
+        self._set_parallel_scan()
 
     def _scan(self, seq: torch.Tensor, full_length: int | None = None) -> torch.Tensor:
         """The Mamba layers; recomputed in backward when ``lane_checkpoint`` is set and
