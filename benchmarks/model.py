@@ -414,16 +414,15 @@ def run_compile(preset_name: str, device: str, steps: int, dynamic: bool | None)
     """
     from torch._dynamo.utils import counters
 
-    from trajbench.experiment.runtime import COMPILE_SETTINGS, check_compiler
+    from trajbench.experiment.runtime import COMPILE_SETTINGS, compile_model
     from trajllm import build_model, preset
 
     settings = {**COMPILE_SETTINGS, "dynamic": dynamic}
-    check_compiler(torch.device(device))
     config = preset(preset_name)
     torch.manual_seed(0)
     eager = build_model(config).to(device)
     compiled = build_model(config).to(device)
-    compiled.compile(**settings)
+    compile_model(compiled, torch.device(device), dynamic=dynamic)  # as --compile does
     lanes = 32 if preset_name == "tiny" else 64
     batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes, device=device)
     other = synthetic_batch(config.batch_size, agents=9, lanes=lanes - 7, seed=1, device=device)

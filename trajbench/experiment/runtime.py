@@ -155,15 +155,15 @@ def check_compiler(device: torch.device) -> None:
         ) from None
 
 
-def compile_model(model: nn.Module, device: torch.device) -> None:
+def compile_model(model: nn.Module, device: torch.device, **overrides: Any) -> None:
     """Compile ``model``'s forward in place (``nn.Module.compile`` with
-    :data:`COMPILE_SETTINGS`): the module, its parameters and its ``state_dict`` keys
-    stay what they were (no ``_orig_mod.`` prefix), so checkpoints are interchangeable
-    with eager runs. Compilation itself happens at the first forward of each kind
-    (training, evaluation); its errors are turned into ConfigErrors by
-    :func:`compile_errors`."""
+    :data:`COMPILE_SETTINGS`, any key replaced by ``overrides``, e.g. ``dynamic=False``
+    for a benchmark): the module, its parameters and its ``state_dict`` keys stay what
+    they were (no ``_orig_mod.`` prefix), so checkpoints are interchangeable with eager
+    runs. Compilation itself happens at the first forward of each kind (training,
+    evaluation); its errors are turned into ConfigErrors by :func:`compile_errors`."""
     check_compiler(device)
-    settings = dict(COMPILE_SETTINGS)
+    settings = {**COMPILE_SETTINGS, **overrides}
     if isinstance(settings.get("options"), dict):
         settings["options"] = dict(settings["options"])  # torch.compile pops from it
     model.compile(**settings)
