@@ -18,6 +18,7 @@ VARIANTS = ("full", "no_llm", "no_lora", "no_lane")
 LANE_SCANS = ("concat", "per_step", "shared")
 MODE_TARGETS = ("winner", "soft")
 MODE_PRIORS = ("none", "constant_velocity")
+TRAJECTORY_ANCHORS = ("none", "constant_velocity")
 # Values of the fields added after checkpoints without them were written: a stored model
 # config that lacks one of these keys was trained (and is rebuilt) with this value.
 LEGACY_VALUES: dict[str, Any] = {
@@ -27,6 +28,7 @@ LEGACY_VALUES: dict[str, Any] = {
     "mode_temperature": 1.0,
     "detach_mode_head": False,
     "mode_prior": "none",
+    "trajectory_anchor": "none",
 }
 VARIANT_NAMES = {
     "full": "traj-llm",
@@ -93,6 +95,11 @@ class TrajLLMConfig:
       constant-velocity extrapolation, and ``beta = softplus(w) >= 0`` one learned scalar
       (see :mod:`trajllm.mode_prior`). One scalar cannot memorise the training scenes,
       which the head's MLP does (``docs/mode-head-diagnosis.md``).
+    - ``trajectory_anchor`` (beyond the paper; ``none`` in every preset):
+      ``constant_velocity`` makes the decoder's locations residuals on the target's
+      constant-velocity extrapolation, ``mu_{k,t} = c_t + S * sum_{u<=t} d_{k,u}`` (the
+      same ``c`` as the mode prior), so an untrained model predicts about that
+      extrapolation and training learns the departures from it. It adds no parameter.
 
     :meth:`from_dict` fills a missing field of that list with :data:`LEGACY_VALUES`
     (the behaviour a checkpoint written before the field existed was trained with).
@@ -133,6 +140,7 @@ class TrajLLMConfig:
     mode_temperature: float = 1.0
     detach_mode_head: bool = False
     mode_prior: str = "none"
+    trajectory_anchor: str = "none"
     # losses
     lane_loss_weight: float = 0.9
     variant: str = "full"
@@ -185,6 +193,11 @@ class TrajLLMConfig:
             )
         if self.mode_prior not in MODE_PRIORS:
             raise ConfigError(f"mode_prior must be one of {MODE_PRIORS}, got {self.mode_prior!r}")
+        if self.trajectory_anchor not in TRAJECTORY_ANCHORS:
+            raise ConfigError(
+                f"trajectory_anchor must be one of {TRAJECTORY_ANCHORS}, "
+                f"got {self.trajectory_anchor!r}"
+            )
         if not self.mode_temperature > 0.0:
             raise ConfigError(f"mode_temperature must be > 0 (metres), got {self.mode_temperature}")
 

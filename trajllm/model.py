@@ -6,6 +6,9 @@
              (InteractionModule.forward; the all-token reference is forward_reference)
     p, M'  = LaneAwareModule(s_target, f~) (variant no_lane: absent, M' empty)
     mu, b, pi = LaplaceDecoder(g_target, s_target, M')
+    mu    <- mu + c                 (option trajectory_anchor: c the target's constant-
+                                     velocity extrapolation, trajllm.mode_prior)
+    pi    <- pi - beta * d          (option mode_prior, trajllm.mode_prior)
 
 ``forward`` returns a :class:`TrajLLMOutput`; ``loss`` the dict of terms
 (see :mod:`trajllm.losses`); ``predict`` the shared :class:`Prediction`.
@@ -28,7 +31,7 @@ from trajllm.lane import LaneAwareModule
 from trajllm.llm import InteractionModule
 from trajllm.llm import backbone_label as _backbone_label
 from trajllm.losses import lane_loss, regression_and_classification
-from trajllm.mode_prior import ConstantVelocityPrior
+from trajllm.mode_prior import ConstantVelocityPrior, constant_velocity_path
 
 
 @dataclass
@@ -103,6 +106,11 @@ class TrajLLM(nn.Module):
             )
         else:
             loc, scale, mode_logits = self.decoder(g_target, s_target)
+        if self.config.trajectory_anchor == "constant_velocity":
+            path = constant_velocity_path(
+                batch.target_history.to(loc.dtype), batch.target_history_mask, loc.shape[2]
+            )
+            loc = loc + path[:, None]
         if self.mode_prior is not None:
             mode_logits = mode_logits + self.mode_prior(
                 loc, batch.target_history, batch.target_history_mask
