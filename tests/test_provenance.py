@@ -198,3 +198,34 @@ def test_data_fingerprint_names_the_data_not_the_folder(tmp_path: Path) -> None:
     assert data_fingerprint_text(folder("d", unhashed)) == (
         "source files not recorded, shards not recorded"
     )
+
+
+def test_training_software_names_each_distinct_install(tmp_path: Path) -> None:
+    """Tables print `training software` from the runs' env.json: distinct version sets
+    with their run counts, `?` for a package an older env.json lacks, untrained folders
+    skipped."""
+    from trajbench.sweep.describe import training_software_text
+
+    def run(name: str, env: dict[str, Any] | None) -> Path:
+        folder = tmp_path / name
+        folder.mkdir()
+        if env is not None:
+            atomic_write_json(folder / "env.json", env)
+        return folder
+
+    new = {"torch": "2.13.0+cpu", "numpy": "1.26.4", "device": "cpu"}
+    packages = {"transformers": "5.27.1", "tokenizers": "0.23.3", "safetensors": "0.8.0",
+                "mambapy": "1.2.0", "pandas": "2.3.3"}  # fmt: skip
+    runs = [
+        run("a", {**new, "packages": packages}),
+        run("b", {**new, "packages": packages}),
+        run("old", new),  # written before env.json recorded the packages
+        run("cv", None),  # a baseline without training
+    ]
+    assert training_software_text(runs) == (
+        "torch 2.13.0+cpu, numpy 1.26.4, transformers 5.27.1, tokenizers 0.23.3, "
+        "safetensors 0.8.0, mambapy 1.2.0 (2 runs); "
+        "torch 2.13.0+cpu, numpy 1.26.4, transformers ?, tokenizers ?, safetensors ?, "
+        "mambapy ? (1 run)"
+    )
+    assert training_software_text([runs[3]]) == "not recorded (no trained run)"

@@ -88,6 +88,32 @@ def data_fingerprint_text(root: Path) -> str:
     return f"source files {source}, shards {shards}"
 
 
+#: The packages whose versions change what a run computes, in the order the provenance
+#: line names them (each run's ``env.json`` records them; ``trajbench.experiment.runtime``).
+TRAINING_SOFTWARE = ("torch", "numpy", "transformers", "tokenizers", "safetensors", "mambapy")
+
+
+def training_software_text(run_dirs: Sequence[str | Path]) -> str:
+    """The package versions the runs were trained with, read from each run's ``env.json``:
+    every distinct set as ``"torch 2.13.0+cpu, numpy 1.26.4, transformers 5.27.1, ..."``
+    with its run count, most runs first; a package a run did not record reads ``?`` (its
+    env.json predates the record). Folders without ``env.json`` (untrained baselines) are
+    not counted; with none at all the text says so."""
+    counts: dict[str, int] = {}
+    for run_dir in run_dirs:
+        path = Path(run_dir) / "env.json"
+        if not path.is_file():
+            continue
+        env = json.loads(path.read_text())
+        versions = {**env, **(env.get("packages") or {})}
+        text = ", ".join(f"{name} {versions.get(name) or '?'}" for name in TRAINING_SOFTWARE)
+        counts[text] = counts.get(text, 0) + 1
+    if not counts:
+        return "not recorded (no trained run)"
+    ranked = sorted(counts.items(), key=lambda item: (-item[1], item[0]))
+    return "; ".join(f"{text} ({n} run{'s' if n != 1 else ''})" for text, n in ranked)
+
+
 def make_provenance(
     settings: SweepSettings,
     train_split: str,
@@ -125,6 +151,7 @@ def make_provenance(
         ),
         "caps": f"{max_agents} agents, {max_lanes} lane segments per sample (models and baselines)",
         prov.MODEL_OPTIONS_KEY: _model_options_text(training),
+        "training software": training_software_text([run.run_dir for run in runs]),
     }
     details.update(extra or {})
     return prov.Provenance(
