@@ -11,6 +11,9 @@ No map, no neighbours, no language model: it shows what the history alone buys.
   initial state is tanh(W [h; e_k]) and its input at every one of the F steps is
   [h; e_k]; a linear head gives the step displacement, and positions are the running
   sum of displacements (times ``position_scale``), so every mode starts at p0 = (0, 0).
+  With ``trajectory_anchor`` (model ``lstm_cv``, the control for Traj-LLM's option of the
+  same name) the positions are c_t + that sum, c the target's constant-velocity path
+  (:mod:`trajbench.kinematics`): the LSTM learns the departures from constant velocity.
 - Mode logits: an MLP on [h; e_k]; probabilities = softmax over K.
 - Loss (winner takes all): err_k = sum_t m_t ||y^_kt - y_t|| / sum_t m_t (the masked
   ADE of mode k); k* = argmin_k err_k; reg = mean over the batch of err_{k*};
@@ -29,6 +32,7 @@ from trajbench import schema
 from trajbench.data import Batch
 from trajbench.errors import ConfigError
 from trajbench.interface import Prediction
+from trajbench.kinematics import constant_velocity_path
 
 
 class LSTMEncoderDecoder(nn.Module):
@@ -43,6 +47,7 @@ class LSTMEncoderDecoder(nn.Module):
         future_steps: int = schema.FUTURE_STEPS,
         position_scale: float = 10.0,
         cls_weight: float = 1.0,
+        trajectory_anchor: bool = False,
     ) -> None:
         super().__init__()
         if num_modes < 1:
@@ -54,6 +59,9 @@ class LSTMEncoderDecoder(nn.Module):
         self.future_steps = future_steps
         self.position_scale = position_scale
         self.cls_weight = cls_weight
+        self.trajectory_anchor = trajectory_anchor
+        if trajectory_anchor:
+            self.name = "lstm encoder-decoder + constant-velocity anchor"
         self.input = nn.Linear(5, hidden)
         self.encoder = nn.LSTM(hidden, hidden, batch_first=True)
         self.mode_embedding = nn.Embedding(num_modes, hidden)
@@ -85,6 +93,11 @@ class LSTMEncoderDecoder(nn.Module):
         out, _ = self.decoder(steps, (h0[None].contiguous(), c0[None].contiguous()))
         displacement = self.step(out) * self.position_scale  # [B*K, F, 2]
         trajectories = displacement.cumsum(dim=1).reshape(b, k, self.future_steps, 2)
+        if self.trajectory_anchor:
+            path = constant_velocity_path(
+                batch.target_history.float(), batch.target_history_mask, self.future_steps
+            )
+            trajectories = trajectories + path[:, None]
         logits = self.score(context).squeeze(-1)
         return {"trajectories": trajectories, "logits": logits}
 

@@ -272,13 +272,15 @@ def _constant_velocity_ade(root: Path, split: str = "train_val") -> float:
     return float(np.linalg.norm(cv - future, axis=-1).mean())
 
 
-def test_lstm_beats_constant_velocity(larger_shards: Path, tmp_path: Path) -> None:
-    """The trainer makes a learned model better than extrapolating the last displacement."""
+@pytest.mark.parametrize("model", ["lstm", "lstm_cv"])
+def test_lstm_beats_constant_velocity(larger_shards: Path, tmp_path: Path, model: str) -> None:
+    """The trainer makes a learned model better than extrapolating the last displacement
+    (``lstm_cv``, anchored on that extrapolation, too: it must learn departures that help)."""
     run = train(
         RunConfig(
             shards=str(larger_shards),
-            out=str(tmp_path / "lstm"),
-            model="lstm",
+            out=str(tmp_path / model),
+            model=model,
             training=TrainingOptions(steps=80, batch_size=8, lr=3e-3, threads=1),
         ),
         progress=False,

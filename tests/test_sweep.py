@@ -582,6 +582,47 @@ def test_cli_ablate_passes_ks_and_seeds(
     assert seen["config"].settings.seeds == (0, 1, 2)
 
 
+def test_lstm_cv_is_opt_in_and_gets_its_own_row(
+    shards: Path, tmp_path: Path, fake_baselines: None, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The ablation trains the plain LSTM by default; ``--lstm-cv`` adds the anchored one,
+    which gets its own run folder (no model-option suffix) and its own labelled row."""
+    from trajbench.cli import _app
+
+    assert sweep.AblationConfig(_settings(shards, tmp_path)).learned_baselines == ("lstm",)
+    FakeRunner.calls = []
+    config = sweep.AblationConfig(
+        _settings(shards, tmp_path, seeds=(0,)),
+        variants=("full",),
+        baselines=("cv",),
+        learned_baselines=("lstm", "lstm_cv"),
+    )
+    outcome = sweep.run_ablation(config, runner=FakeRunner())
+    assert sorted(FakeRunner.calls) == sorted(
+        ["trajllm-full-k5-f1-s0", "lstm-full-k5-f1-s0", "lstm_cv-full-k5-f1-s0"]
+    )
+    data = json.loads(outcome.tables["ablation_k5"]["json"].read_text())
+    models = [r["model"] for r in data["rows"]]
+    assert "LSTM (baseline, learned)" in models
+    assert "LSTM + CV anchor (baseline, learned)" in models
+    seen: dict[str, Any] = {}
+
+    def fake_run(config: sweep.AblationConfig, console: Any = None) -> sweep.SweepOutcome:
+        seen["config"] = config
+        return sweep.SweepOutcome()
+
+    monkeypatch.setattr(sweep, "run_ablation", fake_run)
+    place = ["ablate", "--shards", str(shards), "--out", str(tmp_path)]
+    for flags, expected in (
+        ([], ("lstm",)),
+        (["--lstm-cv"], ("lstm", "lstm_cv")),
+        (["--lstm-cv", "--no-lstm"], ("lstm_cv",)),
+    ):
+        result = CliRunner().invoke(_app, [*place, *flags])
+        assert result.exit_code == 0, result.output
+        assert seen["config"].learned_baselines == expected
+
+
 def test_demo_orchestration_with_a_stand_in_trainer(tmp_path: Path) -> None:
     """synth -> convert -> ablation -> few-shot -> summary (runs faked; data, baselines,
     tables and curves real); a rerun reuses the data and every run."""

@@ -7,8 +7,8 @@ With ``mode_prior="constant_velocity"`` the decoder's logits become
 where mu_k are mode k's locations (``sg``: detached, so the prior trains only the
 classifier, never pulls the trajectories), c_t = p_0 + t * dt * v is the target's
 constant-velocity extrapolation (p_0 its current position, v = (p_0 - p_{-1}) / dt
-from the last two valid history points, 0 with fewer; the same rule as
-``baselines.physics.constant_velocity``), S = ``POSITION_SCALE`` (10 m) and
+from the last two valid history points, 0 with fewer: ``trajbench.kinematics``, the same
+rule as ``baselines.physics.constant_velocity``), S = ``POSITION_SCALE`` (10 m) and
 ``beta = softplus(w)`` one learned scalar, initialised at 1 (a mode 10 m from the
 extrapolation starts e times less likely). The winner cross-entropy trains w with the
 head's MLP. Why: the MLP learns the training scenes' ranking but it does not transfer
@@ -24,27 +24,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trajbench import schema
+from trajbench.kinematics import DT_S, constant_velocity_path
 from trajllm.encoder import POSITION_SCALE
 
-DT_S = 1.0 / schema.SAMPLE_RATE_HZ
-
-
-def constant_velocity_path(
-    history: torch.Tensor, history_mask: torch.Tensor, steps: int, dt: float = DT_S
-) -> torch.Tensor:
-    """c [B, F, 2] = p_0 + t * dt * v for t = 1..F, from a [B, H, 2] history whose last
-    index is the current position; v uses the last two points when both are valid
-    (trailing valid count >= 2), else v = 0."""
-    mask = history_mask.bool()
-    p0 = history[:, -1]
-    if history.shape[1] >= 2:
-        has_two = mask[:, -1] & mask[:, -2]
-        velocity = torch.where(has_two[:, None], (p0 - history[:, -2]) / dt, torch.zeros_like(p0))
-    else:
-        velocity = torch.zeros_like(p0)
-    t = dt * torch.arange(1, steps + 1, device=history.device, dtype=history.dtype)
-    return p0[:, None] + t[None, :, None] * velocity[:, None]
+__all__ = ["DT_S", "ConstantVelocityPrior", "constant_velocity_path"]
 
 
 class ConstantVelocityPrior(nn.Module):

@@ -126,6 +126,12 @@ def register(app: typer.Typer) -> None:
         no_lstm: bool = typer.Option(
             False, "--no-lstm", help="Do not train the learned LSTM baseline."
         ),
+        lstm_cv: bool = typer.Option(
+            False,
+            "--lstm-cv",
+            help="Also train the LSTM with the constant-velocity trajectory anchor (model "
+            "lstm_cv): the control for --model-option trajectory_anchor=constant_velocity.",
+        ),
         bootstrap: o.Bootstrap = 1000,
         bootstrap_seed: o.BootstrapSeed = 0,
         report_checkpoint: o.ReportCheckpoint = "selected",
@@ -155,7 +161,7 @@ def register(app: typer.Typer) -> None:
             if set(chosen) <= set(VARIANTS)
             else chosen,
             baselines=() if no_baselines else str_list(baselines),
-            learned_baselines=() if no_lstm else ("lstm",),
+            learned_baselines=(() if no_lstm else ("lstm",)) + (("lstm_cv",) if lstm_cv else ()),
             bootstrap=bootstrap,
             bootstrap_seed=bootstrap_seed,
         )

@@ -16,7 +16,7 @@ from trajbench.errors import ConfigError
 from trajbench.training import TrainingOptions, TrainingViews
 from trajllm.config import VARIANTS
 
-MODELS = ("trajllm", "lstm")
+MODELS = ("trajllm", "lstm", "lstm_cv")
 PRESETS = _training.PRESETS
 LR_SCHEDULES = _training.LR_SCHEDULES
 # RunConfig keys of config.json files written before TrainingOptions (read by from_dict)

@@ -1,5 +1,6 @@
 """Model factories: how ``RunConfig(model=...)`` builds its model and how a checkpoint
-rebuilds it (:func:`register_model`; ``trajllm`` and ``lstm`` are registered here)."""
+rebuilds it (:func:`register_model`; ``trajllm``, ``lstm`` and ``lstm_cv`` are registered
+here)."""
 
 from __future__ import annotations
 
@@ -89,15 +90,19 @@ def _rebuild_trajllm(values: Mapping[str, Any]) -> nn.Module:
     return module
 
 
-def _build_lstm(config: RunConfig) -> BuiltModel:
-    """The learned baseline (the preset's hidden size), trained with the same options."""
+def _build_lstm(config: RunConfig, trajectory_anchor: bool = False) -> BuiltModel:
+    """The learned baseline (the preset's hidden size), trained with the same options;
+    ``trajectory_anchor``: model ``lstm_cv`` (its positions are residuals on the target's
+    constant-velocity path, :mod:`baselines.learned`)."""
     if config.training.model_options:
         raise ConfigError(
             f"--model-option {sorted(config.training.model_options)}: Traj-LLM model options "
             "do not apply to the LSTM baseline (it has its own config)"
         )
     hyper = _trajllm_config(config, model_options=False)
-    values = {"k": config.k, "hidden": int(hyper.hidden)}
+    values: dict[str, Any] = {"k": config.k, "hidden": int(hyper.hidden)}
+    if trajectory_anchor:  # absent for "lstm": its stored configs stay as they were
+        values["trajectory_anchor"] = True
     return BuiltModel(
         module=build_learned_baseline(**values),
         config=values,
@@ -105,13 +110,22 @@ def _build_lstm(config: RunConfig) -> BuiltModel:
     )
 
 
+def _build_lstm_cv(config: RunConfig) -> BuiltModel:
+    return _build_lstm(config, trajectory_anchor=True)
+
+
 def _rebuild_lstm(values: Mapping[str, Any]) -> nn.Module:
-    module: nn.Module = build_learned_baseline(k=int(values["k"]), hidden=int(values["hidden"]))
+    module: nn.Module = build_learned_baseline(
+        k=int(values["k"]),
+        hidden=int(values["hidden"]),
+        trajectory_anchor=bool(values.get("trajectory_anchor", False)),
+    )
     return module
 
 
 register_model("trajllm", _build_trajllm, _rebuild_trajllm)
 register_model("lstm", _build_lstm, _rebuild_lstm)
+register_model("lstm_cv", _build_lstm_cv, _rebuild_lstm)
 
 
 def _factory(name: str) -> ModelFactory:

@@ -24,6 +24,8 @@ from trajbench.sweep.baseline_eval import (
 from trajbench.sweep.describe import make_provenance, trainable_parameters
 from trajbench.sweep.runs import Runner, execute_runs
 from trajbench.sweep.settings import (
+    DEFAULT_LEARNED_BASELINES,
+    LEARNED_BASELINE_LABELS,
     LEARNED_BASELINES,
     VARIANT_LABELS,
     VARIANT_PARTS,
@@ -48,7 +50,7 @@ class AblationConfig:
     settings: SweepSettings
     variants: tuple[str, ...] = VARIANTS
     baselines: tuple[str, ...] | None = None  # None: every registered baseline
-    learned_baselines: tuple[str, ...] = LEARNED_BASELINES
+    learned_baselines: tuple[str, ...] = DEFAULT_LEARNED_BASELINES
     bootstrap: int = 1000  # resamples of every interval (>= 100)
     bootstrap_seed: int = 0
 
@@ -116,7 +118,7 @@ def ablation_table(
     for model in sorted({r.spec.model for r in runs if r.spec.model != "trajllm"}):
         chosen = [r for r in runs if r.spec.model == model and r.spec.k == k]
         cells = {
-            "model": f"{model.upper()} (baseline, learned)",
+            "model": LEARNED_BASELINE_LABELS.get(model, f"{model.upper()} (baseline, learned)"),
             "llm": False,
             "lora": False,
             "lane": False,

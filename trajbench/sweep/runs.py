@@ -25,6 +25,7 @@ from trajbench.run_record import DONE_FILE, RunRecord, is_finished
 from trajbench.sweep.settings import (
     _OFFROAD_KEYS,
     LAST_EVAL_DIR,
+    LEARNED_BASELINES,
     METRICS,
     RunResult,
     RunSpec,
@@ -170,14 +171,14 @@ def _run_job(job: _Job) -> RunResult:
 
 # Cost of one training step relative to the full model's, measured on this project's CPU
 # (tiny preset, 1 thread: the LLM variants ~15-25 samples/s, w/o LLM ~2.5x faster, the
-# LSTM ~20x); only the order in which runs are handed to the pool depends on it.
+# LSTMs ~20x); only the order in which runs are handed to the pool depends on it.
 LSTM_STEP_COST = 0.05
 NO_LLM_STEP_COST = 0.4
 
 
 def relative_cost(spec: RunSpec, default_steps: int) -> float:
     """Expected cost of a run, ``steps x relative step cost`` (the full model's step = 1)."""
-    if spec.model == "lstm":
+    if spec.model in LEARNED_BASELINES:
         per_step = LSTM_STEP_COST
     elif spec.variant == "no_llm":
         per_step = NO_LLM_STEP_COST

@@ -22,7 +22,16 @@ from trajllm.config import VARIANT_LABELS, VARIANT_PARTS, VARIANT_TABLE_ORDER
 
 # Paper order of Tables V / VI (the labels and parts are trajllm.config's).
 VARIANTS = VARIANT_TABLE_ORDER
-LEARNED_BASELINES = ("lstm",)
+# The learned baselines a sweep can train (trajbench.experiment's model names), their
+# table labels, and the ones an ablation trains unless told otherwise. ``lstm_cv`` is the
+# LSTM with the constant-velocity trajectory anchor: the control for Traj-LLM's
+# --model-option trajectory_anchor=constant_velocity (``ablate --lstm-cv``).
+LEARNED_BASELINES = ("lstm", "lstm_cv")
+LEARNED_BASELINE_LABELS = {
+    "lstm": "LSTM (baseline, learned)",
+    "lstm_cv": "LSTM + CV anchor (baseline, learned)",
+}
+DEFAULT_LEARNED_BASELINES = ("lstm",)
 # Metric names as trajbench.metrics writes them, each at k = 1 and k = K ("{name}_{k}");
 # the two miss rates always under their own names, never a bare "MR".
 METRICS = METRIC_NAMES
@@ -237,7 +246,9 @@ def split_size(shards: Path, split: str) -> int:
 
 __all__ = [
     "LAST_EVAL_DIR",
+    "DEFAULT_LEARNED_BASELINES",
     "LEARNED_BASELINES",
+    "LEARNED_BASELINE_LABELS",
     "METRICS",
     "REPORT_CHECKPOINTS",
     "VARIANTS",
