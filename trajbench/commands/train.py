@@ -38,7 +38,9 @@ def register(app: typer.Typer) -> None:
             0, "--seed", help="Seed of the model init, data order and subset."
         ),
         model: str = typer.Option(
-            "trajllm", "--model", help="trajllm | lstm (the learned baseline)."
+            "trajllm",
+            "--model",
+            help="trajllm | lstm (the learned baseline) | lstm_cv (the LSTM, CV-anchored).",
         ),
         resume: bool = typer.Option(
             False, "--resume", help="Continue an unfinished run from checkpoints/last.pt."
