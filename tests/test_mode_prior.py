@@ -12,9 +12,10 @@ from test_trajllm import make_batch
 
 from baselines.physics import constant_velocity, history_kinematics
 from trajbench.errors import ConfigError
+from trajbench.kinematics import DT_S, constant_velocity_path
 from trajllm import build_model, preset
 from trajllm.encoder import POSITION_SCALE
-from trajllm.mode_prior import DT_S, ConstantVelocityPrior, constant_velocity_path
+from trajllm.mode_prior import ConstantVelocityPrior
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

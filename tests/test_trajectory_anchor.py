@@ -9,9 +9,9 @@ import torch
 from test_trajllm import make_batch
 
 from trajbench.errors import ConfigError
+from trajbench.kinematics import constant_velocity_path
 from trajllm import build_model, preset
 from trajllm.config import TrajLLMConfig
-from trajllm.mode_prior import constant_velocity_path
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -24,10 +24,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trajbench.kinematics import DT_S, constant_velocity_path
+from trajbench.kinematics import constant_velocity_path
 from trajllm.encoder import POSITION_SCALE
-
-__all__ = ["DT_S", "ConstantVelocityPrior", "constant_velocity_path"]
 
 
 class ConstantVelocityPrior(nn.Module):

@@ -7,7 +7,7 @@
     p, M'  = LaneAwareModule(s_target, f~) (variant no_lane: absent, M' empty)
     mu, b, pi = LaplaceDecoder(g_target, s_target, M')
     mu    <- mu + c                 (option trajectory_anchor: c the target's constant-
-                                     velocity extrapolation, trajllm.mode_prior)
+                                     velocity extrapolation, trajbench.kinematics)
     pi    <- pi - beta * d          (option mode_prior, trajllm.mode_prior)
 
 ``forward`` returns a :class:`TrajLLMOutput`; ``loss`` the dict of terms
@@ -24,6 +24,7 @@ from torch import nn
 from trajbench.data import Batch
 from trajbench.errors import ConfigError
 from trajbench.interface import Prediction
+from trajbench.kinematics import constant_velocity_path
 from trajllm.config import TrajLLMConfig
 from trajllm.decoder import LaplaceDecoder
 from trajllm.encoder import SparseContextEncoder
@@ -31,7 +32,7 @@ from trajllm.lane import LaneAwareModule
 from trajllm.llm import InteractionModule
 from trajllm.llm import backbone_label as _backbone_label
 from trajllm.losses import lane_loss, regression_and_classification
-from trajllm.mode_prior import ConstantVelocityPrior, constant_velocity_path
+from trajllm.mode_prior import ConstantVelocityPrior
 
 
 @dataclass

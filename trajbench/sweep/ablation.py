@@ -118,7 +118,7 @@ def ablation_table(
     for model in sorted({r.spec.model for r in runs if r.spec.model != "trajllm"}):
         chosen = [r for r in runs if r.spec.model == model and r.spec.k == k]
         cells = {
-            "model": LEARNED_BASELINE_LABELS.get(model, f"{model.upper()} (baseline, learned)"),
+            "model": LEARNED_BASELINE_LABELS[model],
             "llm": False,
             "lora": False,
             "lane": False,
