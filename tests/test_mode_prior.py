@@ -1,5 +1,5 @@
 """The constant-velocity mode prior (trajllm.mode_prior): its path, its logit term, what it
-trains, and that it is off in every preset (tiny, seeded)."""
+trains, and that it is on in tiny only (off in small and paper) (tiny, seeded)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,7 @@ from baselines.physics import constant_velocity, history_kinematics
 from trajbench.errors import ConfigError
 from trajbench.kinematics import DT_S, constant_velocity_path
 from trajllm import build_model, preset
+from trajllm.config import base_preset
 from trajllm.encoder import POSITION_SCALE
 from trajllm.mode_prior import ConstantVelocityPrior
 
@@ -56,11 +57,13 @@ def test_prior_trains_beta_and_never_the_locations() -> None:
 
 
 def test_model_with_the_prior_trains_and_keeps_its_initial_weights() -> None:
-    """Off by default (no parameter); on, the other weights start identical and the
-    logits differ by exactly the prior's term."""
+    """Off (no parameter); on, the other weights start identical and the logits differ by
+    exactly the prior's term."""
     batch = make_batch()
-    plain = build_model(preset("tiny"))
-    with_prior = build_model(preset("tiny", mode_prior="constant_velocity"))
+    plain = build_model(preset("tiny", mode_prior="none", trajectory_anchor="none"))
+    with_prior = build_model(
+        preset("tiny", mode_prior="constant_velocity", trajectory_anchor="none")
+    )
     assert plain.mode_prior is None
     assert not any("mode_prior" in name for name, _ in plain.named_parameters())
     plain_state = plain.state_dict()
@@ -79,8 +82,14 @@ def test_model_with_the_prior_trains_and_keeps_its_initial_weights() -> None:
     assert with_prior.mode_prior.raw_beta.grad is not None
 
 
-@pytest.mark.parametrize("name", ["tiny", "small", "paper"])
-def test_off_in_every_preset_and_validated(name: str) -> None:
-    assert preset(name).mode_prior == "none"
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [("tiny", "constant_velocity"), ("small", "none"), ("paper", "none")],
+)
+def test_on_in_tiny_off_in_small_and_paper_and_validated(name: str, expected: str) -> None:
+    """tiny turns it on (measured, trajectory-anchor/decision.md); paper stays the paper;
+    the base every run's identity is measured from never has it."""
+    assert preset(name).mode_prior == expected
+    assert base_preset(name).mode_prior == "none"
     with pytest.raises(ConfigError, match="mode_prior"):
         preset(name, mode_prior="kalman")

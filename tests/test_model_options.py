@@ -20,6 +20,7 @@ from trajbench.errors import ConfigError
 from trajbench.schema import atomic_write_json
 from trajbench.sweep import model_options as mo
 from trajbench.training import TrainingOptions
+from trajllm.config import preset_options
 
 
 @pytest.fixture(scope="module")
@@ -277,11 +278,22 @@ SPECS = (
 )
 
 
-def test_identity_is_unchanged_without_model_options(shards: Path, tmp_path: Path) -> None:
-    settings = _settings(shards, tmp_path)
+# tiny's base: the preset without the options it turns on itself (trajllm.config)
+TINY_BASE = {"mode_prior": "none", "trajectory_anchor": "none"}
+TINY_DEFAULTS_SUFFIX = mo.identity_suffix(preset_options("tiny"))
+
+
+def test_identity_is_unchanged_for_the_base_config(shards: Path, tmp_path: Path) -> None:
+    """The preset's base config keeps the names runs had before model options existed;
+    the preset as it is (tiny turns two options on) is named by those options."""
+    settings = _settings(shards, tmp_path, model_options=TINY_BASE)
+    default = _settings(shards, tmp_path)
     assert settings.fingerprint() == _hash_before_model_options(settings)
+    assert default.fingerprint() == settings.fingerprint()
     for spec in SPECS:
         assert sweep.run_name(spec, settings) == spec.name
+        suffix = TINY_DEFAULTS_SUFFIX if spec.model == "trajllm" else ""
+        assert sweep.run_name(spec, default) == spec.name + suffix
     # the names of d15218f, written out
     assert [s.name for s in SPECS] == [
         "trajllm-full-k5-f1-s0",
@@ -291,10 +303,12 @@ def test_identity_is_unchanged_without_model_options(shards: Path, tmp_path: Pat
 
 
 def test_a_model_option_changes_the_traj_llm_runs_only(shards: Path, tmp_path: Path) -> None:
-    plain = _settings(shards, tmp_path)
-    soft = _settings(shards, tmp_path, model_options={"mode_target": "soft"})
+    plain = _settings(shards, tmp_path, model_options=TINY_BASE)
+    soft = _settings(shards, tmp_path, model_options={**TINY_BASE, "mode_target": "soft"})
     hot = _settings(
-        shards, tmp_path, model_options={"mode_target": "soft", "mode_temperature": 2.0}
+        shards,
+        tmp_path,
+        model_options={**TINY_BASE, "mode_target": "soft", "mode_temperature": 2.0},
     )
     # the folder shared by every run of the sweep keeps its hash (the LSTM's runs live there)
     assert plain.runs_dir() == soft.runs_dir() == hot.runs_dir()
@@ -308,7 +322,9 @@ def test_a_model_option_changes_the_traj_llm_runs_only(shards: Path, tmp_path: P
             assert name.startswith(before + "-mo") and len(name) == len(before) + 11
     assert names["soft"][:2] != names["hot"][:2]
     # the identity is the typed value: 2 and 2.0 for a float field are the same run
-    two = _settings(shards, tmp_path, model_options={"mode_target": "soft", "mode_temperature": 2})
+    two = _settings(
+        shards, tmp_path, model_options={**TINY_BASE, "mode_target": "soft", "mode_temperature": 2}
+    )
     two.validate()
     assert sweep.run_name(SPECS[0], two) == names["hot"][0]
 
@@ -371,8 +387,14 @@ def test_the_tables_say_which_model_options_were_set(
     import trajbench.sweep.ablation as ablation
 
     monkeypatch.setattr(ablation, "trainable_parameters", lambda spec, settings: 10)
-    plain_out, soft_out = tmp_path / "plain", tmp_path / "soft"
-    for out, options in ((plain_out, {}), (soft_out, {"mode_target": "soft"})):
+    preset_note = "(mode_prior, trajectory_anchor: preset tiny's defaults)"
+    cases = (
+        ("base", TINY_BASE),
+        ("default", {}),
+        ("soft", {"mode_target": "soft"}),
+    )
+    for label, options in cases:
+        out = tmp_path / label
         runner = RecordingRunner()
         config = sweep.AblationConfig(
             _settings(shards, out, steps=2, model_options=options),
@@ -382,22 +404,27 @@ def test_the_tables_say_which_model_options_were_set(
         outcome = sweep.run_ablation(config, runner=runner)
         markdown = outcome.tables["ablation_k5"]["md"].read_text()
         provenance = json.loads(outcome.tables["ablation_k5"]["json"].read_text())["provenance"]
-        if options:
-            assert "- model options: mode_target=soft\n" in markdown
-            assert "Model options (mode_target=soft): set by --model-option" in markdown
-            assert provenance["extra"]["model options"] == "mode_target=soft"
-            trajllm = [n for n in runner.trained if n.startswith("trajllm-")]
-            assert len(trajllm) == 2 and all("-mo" in n for n in trajllm)
-            assert all(runner.trained[n] == {"mode_target": "soft"} for n in trajllm)
-            assert "lstm-full-k5-f1-s0" in runner.trained  # the LSTM's folder is unchanged
-        else:
-            assert "- model options: none\n" in markdown and "Model options (" not in markdown
+        trajllm = [n for n in runner.trained if n.startswith("trajllm-")]
+        assert len(trajllm) == 2
+        assert all(runner.trained[n] == options for n in trajllm)
+        assert "lstm-full-k5-f1-s0" in runner.trained  # the LSTM's folder is unchanged
+        if label == "base":
+            assert "- model options: none\n" in markdown and "Model options" not in markdown
             assert provenance["extra"]["model options"] == "none"
-            assert sorted(runner.trained) == [
-                "lstm-full-k5-f1-s0",
-                "trajllm-full-k5-f1-s0",
-                "trajllm-no_llm-k5-f1-s0",
-            ]
+            assert sorted(trajllm) == ["trajllm-full-k5-f1-s0", "trajllm-no_llm-k5-f1-s0"]
+            continue
+        shown = (
+            "mode_prior=constant_velocity, trajectory_anchor=constant_velocity"
+            if label == "default"
+            else "mode_prior=constant_velocity, mode_target=soft, "
+            "trajectory_anchor=constant_velocity"
+        )
+        assert f"- model options: {shown} {preset_note}\n" in markdown
+        assert f"Model options beyond the paper ({shown} {preset_note}): on every" in markdown
+        assert provenance["extra"]["model options"] == f"{shown} {preset_note}"
+        assert all("-mo" in n for n in trajllm)
+        if label == "default":  # the preset's options alone: the name says them
+            assert all(n.endswith(TINY_DEFAULTS_SUFFIX) for n in trajllm)
 
 
 # ------------------------------------------------------------------------ the model

@@ -1,6 +1,6 @@
 """The constant-velocity trajectory anchor (option ``trajectory_anchor``): the locations
 are residuals on the target's constant-velocity extrapolation, it adds no parameter, it
-trains, and it is off in every preset (tiny, seeded)."""
+trains, and it is on in tiny only (off in small and paper) (tiny, seeded)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ from test_trajllm import make_batch
 from trajbench.errors import ConfigError
 from trajbench.kinematics import constant_velocity_path
 from trajllm import build_model, preset
-from trajllm.config import TrajLLMConfig
+from trajllm.config import TrajLLMConfig, base_preset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -20,8 +20,10 @@ def test_locations_are_the_plain_ones_plus_the_path() -> None:
     """Same weights (no parameter added), eval mode: loc differs by exactly c; the scales
     and (without the mode prior) the logits do not change."""
     batch = make_batch()
-    plain = build_model(preset("tiny")).eval()
-    anchored = build_model(preset("tiny", trajectory_anchor="constant_velocity")).eval()
+    plain = build_model(preset("tiny", mode_prior="none", trajectory_anchor="none")).eval()
+    anchored = build_model(
+        preset("tiny", mode_prior="none", trajectory_anchor="constant_velocity")
+    ).eval()
     assert plain.state_dict().keys() == anchored.state_dict().keys()
     out_plain, out_anchored = plain(batch), anchored(batch)
     path = constant_velocity_path(batch.target_history, batch.target_history_mask, 12)
@@ -39,7 +41,9 @@ def test_with_the_mode_prior_the_distance_is_the_residual() -> None:
     ).eval()
     out = both(batch)
     assert both.mode_prior is not None
-    without = build_model(preset("tiny", trajectory_anchor="constant_velocity")).eval()
+    without = build_model(
+        preset("tiny", trajectory_anchor="constant_velocity", mode_prior="none")
+    ).eval()
     expected = without(batch).mode_logits + both.mode_prior(
         out.loc, batch.target_history, batch.target_history_mask
     )
@@ -50,7 +54,9 @@ def test_anchored_model_trains() -> None:
     """Every location parameter gets a gradient and a few steps lower the loss."""
     torch.manual_seed(0)
     batch = make_batch()
-    model = build_model(preset("tiny", trajectory_anchor="constant_velocity")).train()
+    model = build_model(
+        preset("tiny", trajectory_anchor="constant_velocity", mode_prior="none")
+    ).train()
     optimiser = torch.optim.Adam(model.parameters(), lr=1e-3)
     losses = []
     for _ in range(15):
@@ -64,9 +70,13 @@ def test_anchored_model_trains() -> None:
     assert losses[-1] < losses[0]
 
 
-@pytest.mark.parametrize("name", ["tiny", "small", "paper"])
-def test_off_in_every_preset_and_validated(name: str) -> None:
-    assert preset(name).trajectory_anchor == "none"
+@pytest.mark.parametrize(
+    ("name", "expected"),
+    [("tiny", "constant_velocity"), ("small", "none"), ("paper", "none")],
+)
+def test_on_in_tiny_off_in_small_and_paper_and_validated(name: str, expected: str) -> None:
+    assert preset(name).trajectory_anchor == expected
+    assert base_preset(name).trajectory_anchor == "none"
     with pytest.raises(ConfigError, match="trajectory_anchor must be one of"):
         preset(name, trajectory_anchor="kalman")
 

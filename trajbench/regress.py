@@ -110,6 +110,7 @@ from trajbench.schema import atomic_write_json
 from trajbench.schema.manifest import Manifest
 from trajbench.sweep import evaluate_predictor, synthetic_shards
 from trajbench.training import NO_SELECTION, TrainingOptions, TrainingViews
+from trajllm.config import identity_options
 
 BASELINE_FORMAT = 2  # 1: one seed, no measured spread (refused by the check)
 # Package data (``leaderboards/__init__.py``): the checkout's file in an editable install.
@@ -483,6 +484,28 @@ def load_baseline(path: Path, upgrade: bool = False) -> dict[str, Any]:
     return data
 
 
+def model_identity(config: RegressConfig) -> dict[str, Any]:
+    """The Traj-LLM model options in effect beyond the preset's base
+    (:func:`trajllm.config.identity_options`: the preset's own and the stored ones)."""
+    return identity_options(config.preset, dict(config.training.model_options))
+
+
+def check_model_identity(config: RegressConfig, baseline: Mapping[str, Any], path: Path) -> None:
+    """ConfigError unless the baseline was recorded with the model this code trains:
+    its ``model_options_in_effect`` (``{}`` in a file written before the key existed,
+    all of which trained the preset's base) equals :func:`model_identity`. A preset that
+    turned an option on would otherwise be compared with numbers of another model."""
+    recorded = dict(baseline.get("model_options_in_effect") or {})
+    current = model_identity(config)
+    if recorded != current:
+        raise ConfigError(
+            f"{path}: recorded with Traj-LLM options {recorded or 'none'} beyond preset "
+            f"{config.preset}'s base, but this code trains {current or 'none'} (a preset "
+            f"default or --model-option changed); re-record it with "
+            f"`{UPDATE_COMMAND.format(path=path)}` and commit it"
+        )
+
+
 def baseline_payload(
     config: RegressConfig, measurement: Measurement, previous: Mapping[str, Any] | None
 ) -> dict[str, Any]:
@@ -522,6 +545,7 @@ def baseline_payload(
         "Traj-LLM at least spread.allowed = z * sd * sqrt(2 / n), sd the seed-to-seed "
         "standard deviation over spread.seeds (trained at --update), n = len(config.seeds).",
         "config": config.to_dict(),
+        "model_options_in_effect": model_identity(config),
         "tolerance": tolerance,
         "spread": spread,
         "data_fingerprint": measurement.data_fingerprint,

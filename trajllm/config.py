@@ -89,13 +89,15 @@ class TrajLLMConfig:
       cross-entropy against ``softmax_k(-ADE_k / mode_temperature)`` (ADE in metres).
     - ``detach_mode_head``: the probability head reads the mode features detached, so
       the classification loss trains the head only and never the mode features.
-    - ``mode_prior`` (beyond the paper; ``none`` in every preset): ``constant_velocity``
+    - ``mode_prior`` (beyond the paper; on in ``tiny``, off in ``small`` and ``paper``,
+      see :func:`preset_options`): ``constant_velocity``
       adds ``-beta * d_k`` to each mode's logit, with ``d_k`` the mean distance (in units
       of ``POSITION_SCALE``) between mode k's detached locations and the target's
       constant-velocity extrapolation, and ``beta = softplus(w) >= 0`` one learned scalar
       (see :mod:`trajllm.mode_prior`). One scalar cannot memorise the training scenes,
       which the head's MLP does (``docs/mode-head-diagnosis.md``).
-    - ``trajectory_anchor`` (beyond the paper; ``none`` in every preset):
+    - ``trajectory_anchor`` (beyond the paper; on in ``tiny``, off in ``small`` and
+      ``paper``, see :func:`preset_options`):
       ``constant_velocity`` makes the decoder's locations residuals on the target's
       constant-velocity extrapolation, ``mu_{k,t} = c_t + S * sum_{u<=t} d_{k,u}`` (the
       same ``c`` as the mode prior), so an untrained model predicts about that
@@ -268,9 +270,53 @@ _PRESETS: dict[str, dict[str, Any]] = {
 
 PRESETS = tuple(_PRESETS)
 
+# Options beyond the paper that a preset turns on over its base values (``_PRESETS``),
+# each chosen by a measurement recorded before it was made a default:
+# ``tiny`` takes the mode prior and the trajectory anchor
+# (leaderboards/results/real-nuscenes-mini-scenarionet/trajectory-anchor/decision.md: rule
+# written before the runs, met on train_val at 10 % and 100 % of the data). ``paper``
+# stays the published model. They are part of a run's identity
+# (:func:`identity_options`), so a run trained before a preset turned one on is never
+# taken for a run of the preset as it is now.
+_PRESET_OPTIONS: dict[str, dict[str, Any]] = {
+    "tiny": {"mode_prior": "constant_velocity", "trajectory_anchor": "constant_velocity"},
+    "small": {},
+    "paper": {},
+}
+
+
+def preset_options(name: str) -> dict[str, Any]:
+    """The beyond-the-paper options preset ``name`` turns on over its base values
+    (``{}`` for ``paper``); :func:`preset` applies them."""
+    if name not in _PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
+    return dict(_PRESET_OPTIONS.get(name, {}))
+
+
+def base_preset(name: str) -> TrajLLMConfig:
+    """Preset ``name`` without its :func:`preset_options`: the reference a run's
+    :func:`identity_options` are measured from."""
+    if name not in _PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
+    return TrajLLMConfig(**_PRESETS[name])
+
+
+def identity_options(name: str, options: dict[str, Any]) -> dict[str, Any]:
+    """What sets a run of preset ``name`` with model ``options`` apart from the preset's
+    base: ``{**preset_options(name), **options}`` less every entry equal to the base
+    value (sorted keys). The same model config always gives the same dict, whether a
+    value came from the preset or from ``--model-option``; ``{}`` is the base itself."""
+    base = base_preset(name)
+    merged = {**preset_options(name), **dict(options)}
+    unknown = sorted(set(merged) - {f.name for f in fields(TrajLLMConfig)})
+    if unknown:
+        raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
+    return {k: merged[k] for k in sorted(merged) if getattr(base, k) != merged[k]}
+
 
 def preset(name: str, **overrides: Any) -> TrajLLMConfig:
-    """The named preset with ``overrides`` applied (None values are ignored).
+    """The named preset (its base values and :func:`preset_options`) with ``overrides``
+    applied (None values are ignored).
 
     When ``num_modes`` is overridden and ``top_c`` is not, ``top_c`` follows
     :func:`default_top_c`.
@@ -281,7 +327,7 @@ def preset(name: str, **overrides: Any) -> TrajLLMConfig:
     unknown = sorted(set(overrides) - known)
     if unknown:
         raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
-    values = dict(_PRESETS[name])
+    values = {**_PRESETS[name], **_PRESET_OPTIONS.get(name, {})}
     values.update({k: v for k, v in overrides.items() if v is not None})
     if "num_modes" in overrides and overrides["num_modes"] is not None and "top_c" not in overrides:
         values["top_c"] = default_top_c(int(overrides["num_modes"]))

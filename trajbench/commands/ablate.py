@@ -130,7 +130,8 @@ def register(app: typer.Typer) -> None:
             False,
             "--lstm-cv",
             help="Also train the LSTM with the constant-velocity trajectory anchor (model "
-            "lstm_cv): the control for --model-option trajectory_anchor=constant_velocity.",
+            "lstm_cv): the control for Traj-LLM's trajectory_anchor=constant_velocity "
+            "(on in the tiny preset, or set by --model-option).",
         ),
         bootstrap: o.Bootstrap = 1000,
         bootstrap_seed: o.BootstrapSeed = 0,

@@ -47,7 +47,7 @@ def register(app: typer.Typer) -> None:
         sqrt(2 / n) from the seed spread measured at --update, all stored in the
         baseline). Exit 1 and a table of what got worse on a regression."""
         from trajbench import regress as r
-        from trajbench.sweep.model_options import describe
+        from trajbench.sweep.model_options import describe_in_effect
 
         console = Console()
         baseline = baseline or r.DEFAULT_BASELINE
@@ -74,13 +74,17 @@ def register(app: typer.Typer) -> None:
             f"{', '.join(config.baselines)} on {config.scenes} synthetic scenes (seed "
             f"{config.synth_seed}), evaluated on {config.val_split}"
             + (
-                f"; Traj-LLM model options {describe(config.training.model_options)}"
-                if config.training.model_options
+                f"; Traj-LLM model options {in_effect}"
+                if (in_effect := describe_in_effect(config.training.model_options, config.preset))
+                != "none"
                 else ""
             ),
             highlight=False,
             soft_wrap=True,
         )
+        if not update:
+            assert previous is not None
+            r.check_model_identity(config, previous, baseline)  # before any training
         seeds = config.spread_seeds if update else config.seeds
         console.print(
             f"Traj-LLM seeds {', '.join(map(str, seeds))}"

@@ -13,8 +13,7 @@ from trajbench import provenance as prov
 from trajbench import tables
 from trajbench.manifest import Manifest
 from trajbench.sweep.baseline_eval import sweep_caps
-from trajbench.sweep.model_options import apply_model_options
-from trajbench.sweep.model_options import describe as describe_model_options
+from trajbench.sweep.model_options import apply_model_options, describe_in_effect
 from trajbench.sweep.settings import RunResult, RunSpec, SweepSettings, split_size
 from trajllm.config import preset as make_preset
 from trajllm.llm import backbone_label
@@ -167,6 +166,8 @@ def make_provenance(
 
 
 def _model_options_text(training: Any) -> str:
-    """The provenance line's value: the ``--model-option`` settings of the Traj-LLM runs
-    (``"mode_target=soft"``), ``"none"`` without any."""
-    return describe_model_options(getattr(training, "model_options", None) or {})
+    """The provenance line's value: the options beyond the preset's base that the
+    Traj-LLM runs have, the preset's own and ``--model-option`` ones
+    (:func:`~trajbench.sweep.model_options.describe_in_effect`), ``"none"`` without any."""
+    options = getattr(training, "model_options", None) or {}
+    return describe_in_effect(options, training.preset)

@@ -6,7 +6,8 @@ and the variant (``replace(preset(P, variant=V, num_modes=K, ...), **options)``,
 every variant of an ablation. The options live in
 :attr:`trajbench.training.TrainingOptions.model_options` as typed values
 (``{"mode_target": "soft", "latent_dim": 8}``) and are part of a Traj-LLM run's identity
-(:func:`identity_suffix`); the baselines (constant velocity, lane following, the LSTM,
+(:func:`identity_suffix` of :func:`trajllm.config.identity_options`, which also counts
+the options a preset turns on itself); the baselines (constant velocity, lane following, the LSTM,
 which has its own config) never see them.
 
 VALUE is parsed by the field's declared type:
@@ -35,7 +36,7 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from trajbench.errors import ConfigError
-from trajllm.config import TrajLLMConfig, preset
+from trajllm.config import TrajLLMConfig, identity_options, preset
 
 FLAG = "--model-option"
 # field -> where it is set instead of --model-option
@@ -211,6 +212,22 @@ def describe(options: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={format_value(options[k])}" for k in sorted(options))
 
 
+def describe_in_effect(options: Mapping[str, Any], preset_name: str) -> str:
+    """The options a Traj-LLM run of ``preset_name`` has beyond the preset's base
+    (:func:`trajllm.config.identity_options`: the preset's own options and ``options``),
+    described; those the preset set are named as its defaults:
+    ``"mode_prior=constant_velocity, trajectory_anchor=constant_velocity (mode_prior,
+    trajectory_anchor: preset tiny's defaults)"``. ``"none"`` for the base config."""
+    effective = identity_options(preset_name, dict(options))
+    if not effective:
+        return "none"
+    from_preset = [key for key in effective if key not in options]
+    text = describe(effective)
+    if from_preset:
+        text += f" ({', '.join(from_preset)}: preset {preset_name}'s defaults)"
+    return text
+
+
 def identity_suffix(options: Mapping[str, Any]) -> str:
     """The run-name suffix of a Traj-LLM run with these options: ``""`` without any (the
     name is the one runs had before model options existed), else ``"-mo"`` + the first 8
@@ -228,6 +245,7 @@ __all__ = [
     "apply_model_options",
     "check_model_options",
     "describe",
+    "describe_in_effect",
     "field_types",
     "format_value",
     "identity_suffix",

@@ -18,14 +18,14 @@ from trajbench.schema import split_row_count
 from trajbench.sweep.model_options import check_model_options, identity_suffix
 from trajbench.training import Splits, TrainingOptions, TrainingViews
 from trajbench.training import resolve_splits as _resolve_run_splits
-from trajllm.config import VARIANT_LABELS, VARIANT_PARTS, VARIANT_TABLE_ORDER
+from trajllm.config import VARIANT_LABELS, VARIANT_PARTS, VARIANT_TABLE_ORDER, identity_options
 
 # Paper order of Tables V / VI (the labels and parts are trajllm.config's).
 VARIANTS = VARIANT_TABLE_ORDER
 # The learned baselines a sweep can train (trajbench.experiment's model names), their
 # table labels, and the ones an ablation trains unless told otherwise. ``lstm_cv`` is the
 # LSTM with the constant-velocity trajectory anchor: the control for Traj-LLM's
-# --model-option trajectory_anchor=constant_velocity (``ablate --lstm-cv``).
+# trajectory_anchor=constant_velocity (tiny's default; ``ablate --lstm-cv``).
 LEARNED_BASELINES = ("lstm", "lstm_cv")
 LEARNED_BASELINE_LABELS = {
     "lstm": "LSTM (baseline, learned)",
@@ -224,11 +224,15 @@ class RunResult:
 
 def run_name(spec: RunSpec, settings: SweepSettings) -> str:
     """The run's folder name under :meth:`SweepSettings.runs_dir`: ``spec.name``, plus
-    the model options' :func:`~trajbench.sweep.model_options.identity_suffix` for a
-    Traj-LLM run (``trajllm-full-k5-f1-s0-mo1a2b3c4d``; no suffix without options)."""
+    the :func:`~trajbench.sweep.model_options.identity_suffix` of a Traj-LLM run's
+    :func:`~trajllm.config.identity_options` (``trajllm-full-k5-f1-s0-mo1a2b3c4d``): the
+    preset's own options and ``--model-option`` together, less values equal to the
+    preset's base, so a run is found again under the same name whichever way its config
+    was reached, and no suffix only for the base config."""
     if spec.model != "trajllm":
         return spec.name
-    return spec.name + identity_suffix(settings.training.model_options)
+    options = identity_options(settings.preset, settings.training.model_options)
+    return spec.name + identity_suffix(options)
 
 
 def resolve_splits(settings: SweepSettings) -> Splits:

@@ -54,9 +54,10 @@ def _published_columns(k: int) -> list[Column]:
 
 
 MODEL_OPTIONS_NOTE = (
-    "Model options ({options}): set by --model-option on every Traj-LLM row over the "
-    "preset and the variant; the baselines (the LSTM included) are trained and evaluated "
-    "without them."
+    "Model options beyond the paper ({options}): on every Traj-LLM row, over the preset's "
+    "base values and the variant (the preset's own defaults and --model-option); the "
+    "baselines are trained and evaluated without them (the LSTM + CV anchor row is "
+    "anchored by its model)."
 )
 
 GROUPS = {"measured": "this project (measured)", "published": "paper (published, nuScenes val)"}
