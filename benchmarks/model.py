@@ -837,6 +837,13 @@ def main() -> None:
     )
     parser.add_argument("--rounds", type=int, default=3, help="alternations of --compare-with")
     parser.add_argument(
+        "--other-optimiser",
+        choices=("plain", "foreach"),
+        default="plain",
+        help="AdamW of the --compare-with tree: plain (5cdb454's loop, issue 11) or foreach "
+        "(the same loop as this tree, to compare the model alone)",
+    )
+    parser.add_argument(
         "--compile",
         action="store_true",
         help="also time torch.compile against eager (the compile:tiny:<device> cases)",
@@ -846,7 +853,9 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     if args.compare_with:
         out = args.output if args.output != RESULTS else ISSUE11
-        r = compare_with(args.compare_with, args.rounds, args.steps or 15, out)
+        r = compare_with(
+            args.compare_with, args.rounds, args.steps or 15, out, args.other_optimiser
+        )
         print(
             f"this {r['this']['revision']}: {r['this']['cpu_ms_median']:.1f} CPU ms/step, "
             f"{r['other']['revision']}: {r['other']['cpu_ms_median']:.1f}; speed-up "
