@@ -80,8 +80,9 @@ def test_records_without_the_option_read_as_eager() -> None:
     legacy = RunConfig.from_dict({"shards": "s", "out": "o", "training": {"steps": 3}})
     assert legacy.training.compile is False
     stored = json.loads(DEFAULT_BASELINE.read_text())
-    assert "compile" not in stored["config"]["training"]
-    training = {"training": stored["config"]["training"]}  # the run's keys are regress's
+    # the committed baseline, as a file written before the option existed
+    older = {k: v for k, v in stored["config"]["training"].items() if k != "compile"}
+    training = {"training": older}  # the run's keys are regress's
     assert RegressConfig.from_dict(training).training.compile is False
 
 

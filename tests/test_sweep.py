@@ -19,6 +19,8 @@ from trajbench.commands.ablate import expand_multi_values
 from trajbench.data import nested_subset
 from trajbench.errors import ConfigError, TrajbenchError
 from trajbench.schema import atomic_write_json
+from trajbench.sweep.model_options import identity_suffix
+from trajllm.config import preset_options
 
 VARIANT_SCORE = {"full": 1.0, "no_lora": 1.1, "no_lane": 1.2, "no_llm": 1.3}
 
@@ -88,8 +90,16 @@ class FakeRunner:
         return result
 
 
+# the run-name suffix of tiny's own options (mode prior + trajectory anchor), which every
+# Traj-LLM run of the preset as it is carries (trajllm.config.identity_options)
+TINY = identity_suffix(preset_options("tiny"))
+
+
 def _spec_of(name: str) -> sweep.RunSpec:
-    model, variant, k, fraction, seed, *steps = name.split("-")  # "-n<steps>" when set
+    """The spec a run folder's name was made from; a Traj-LLM name ends in ``-mo<hash>``
+    for the options in effect (tiny's own included), which is not part of the spec."""
+    parts = [part for part in name.split("-") if not part.startswith("mo")]
+    model, variant, k, fraction, seed, *steps = parts  # "-n<steps>" when set
     return sweep.RunSpec(
         model,
         variant,
@@ -345,7 +355,7 @@ def test_a_failed_run_is_reported_and_the_others_are_kept(shards: Path, tmp_path
     with pytest.raises(TrajbenchError, match=r"(?s)1 of 4 runs failed.*no_lane.*planted failure"):
         sweep.run_ablation(config, runner=FailingRunner())
     done = sorted(p.parent.name for p in tmp_path.glob("runs/*/*/DONE"))
-    assert done == ["trajllm-full-k5-f1-s0", "trajllm-no_llm-k5-f1-s0", "trajllm-no_lora-k5-f1-s0"]
+    assert done == [f"trajllm-{v}-k5-f1-s0{TINY}" for v in ("full", "no_llm", "no_lora")]
 
 
 def test_fewshot_tables_curves_and_nested_subsets(
@@ -691,10 +701,10 @@ def test_ablate_and_fewshot_cli_with_the_real_trainer(tmp_path: Path) -> None:
     assert "(1 reused from earlier)" in result.output  # the 100 % run of the ablation
     fewshot = json.loads((out / "tables" / "fewshot_k5.json").read_text())
     assert [r["train_samples"] for r in fewshot["rows"]] == [4, 8]
-    half = next(out.glob("runs/*/trajllm-full-k5-f0.5-s0/config.json"))
+    half = next(out.glob(f"runs/*/trajllm-full-k5-f0.5-s0{TINY}/config.json"))
     assert json.loads(half.read_text())["data"]["train_samples_used"] == 4  # as the trainer drew it
     # equal budgets: the 50 % run made as many optimizer steps as the full-data run
-    full_run = next(out.glob("runs/*/trajllm-full-k5-f1-s0"))
+    full_run = next(out.glob(f"runs/*/trajllm-full-k5-f1-s0{TINY}"))
     done = [json.loads((d / "DONE").read_text()) for d in (half.parent, full_run)]
     assert [d["final_step"] for d in done] == [2, 2]
     assert json.loads(half.read_text())["training"]["steps_per_epoch"] == 1  # 4 samples, batch 4
@@ -731,7 +741,9 @@ def test_ablate_and_fewshot_cli_with_the_real_trainer(tmp_path: Path) -> None:
     full_row = next(r for r in table["rows"] if r["model"] == "Traj-LLM")
     full_last = json.loads(
         (
-            next(out.glob("runs/*/trajllm-full-k5-f1-s0")) / "eval-last" / "metrics_mini_val.json"
+            next(out.glob(f"runs/*/trajllm-full-k5-f1-s0{TINY}"))
+            / "eval-last"
+            / "metrics_mini_val.json"
         ).read_text()
     )
     assert full_row["minADE_5"]["mean"] == pytest.approx(full_last["metrics"]["minADE_5"])
