@@ -648,7 +648,8 @@ def compare_with(
 
     Each round runs the step case in a fresh subprocess for this tree (``foreach``
     AdamW, as its training loop) and then for ``other`` (``other_optimiser``: ``plain``,
-    the AdamW of 5cdb454's training loop), one torch thread, with ``PYTHONPATH`` and the
+    the AdamW of 5cdb454's training loop, or ``foreach`` to compare the model alone; both
+    are written under ``optimisers``), one torch thread, with ``PYTHONPATH`` and the
     working directory set to the tree. Reported: every run, the median over rounds of
     each tree's per-run median and min, and their ratio (other / this = speed-up), with
     the load average before and after.
@@ -691,7 +692,12 @@ def compare_with(
 
     this, ref = summary(runs["this"]), summary(runs["other"])
     payload = {
-        "goal": "issue 11 item 5: tiny training samples/s >= 1.5x today's code (5cdb454)",
+        "goal": (
+            "issue 11 item 5: tiny training samples/s >= 1.5x today's code (5cdb454)"
+            if other_optimiser == "plain"
+            else "the model alone: a tiny step of this tree against TREE's, the same AdamW"
+        ),
+        "optimisers": {"this": "foreach", "other": other_optimiser},
         "this": {"tree": str(here), "revision": source_revision(), **this},
         "other": {"tree": str(other), "revision": _tree_revision(other), **ref},
         "speedup_cpu_median": ref["cpu_ms_median"] / this["cpu_ms_median"],

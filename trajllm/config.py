@@ -231,10 +231,7 @@ class TrajLLMConfig:
     def from_dict(cls, values: dict[str, Any]) -> TrajLLMConfig:
         """The config stored by :meth:`to_dict`; keys of :data:`LEGACY_VALUES` that are
         absent (a config written before they existed) take their legacy value."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(values) - known)
-        if unknown:
-            raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
+        _check_keys(values)
         return cls(**{**LEGACY_VALUES, **values})
 
 
@@ -285,19 +282,30 @@ _PRESET_OPTIONS: dict[str, dict[str, Any]] = {
 }
 
 
+def _check_preset(name: str) -> None:
+    """ConfigError unless ``name`` is one of :data:`PRESETS`."""
+    if name not in _PRESETS:
+        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
+
+
+def _check_keys(keys: Any) -> None:
+    """ConfigError naming the keys that are not :class:`TrajLLMConfig` fields."""
+    unknown = sorted(set(keys) - {f.name for f in fields(TrajLLMConfig)})
+    if unknown:
+        raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
+
+
 def preset_options(name: str) -> dict[str, Any]:
     """The beyond-the-paper options preset ``name`` turns on over its base values
     (``{}`` for ``paper``); :func:`preset` applies them."""
-    if name not in _PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
-    return dict(_PRESET_OPTIONS.get(name, {}))
+    _check_preset(name)
+    return dict(_PRESET_OPTIONS[name])
 
 
 def base_preset(name: str) -> TrajLLMConfig:
     """Preset ``name`` without its :func:`preset_options`: the reference a run's
     :func:`identity_options` are measured from."""
-    if name not in _PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
+    _check_preset(name)
     return TrajLLMConfig(**_PRESETS[name])
 
 
@@ -308,9 +316,7 @@ def identity_options(name: str, options: dict[str, Any]) -> dict[str, Any]:
     value came from the preset or from ``--model-option``; ``{}`` is the base itself."""
     base = base_preset(name)
     merged = {**preset_options(name), **dict(options)}
-    unknown = sorted(set(merged) - {f.name for f in fields(TrajLLMConfig)})
-    if unknown:
-        raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
+    _check_keys(merged)
     return {k: merged[k] for k in sorted(merged) if getattr(base, k) != merged[k]}
 
 
@@ -321,13 +327,9 @@ def preset(name: str, **overrides: Any) -> TrajLLMConfig:
     When ``num_modes`` is overridden and ``top_c`` is not, ``top_c`` follows
     :func:`default_top_c`.
     """
-    if name not in _PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
-    known = {f.name for f in fields(TrajLLMConfig)}
-    unknown = sorted(set(overrides) - known)
-    if unknown:
-        raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
-    values = {**_PRESETS[name], **_PRESET_OPTIONS.get(name, {})}
+    _check_preset(name)
+    _check_keys(overrides)
+    values = {**_PRESETS[name], **_PRESET_OPTIONS[name]}
     values.update({k: v for k, v in overrides.items() if v is not None})
     if "num_modes" in overrides and overrides["num_modes"] is not None and "top_c" not in overrides:
         values["top_c"] = default_top_c(int(overrides["num_modes"]))
