@@ -17,7 +17,7 @@ from trajbench.sweep import RunSpec, SweepSettings
 from trajbench.sweep.model_options import describe_in_effect, identity_suffix
 from trajbench.sweep.settings import run_name
 from trajbench.training import TrainingOptions
-from trajllm.config import base_preset, identity_options, preset, preset_options
+from trajllm.config import PRESETS, base_preset, identity_options, preset, preset_options
 
 BOTH = {"mode_prior": "constant_velocity", "trajectory_anchor": "constant_velocity"}
 
@@ -25,6 +25,9 @@ BOTH = {"mode_prior": "constant_velocity", "trajectory_anchor": "constant_veloci
 def test_tiny_turns_both_on_over_its_base_and_paper_stays_the_paper() -> None:
     assert preset_options("tiny") == BOTH
     assert preset_options("paper") == {} and preset_options("small") == {}
+    for name in PRESETS:  # every preset declares its options, none by omission
+        assert isinstance(preset_options(name), dict)
+        assert preset(name) == replace(base_preset(name), **preset_options(name))
     tiny, base = preset("tiny"), base_preset("tiny")
     assert (tiny.mode_prior, tiny.trajectory_anchor) == ("constant_velocity",) * 2
     assert (base.mode_prior, base.trajectory_anchor) == ("none", "none")
