@@ -18,7 +18,7 @@ from typing import Any
 from baselines.lane_following import LaneFollowing, LaneFollowingConfig
 from baselines.learned import LSTMEncoderDecoder, build_learned_baseline
 from baselines.physics import ConstantVelocity, ConstantVelocityHeading, PhysicsOracle
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 
 BASELINES: dict[str, Callable[..., Any]] = {
     "constant_velocity": ConstantVelocity,

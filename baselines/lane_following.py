@@ -57,9 +57,9 @@ import numpy as np
 import torch
 
 from baselines.physics import DT, HEADING, batch_kinematics, constant_velocity
+from trajbench.core.errors import ConfigError
+from trajbench.core.geometry import polyline_length, project_point_to_polylines, wrap_angle
 from trajbench.data import Batch
-from trajbench.errors import ConfigError
-from trajbench.geometry import polyline_length, project_point_to_polylines, wrap_angle
 from trajbench.interface import Prediction
 
 

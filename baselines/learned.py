@@ -13,7 +13,7 @@ No map, no neighbours, no language model: it shows what the history alone buys.
   sum of displacements (times ``position_scale``), so every mode starts at p0 = (0, 0).
   With ``trajectory_anchor`` (model ``lstm_cv``, the control for Traj-LLM's option of the
   same name) the positions are c_t + that sum, c the target's constant-velocity path
-  (:mod:`trajbench.kinematics`): the LSTM learns the departures from constant velocity.
+  (:mod:`trajbench.interface.kinematics`): the LSTM learns the departures from constant velocity.
 - Mode logits: an MLP on [h; e_k]; probabilities = softmax over K.
 - Loss (winner takes all): err_k = sum_t m_t ||y^_kt - y_t|| / sum_t m_t (the masked
   ADE of mode k); k* = argmin_k err_k; reg = mean over the batch of err_{k*};
@@ -29,10 +29,10 @@ from torch import nn
 from torch.nn import functional as F
 
 from trajbench import schema
+from trajbench.core.errors import ConfigError
 from trajbench.data import Batch
-from trajbench.errors import ConfigError
 from trajbench.interface import Prediction
-from trajbench.kinematics import constant_velocity_path
+from trajbench.interface.kinematics import constant_velocity_path
 
 
 class LSTMEncoderDecoder(nn.Module):

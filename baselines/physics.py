@@ -61,9 +61,9 @@ import numpy as np
 import torch
 
 from trajbench import schema
+from trajbench.core.errors import ConfigError
+from trajbench.core.geometry import wrap_angle
 from trajbench.data import Batch
-from trajbench.errors import ConfigError
-from trajbench.geometry import wrap_angle
 from trajbench.interface import Prediction
 
 DT = 1.0 / schema.SAMPLE_RATE_HZ

@@ -19,7 +19,7 @@ Cases (each runs in its own subprocess so that its peak RSS is its own):
   process' peak RSS (``resource.getrusage``: torch's allocator is invisible to tracemalloc).
 - ``compile-<preset>-<device>`` (``--compile``, or ``--case compile:<preset>:<device>
   [:<dynamic>]``): the training step and the inference forward compiled (``torch.compile``
-  with the settings ``--compile`` trains with, ``trajbench.experiment.runtime.
+  with the settings ``--compile`` trains with, ``trajbench.harness.experiment.runtime.
   COMPILE_SETTINGS``; ``<dynamic>`` ``true`` | ``false`` | ``auto`` overrides its
   ``dynamic``) against eager on one model's weights in one process, interleaved; the
   one-off compile time (first training step, first inference pass) separately, then a
@@ -120,7 +120,7 @@ def synthetic_batch(
 
 def training_optimiser(model: torch.nn.Module, foreach: bool = True) -> torch.optim.Optimizer:
     """AdamW(lr 1e-3, weight decay 0.01) on the trainable parameters; ``foreach`` as the
-    training loop (``trajbench.experiment.loop``) builds it since issue 11. ``foreach=False``
+    training loop (``trajbench.harness.experiment.loop``) builds it since issue 11. ``foreach=False``
     is the plain AdamW of the code before (a Python loop over the parameter tensors; the
     parameters it produces are bit-identical)."""
     trainable = [p for p in model.parameters() if p.requires_grad]
@@ -388,7 +388,7 @@ def _dynamic(text: str | None) -> bool | None:
     """``--case compile:...:<dynamic>``: ``true`` | ``false`` | ``auto`` (torch's
     automatic dynamic shapes: static first, dynamic after a size changed) -> torch.compile's
     ``dynamic``; None: the training loop's setting."""
-    from trajbench.experiment.runtime import COMPILE_SETTINGS
+    from trajbench.harness.experiment.runtime import COMPILE_SETTINGS
 
     choices: dict[str, bool | None] = {"true": True, "false": False, "auto": None}
     if text is None:
@@ -414,7 +414,7 @@ def run_compile(preset_name: str, device: str, steps: int, dynamic: bool | None)
     """
     from torch._dynamo.utils import counters
 
-    from trajbench.experiment.runtime import COMPILE_SETTINGS, compile_model
+    from trajbench.harness.experiment.runtime import COMPILE_SETTINGS, compile_model
     from trajllm import build_model, preset
 
     settings = {**COMPILE_SETTINGS, "dynamic": dynamic}
@@ -753,14 +753,14 @@ def cases() -> list[str]:
 
 def write_atomic(path: Path, payload: dict[str, Any]) -> None:
     """``payload`` as indented JSON in its own key order (not sorted, as the committed
-    results are), written through :func:`trajbench.io.atomic_write_bytes`."""
+    results are), written through :func:`trajbench.core.io.atomic_write_bytes`."""
     _write_bytes(path, (json.dumps(payload, indent=2) + "\n").encode())
 
 
 def _write_bytes(path: Path, data: bytes) -> None:
-    """:func:`trajbench.io.atomic_write_bytes`, imported here: the step case runs on trees
-    without ``trajbench.io``."""
-    from trajbench.io import atomic_write_bytes
+    """:func:`trajbench.core.io.atomic_write_bytes`, imported here: the step case runs on trees
+    without ``trajbench.core.io``."""
+    from trajbench.core.io import atomic_write_bytes
 
     atomic_write_bytes(path, data)
 

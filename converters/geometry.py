@@ -3,7 +3,7 @@
 Source-specific geometry (nuScenes arclines, ScenarioNet resampling) lives in the
 converter of that source; everything here is source-agnostic and works on numpy arrays
 of shape [..., 2] in metres. The geometry that baselines and metrics use too (angles,
-polyline length, point-to-polyline distance) lives in :mod:`trajbench.geometry` and is
+polyline length, point-to-polyline distance) lives in :mod:`trajbench.core.geometry` and is
 re-exported here.
 """
 
@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from trajbench.geometry import point_to_polyline_distance as point_to_polyline_distance
-from trajbench.geometry import polyline_length as polyline_length
-from trajbench.geometry import wrap_angle as wrap_angle
+from trajbench.core.geometry import point_to_polyline_distance as point_to_polyline_distance
+from trajbench.core.geometry import polyline_length as polyline_length
+from trajbench.core.geometry import wrap_angle as wrap_angle
 
 
 def resample_polyline(points: np.ndarray, resolution: float) -> np.ndarray:

@@ -39,7 +39,7 @@ import numpy as np
 import shapely
 
 from converters.common import COORDINATE_LIMIT, LaneInput, check_coordinates
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 # piece curvature signs of each arcline shape (+1 left, -1 right, 0 straight)
 ARCLINE_SIGNS: dict[str, tuple[int, int, int]] = {

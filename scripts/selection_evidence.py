@@ -1,6 +1,6 @@
 """Can the selection split pick checkpoints? A split-half test on the selection split alone.
 
-Reads ``selection_per_sample.npz`` (:mod:`trajbench.experiment.selection_record`) of every
+Reads ``selection_per_sample.npz`` (:mod:`trajbench.harness.experiment.selection_record`) of every
 finished run under the given folders and asks, without looking at the reported split,
 whether choosing the checkpoint on the selection split beats simply taking the last one.
 
@@ -18,7 +18,7 @@ selection), and both halves come from the same scenes (correlated halves, in fav
 selection).
 
 With ``--criteria``, the same halves also compare selection criteria
-(:data:`trajbench.experiment.selection_record.SELECTION_CRITERIA`): for each criterion c,
+(:data:`trajbench.harness.experiment.selection_record.SELECTION_CRITERIA`): for each criterion c,
 s*_A = argmin_s mean_{i in A} c[s, i], scored on B in minADE_K and in minADE_1 against the
 last evaluation. Every criterion sees the same R halves of a run (one seed), so their
 gains are paired.
@@ -37,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from trajbench.experiment.selection_record import (
+from trajbench.eval.run_record import is_finished
+from trajbench.harness.experiment.selection_record import (
     FILE_NAME,
     SELECTION_CRITERIA,
     criterion_errors,
@@ -45,7 +46,6 @@ from trajbench.experiment.selection_record import (
     record_k,
     split_half_gain,
 )
-from trajbench.run_record import is_finished
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -9,9 +9,10 @@ import torch
 import baselines
 from baselines import lane_following, physics
 from baselines.learned import build_learned_baseline
-from trajbench import metrics, schema
+from trajbench import schema
+from trajbench.core.errors import ConfigError
 from trajbench.data import Batch, collate
-from trajbench.errors import ConfigError
+from trajbench.eval import metrics
 from trajbench.interface import Prediction, Predictor
 
 DT = 0.5

@@ -1,4 +1,4 @@
-"""trajbench.bootstrap: the paired two-level bootstrap against hand-computed cases and a
+"""trajbench.eval.bootstrap: the paired two-level bootstrap against hand-computed cases and a
 direct re-implementation with the same generator."""
 
 from __future__ import annotations
@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trajbench.bootstrap import (
+from trajbench.core.errors import ConfigError
+from trajbench.eval.bootstrap import (
     Interval,
     bootstrap_mean,
     check_resamples,
@@ -17,7 +18,6 @@ from trajbench.bootstrap import (
     paired_bootstrap,
     resample_means,
 )
-from trajbench.errors import ConfigError
 
 
 def _direct(d: np.ndarray, resamples: int, seed: int) -> np.ndarray:

@@ -22,17 +22,17 @@ import torch
 from test_trajllm import make_batch
 from typer.testing import CliRunner
 
-from trajbench.commands.options import TRAINING_FLAGS, options_from_cli
-from trajbench.errors import ConfigError
-from trajbench.experiment import RunConfig
-from trajbench.experiment.runtime import (
+from trajbench.cli.commands.options import TRAINING_FLAGS, options_from_cli
+from trajbench.core.errors import ConfigError
+from trajbench.harness.experiment import RunConfig
+from trajbench.harness.experiment.runtime import (
     COMPILE_SETTINGS,
     check_compiler,
     compile_errors,
     compile_model,
 )
-from trajbench.regress import DEFAULT_BASELINE, RegressConfig
-from trajbench.training import NOT_LEARNED, TrainingOptions
+from trajbench.harness.options import NOT_LEARNED, TrainingOptions
+from trajbench.harness.regress import DEFAULT_BASELINE, RegressConfig
 from trajllm import build_model, preset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -89,9 +89,9 @@ def test_records_without_the_option_read_as_eager() -> None:
 def test_the_flag_reaches_train_and_the_sweeps(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import trajbench.experiment as experiment
-    from trajbench import sweep
+    import trajbench.harness.experiment as experiment
     from trajbench.cli import _app
+    from trajbench.harness import sweep
 
     seen: dict[str, Any] = {}
 
@@ -223,7 +223,7 @@ def test_train_with_compile_records_it_and_keeps_the_checkpoint_keys(
     builds, which the test above covers): a compiled run writes the eager run's
     checkpoint keys, records ``compile`` in config.json, and a backend that fails turns
     the run into a ConfigError naming the step, not an eager run."""
-    from trajbench.experiment import load_checkpoint, train
+    from trajbench.harness.experiment import load_checkpoint, train
 
     monkeypatch.setitem(COMPILE_SETTINGS, "backend", "eager")
     eager = train(_run_config(shards, tmp_path / "eager"), progress=False)

@@ -20,7 +20,7 @@ from converters.common import ConvertConfig
 from converters.nuscenes import convert_nuscenes
 from converters.synthetic import SynthConfig, write_dataroot
 from trajbench.cli import app
-from trajbench.errors import ConfigError, DataError
+from trajbench.core.errors import ConfigError, DataError
 
 VERSION = "v1.0-trainval"
 SPLIT = "train_val"  # the one scene (scene-0061) is in train_val

@@ -21,8 +21,8 @@ from converters.common import (
 )
 from converters.geometry import nearest_segment_labels, resample_polyline, split_polyline
 from trajbench import schema
+from trajbench.core.errors import ConfigError, DataError
 from trajbench.data import ShardDataset
-from trajbench.errors import ConfigError, DataError
 
 
 def test_resample_polyline_spacing_and_endpoints() -> None:

@@ -13,7 +13,7 @@ import torch.multiprocessing as mp
 from shard_fixtures import write_shard_folder
 from torch import nn
 
-from trajbench.experiment import RunConfig, load_checkpoint, train
+from trajbench.harness.experiment import RunConfig, load_checkpoint, train
 
 WORLD = 2
 STEPS = 4  # 2 epochs of 2 steps (16 samples, global batch 8)

@@ -19,7 +19,7 @@ from converters.synthetic import (
     density_config,
     write_dataroot,
 )
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 
 VERSION = "v1.0-trainval"
 SCENES = 12  # scenes differ a lot (as real ones do: 592-4622 annotations in mini)

@@ -1,4 +1,4 @@
-"""trajbench.evaluation: one loop for models and baselines, per-sample metrics that
+"""trajbench.eval.evaluation: one loop for models and baselines, per-sample metrics that
 average to the dataset metrics, caps, the off-road floor, and shard checks."""
 
 from __future__ import annotations
@@ -17,11 +17,12 @@ from shapely.geometry import box
 from shard_fixtures import LOCATION, write_shard_folder
 from torch import nn
 
-from trajbench import evaluation, experiment
+from trajbench.core.errors import DataError
 from trajbench.data import Batch, ShardDataset
-from trajbench.errors import DataError
+from trajbench.eval import evaluation
+from trajbench.eval.metrics import compute_metrics
+from trajbench.harness import experiment
 from trajbench.interface import Prediction
-from trajbench.metrics import compute_metrics
 from trajbench.schema import atomic_write_bytes, atomic_write_json
 
 # Mode j is the ground truth shifted sideways by OFFSETS[j] metres (a constant error);

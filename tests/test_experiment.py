@@ -1,4 +1,4 @@
-"""trajbench.experiment: training runs, resume, determinism, checkpoints, evaluate, errors.
+"""trajbench.harness.experiment: training runs, resume, determinism, checkpoints, evaluate, errors.
 
 The Traj-LLM runs use the real model (tiny preset, pretrained MiniLM, offline) on a
 tiny fixture (16 train / 8 selection (train_val) / 8 report (mini_val) samples, at most
@@ -22,17 +22,17 @@ from shard_fixtures import write_shard_folder
 from split_fixtures import write_split_folder
 
 from trajbench import schema
+from trajbench.core.errors import ConfigError, DataError
 from trajbench.data import ShardDataset
-from trajbench.errors import ConfigError, DataError
-from trajbench.experiment import (
+from trajbench.eval.metrics import compute_metrics
+from trajbench.harness.experiment import (
     RunConfig,
     epoch_indices,
     evaluate,
     load_checkpoint,
     train,
 )
-from trajbench.metrics import compute_metrics
-from trajbench.training import TrainingOptions
+from trajbench.harness.options import TrainingOptions
 
 SMALL = {"mini_train": 16, "train_val": 8, "mini_val": 8}
 
@@ -323,7 +323,7 @@ def test_trajllm_beats_constant_velocity(larger_shards: Path, tmp_path: Path) ->
 def test_rng_state_round_trips_through_a_weights_only_checkpoint(tmp_path: Path) -> None:
     import random
 
-    from trajbench.experiment.checkpoint import _rng_state, _set_rng_state
+    from trajbench.harness.experiment.checkpoint import _rng_state, _set_rng_state
 
     torch.manual_seed(1)
     np.random.seed(2)

@@ -1,4 +1,4 @@
-"""trajbench.run_record: config.json / DONE written and read in one place, older files
+"""trajbench.eval.run_record: config.json / DONE written and read in one place, older files
 still readable (flat training options, missing keys, unknown keys kept)."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from trajbench.errors import DataError
-from trajbench.run_record import RunDone, RunRecord, is_finished, recorded_setting
+from trajbench.core.errors import DataError
+from trajbench.eval.run_record import RunDone, RunRecord, is_finished, recorded_setting
 
 
 def _record() -> RunRecord:

@@ -1,4 +1,4 @@
-"""trajbench.geometry: the one copy of the shared geometry gives, bit for bit, what each
+"""trajbench.core.geometry: the one copy of the shared geometry gives, bit for bit, what each
 former copy gave (the references below are those copies as they were before the move)."""
 
 from __future__ import annotations
@@ -8,7 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trajbench import geometry, schema
+from trajbench import schema
+from trajbench.core import geometry
 
 # ----------------------------------------------------------- the former copies, verbatim
 
@@ -198,7 +199,7 @@ def test_metrics_to_global_on_shard_frames_equals_the_former_copy(tmp_path: Path
     schema.to_global's global points."""
     from shard_fixtures import write_shard_folder
 
-    from trajbench import metrics
+    from trajbench.eval import metrics
 
     root = write_shard_folder(tmp_path / "shards", {"mini_val": 16}, with_maps=False)
     samples = list(schema.iter_samples(schema.read_split(root, "mini_val")))

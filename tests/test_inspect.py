@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 from converters.common import ConvertConfig
 from converters.scenarionet import convert_scenarionet
 from trajbench.cli import _app
-from trajbench.errors import ConfigError, DataError
-from trajbench.shard_summary import choose_indices, plot_samples, summarize, summary_table
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.harness.shard_summary import choose_indices, plot_samples, summarize, summary_table
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -13,8 +13,8 @@ import torch
 from shard_fixtures import write_shard_folder
 
 from trajbench import schema
+from trajbench.core.errors import ConfigError
 from trajbench.data import Batch, ShardDataset, collate, make_loader
-from trajbench.errors import ConfigError
 
 
 def reference_collate(
@@ -146,8 +146,8 @@ def test_make_loader_refuses_bad_options(dataset: ShardDataset) -> None:
 def test_the_agent_and_lane_caps_have_one_source() -> None:
     import inspect
 
-    from trajbench import training
-    from trajbench.sweep import baseline_eval
+    from trajbench.harness import options as training
+    from trajbench.harness.sweep import baseline_eval
 
     caps = (schema.MAX_AGENTS, schema.MAX_LANES)
     assert caps == (32, 128)  # the documented defaults (README, paper setup)

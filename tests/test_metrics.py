@@ -7,7 +7,7 @@ import pytest
 import shapely
 import torch
 
-from trajbench import metrics
+from trajbench.eval import metrics
 
 # --------------------------------------------------------------------------- fixtures
 

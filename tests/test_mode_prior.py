@@ -11,8 +11,8 @@ import torch
 from test_trajllm import make_batch
 
 from baselines.physics import constant_velocity, history_kinematics
-from trajbench.errors import ConfigError
-from trajbench.kinematics import DT_S, constant_velocity_path
+from trajbench.core.errors import ConfigError
+from trajbench.interface.kinematics import DT_S, constant_velocity_path
 from trajllm import build_model, preset
 from trajllm.config import base_preset
 from trajllm.encoder import POSITION_SCALE

@@ -15,11 +15,11 @@ import pytest
 from shard_fixtures import write_shard_folder
 from typer.testing import CliRunner
 
-from trajbench import sweep
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
+from trajbench.harness import sweep
+from trajbench.harness.options import TrainingOptions
+from trajbench.harness.sweep import model_options as mo
 from trajbench.schema import atomic_write_json
-from trajbench.sweep import model_options as mo
-from trajbench.training import TrainingOptions
 from trajllm.config import preset_options
 
 
@@ -146,7 +146,7 @@ def test_check_validates_against_the_preset_and_canonicalises() -> None:
 
 def test_options_from_cli_merges_over_the_commands_own() -> None:
     """regress / demo keep their stored options; the flags given are set over them."""
-    from trajbench.commands.options import options_from_cli
+    from trajbench.cli.commands.options import options_from_cli
 
     base = TrainingOptions(steps=9, model_options={"latent_dim": 4, "mode_target": "soft"})
     merged = options_from_cli(base, model_options=["latent_dim=2", "mode_temperature=2"])
@@ -224,8 +224,8 @@ def test_train_refuses_model_options_for_the_lstm(
 
 
 def test_the_lstm_factory_refuses_model_options_too(tmp_path: Path) -> None:
-    from trajbench.experiment import RunConfig
-    from trajbench.experiment.models import _build_lstm
+    from trajbench.harness.experiment import RunConfig
+    from trajbench.harness.experiment.models import _build_lstm
 
     config = RunConfig(
         shards="s", out="o", model="lstm", training=TrainingOptions(model_options={"hidden": 8})
@@ -332,7 +332,7 @@ def test_a_model_option_changes_the_traj_llm_runs_only(shards: Path, tmp_path: P
 def test_the_lstm_is_trained_without_the_model_options(
     shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from trajbench import experiment
+    from trajbench.harness import experiment
 
     seen: list[experiment.RunConfig] = []
 
@@ -384,7 +384,7 @@ class RecordingRunner:
 def test_the_tables_say_which_model_options_were_set(
     shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import trajbench.sweep.ablation as ablation
+    import trajbench.harness.sweep.ablation as ablation
 
     monkeypatch.setattr(ablation, "trainable_parameters", lambda spec, settings: 10)
     preset_note = "(mode_prior, trajectory_anchor: preset tiny's defaults)"
@@ -431,8 +431,8 @@ def test_the_tables_say_which_model_options_were_set(
 
 
 def test_options_apply_after_the_preset_and_the_variant() -> None:
-    from trajbench.experiment import RunConfig
-    from trajbench.experiment.models import _trajllm_config
+    from trajbench.harness.experiment import RunConfig
+    from trajbench.harness.experiment.models import _trajllm_config
 
     options = {"mode_target": "soft", "backbone_dropout": None, "latent_dim": 4}
     for variant in ("full", "no_llm", "no_lane"):

@@ -26,8 +26,8 @@ from converters.nuscenes import (
 from converters.synthetic import MARKER_FILE, SynthConfig, write_dataroot
 from trajbench import schema
 from trajbench.cli import app
-from trajbench.errors import ConfigError
-from trajbench.manifest import Manifest
+from trajbench.core.errors import ConfigError
+from trajbench.schema.manifest import Manifest
 
 TRAINVAL_SPLITS = ("train", "train_val", "val")
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 import leaderboards
-from trajbench import regress
+from trajbench.harness import regress
 from trajbench.report import published
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -11,12 +11,12 @@ from pathlib import Path
 
 import pytest
 
-from trajbench import regress
-from trajbench.errors import ConfigError
-from trajbench.sweep import RunSpec, SweepSettings
-from trajbench.sweep.model_options import describe_in_effect, identity_suffix
-from trajbench.sweep.settings import run_name
-from trajbench.training import TrainingOptions
+from trajbench.core.errors import ConfigError
+from trajbench.harness import regress
+from trajbench.harness.options import TrainingOptions
+from trajbench.harness.sweep import RunSpec, SweepSettings
+from trajbench.harness.sweep.model_options import describe_in_effect, identity_suffix
+from trajbench.harness.sweep.settings import run_name
 from trajllm.config import PRESETS, base_preset, identity_options, preset, preset_options
 
 BOTH = {"mode_prior": "constant_velocity", "trajectory_anchor": "constant_velocity"}

@@ -1,4 +1,4 @@
-"""The typed manifest (trajbench.manifest) and what provenance reads from it.
+"""The typed manifest (trajbench.schema.manifest) and what provenance reads from it.
 
 A manifest read and written again is the same object (the on-disk format is a
 contract); a field of the wrong type is an error naming the file and the field; the
@@ -13,11 +13,11 @@ from typing import Any
 
 import pytest
 
-from trajbench import provenance
-from trajbench.errors import DataError
-from trajbench.io import atomic_write_json
-from trajbench.manifest import Manifest, ShardEntry, SplitCount
+from trajbench.core.errors import DataError
+from trajbench.core.io import atomic_write_json
+from trajbench.eval import provenance
 from trajbench.schema import SCHEMA_VERSION
+from trajbench.schema.manifest import Manifest, ShardEntry, SplitCount
 
 # the shape the converter core writes (values shortened)
 CONVERTED: dict[str, Any] = {
@@ -105,11 +105,11 @@ def test_a_field_of_the_wrong_type_is_named(
 
 
 def test_split_names_and_shard_entries_come_from_the_typed_record(tmp_path: Path) -> None:
-    import trajbench.manifest
     import trajbench.schema.manifest
-    from trajbench import evaluation, training
+    from trajbench.eval import evaluation
+    from trajbench.harness import options as training
 
-    assert trajbench.manifest.Manifest is trajbench.schema.manifest.Manifest  # one class
+    assert trajbench.schema.manifest.Manifest is trajbench.schema.manifest.Manifest  # one class
     manifest = Manifest.read(_write(tmp_path, CONVERTED))
     for folder in ("maps", "zz_extra", "train"):
         (tmp_path / folder).mkdir()
@@ -170,7 +170,7 @@ def test_data_fingerprint_names_the_data_not_the_folder(tmp_path: Path) -> None:
     is its first 16 hex digits; a manifest without shard hashes says so."""
     import hashlib
 
-    from trajbench.sweep.describe import data_fingerprint_text
+    from trajbench.harness.sweep.describe import data_fingerprint_text
 
     def folder(name: str, manifest: dict[str, Any]) -> Path:
         root = tmp_path / name
@@ -204,7 +204,7 @@ def test_training_software_names_each_distinct_install(tmp_path: Path) -> None:
     """Tables print `training software` from the runs' env.json: distinct version sets
     with their run counts, `?` for a package an older env.json lacks, untrained folders
     skipped."""
-    from trajbench.sweep.describe import training_software_text
+    from trajbench.harness.sweep.describe import training_software_text
 
     def run(name: str, env: dict[str, Any] | None) -> Path:
         folder = tmp_path / name

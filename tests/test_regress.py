@@ -19,11 +19,11 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from trajbench import regress
 from trajbench.cli import _app
-from trajbench.errors import ConfigError, DataError
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.harness import regress
+from trajbench.harness.sweep import evaluate_predictor
 from trajbench.interface import Prediction
-from trajbench.sweep import evaluate_predictor
 
 COMMITTED = regress.DEFAULT_BASELINE
 # The planted regressions: the model's step budget cut short (a broken training knob; it
@@ -317,7 +317,7 @@ def test_update_writes_the_measurement_and_keeps_the_tolerance(
 
 
 def test_regress_config_holds_training_options_and_reads_the_old_flat_form() -> None:
-    from trajbench.training import TrainingOptions
+    from trajbench.harness.options import TrainingOptions
 
     default = regress.RegressConfig()
     assert isinstance(default.training, TrainingOptions)

@@ -9,9 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from trajbench import provenance, report
-from trajbench.errors import DataError
-from trajbench.provenance import Provenance
+from trajbench import report
+from trajbench.core.errors import DataError
+from trajbench.eval import provenance
+from trajbench.eval.provenance import Provenance
 from trajbench.report import Column, Row, Stat, Table
 from trajbench.schema import SCHEMA_VERSION, atomic_write_json
 
@@ -423,7 +424,7 @@ def test_plot_rejects_bad_samples_before_evaluating(
 
 
 def _interval_table() -> Table:
-    from trajbench.bootstrap import Interval
+    from trajbench.eval.bootstrap import Interval
 
     columns = [
         Column("model", "Model", kind="text", group=""),
@@ -459,7 +460,7 @@ def test_interval_cells_mark_differences_that_exclude_zero(tmp_path: Path) -> No
 def test_fewshot_figure_draws_bands_and_the_reference_line(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from trajbench.bootstrap import Interval
+    from trajbench.eval.bootstrap import Interval
 
     drawn: list[object] = []
 
@@ -502,7 +503,7 @@ def test_fewshot_figure_draws_bands_and_the_reference_line(
 def test_run_details_and_the_selection_statement(tmp_path: Path) -> None:
     from types import SimpleNamespace
 
-    from trajbench import tables
+    from trajbench.report import tables
 
     def run(name: str, done: dict[str, object], config: dict[str, object]) -> Path:
         folder = tmp_path / name

@@ -24,7 +24,7 @@ from converters.scenarionet import (
     load_pickle,
 )
 from trajbench import schema
-from trajbench.errors import ConfigError, DataError
+from trajbench.core.errors import ConfigError, DataError
 
 # Samples of the eight real scenes with the default rules (vehicles, not the ego, full
 # 6 s future, >= 2 m of path over history + future), per scene and in total.

@@ -8,15 +8,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from trajbench.errors import DataError
-from trajbench.experiment.selection_record import (
+from trajbench.core.errors import DataError
+from trajbench.eval.run_record import DONE_FILE
+from trajbench.harness.experiment.selection_record import (
     SELECTION_CRITERIA,
     SelectionRecord,
     criterion_errors,
     read_selection_record,
     record_k,
 )
-from trajbench.run_record import DONE_FILE
 
 ROOT = Path(__file__).resolve().parents[1]
 

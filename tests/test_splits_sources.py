@@ -1,4 +1,4 @@
-"""trajbench.splits (the one parser of nuscenes_scene_splits.json) and trajbench.sources
+"""trajbench.core.splits (the one parser of nuscenes_scene_splits.json) and trajbench.core.sources
 (every data-source label): the facts they hold, and the copies not yet moved agree."""
 
 from __future__ import annotations
@@ -7,7 +7,8 @@ import json
 
 from converters import nuscenes, synthetic
 from converters.scenarionet import data_source_label
-from trajbench import provenance, sources, splits
+from trajbench.core import sources, splits
+from trajbench.eval import provenance
 
 
 def test_scene_splits_are_the_devkit_lists_cut_for_prediction() -> None:

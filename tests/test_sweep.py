@@ -14,12 +14,12 @@ import pytest
 from shard_fixtures import write_shard_folder
 from typer.testing import CliRunner
 
-from trajbench import sweep
-from trajbench.commands.ablate import expand_multi_values
+from trajbench.cli.commands.ablate import expand_multi_values
+from trajbench.core.errors import ConfigError, TrajbenchError
 from trajbench.data import nested_subset
-from trajbench.errors import ConfigError, TrajbenchError
+from trajbench.harness import sweep
+from trajbench.harness.sweep.model_options import identity_suffix
 from trajbench.schema import atomic_write_json
-from trajbench.sweep.model_options import identity_suffix
 from trajllm.config import preset_options
 
 VARIANT_SCORE = {"full": 1.0, "no_lora": 1.1, "no_lane": 1.2, "no_llm": 1.3}
@@ -54,13 +54,13 @@ class FakeRunner:
         self, run_dir: Path, split: str, checkpoint: str = "best", out_dir: Path | None = None
     ) -> dict[str, Any]:
         """Per-sample values base * w_i (w averages to 1 over the split's samples), so the
-        metrics are their means, as trajbench.evaluation writes them. Only the selected
+        metrics are their means, as trajbench.eval.evaluation writes them. Only the selected
         checkpoint is faked: ``checkpoint`` must be "best" and ``out_dir`` the run's."""
         assert checkpoint == "best" and out_dir in (None, run_dir), (checkpoint, out_dir)
         import pandas as pd
 
         from trajbench.data import ShardDataset
-        from trajbench.evaluation import write_parquet
+        from trajbench.eval.evaluation import write_parquet
 
         spec = _spec_of(run_dir.name)
         shards = json.loads((run_dir / "config.json").read_text())["run"]["shards"]
@@ -146,7 +146,7 @@ def fake_baselines(monkeypatch: pytest.MonkeyPatch) -> None:
 def _settings(shards: Path, out: Path, **kw: Any) -> sweep.SweepSettings:
     """Sweep settings; keywords that name a TrainingOptions field go into ``training``
     (batch 4 unless given, so that a 25 % subset of the 20 training samples fits)."""
-    from trajbench.training import TRAINING_OPTION_NAMES, TrainingOptions
+    from trajbench.harness.options import TRAINING_OPTION_NAMES, TrainingOptions
 
     training: dict[str, Any] = {"batch_size": 4}
     training.update({k: kw.pop(k) for k in list(kw) if k in TRAINING_OPTION_NAMES})
@@ -836,7 +836,7 @@ def test_bad_names_fail_before_any_run(shards: Path, tmp_path: Path) -> None:
 def test_runs_are_handed_out_longest_first_by_relative_cost() -> None:
     """The pool gets the LLM variants before w/o LLM and the LSTM; a run with its own
     (few-shot proportional) budget costs in proportion to its steps."""
-    from trajbench.sweep.runs import relative_cost
+    from trajbench.harness.sweep.runs import relative_cost
 
     full = sweep.RunSpec("trajllm", "full", 5, 1.0, 0)
     no_llm = sweep.RunSpec("trajllm", "no_llm", 5, 1.0, 0)

@@ -27,7 +27,7 @@ from converters.synthetic import (
     writer,
 )
 from converters.synthetic.traffic import _box_conflicts
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 
 VERSION = "v1.0-trainval"
 SPLITS = ("mini_train", "mini_val", "train", "train_val", "val")

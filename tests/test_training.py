@@ -1,4 +1,4 @@
-"""trajbench.training and the step-based trainer: schedule, convergence rule, weight-decay
+"""trajbench.harness.options and the step-based trainer: schedule, convergence rule, weight-decay
 exclusions, selection on its own split, few-shot step budgets, bad input, bf16, device.
 
 Runs use the tiny preset on the synthetic fixture (16 train, 8 selection, 8 report
@@ -20,9 +20,9 @@ from split_fixtures import POINTS, PREFIX, SPLITS, write_split_folder
 from typer.testing import CliRunner
 
 from trajbench import schema
-from trajbench.errors import ConfigError
-from trajbench.experiment import RunConfig, load_checkpoint, resolve_device, train
-from trajbench.training import (
+from trajbench.core.errors import ConfigError
+from trajbench.harness.experiment import RunConfig, load_checkpoint, resolve_device, train
+from trajbench.harness.options import (
     TRAINING_PRESETS,
     TrainingOptions,
     converged,
@@ -167,7 +167,7 @@ def test_selection_split_picks_the_checkpoint_and_report_split_is_not_used(
     assert load_checkpoint(run / "checkpoints" / "best.pt")["step"] == best["step"]
     # the selection metrics are the selection split's: evaluating the best checkpoint on
     # train_val reproduces them, and mini_val (reported) gives other numbers
-    from trajbench.experiment import evaluate
+    from trajbench.harness.experiment import evaluate
 
     on_select = evaluate(run, split="train_val")
     assert on_select["metrics"]["minADE_5"] == pytest.approx(best["select"]["minADE_5"])
@@ -182,7 +182,7 @@ def test_per_sample_selection_record_matches_the_mean_curve_and_resumes(
     selection minADE_5; a resume keeps the rows up to the resumed step and adds the rest."""
     import numpy as np
 
-    from trajbench.experiment.selection_record import read_selection_record
+    from trajbench.harness.experiment.selection_record import read_selection_record
 
     run = train(_config(shards, tmp_path / "rec"), progress=False)
     rows = json.loads((run / "metrics.json").read_text())["evaluations"]
@@ -356,7 +356,7 @@ def test_bf16_autocast_on_cpu_is_close_to_fp32(shards: Path, tmp_path: Path) -> 
 
 def test_every_training_command_takes_every_training_flag() -> None:
     from trajbench.cli import _app
-    from trajbench.commands.options import TRAINING_FLAGS
+    from trajbench.cli.commands.options import TRAINING_FLAGS
 
     flags = [
         "--preset", "--steps", "--batch-size", "--lr", "--weight-decay", "--lr-schedule",
@@ -374,7 +374,7 @@ def test_every_training_command_takes_every_training_flag() -> None:
 
 
 def test_options_from_cli_puts_given_flags_over_a_base() -> None:
-    from trajbench.commands.options import options_from_cli
+    from trajbench.cli.commands.options import options_from_cli
 
     base = TrainingOptions(steps=320, batch_size=8, threads=2)
     merged = options_from_cli(base, steps=100, lr=None, decay_exclusions=False)
@@ -405,7 +405,7 @@ def test_split_half_gain_on_hand_made_curves() -> None:
     other; when the last evaluation is best everywhere, selection picks it and gains 0."""
     import numpy as np
 
-    from trajbench.experiment.selection_record import split_half_gain
+    from trajbench.harness.experiment.selection_record import split_half_gain
 
     early_best = np.array([[1.0] * 6, [2.0] * 6, [2.0] * 6])
     gains, gains_top1 = split_half_gain(early_best, 2 * early_best, halves=20, seed=0)

@@ -8,8 +8,8 @@ import pytest
 import torch
 from test_trajllm import make_batch
 
-from trajbench.errors import ConfigError
-from trajbench.kinematics import constant_velocity_path
+from trajbench.core.errors import ConfigError
+from trajbench.interface.kinematics import constant_velocity_path
 from trajllm import build_model, preset
 from trajllm.config import TrajLLMConfig, base_preset
 

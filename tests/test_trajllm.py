@@ -7,8 +7,8 @@ import dataclasses
 import pytest
 import torch
 
+from trajbench.core.errors import ConfigError, WeightsUnavailableError
 from trajbench.data import Batch
-from trajbench.errors import ConfigError, WeightsUnavailableError
 from trajbench.interface import Prediction, Predictor
 from trajllm import (
     VARIANTS,

@@ -10,7 +10,7 @@ import torch
 from test_trajllm import make_batch
 from torch import nn
 
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 from trajllm import TrajLLM, TrajLLMConfig, build_model, preset
 from trajllm.config import LEGACY_VALUES
 from trajllm.decoder import LaplaceDecoder

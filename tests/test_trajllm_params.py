@@ -8,7 +8,7 @@ import pytest
 from typer.testing import CliRunner
 
 from trajbench.cli import _app
-from trajbench.commands.params import count_variants
+from trajbench.cli.commands.params import count_variants
 from trajllm import preset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -39,8 +39,8 @@ from converters.scenarionet import load_pickle  # noqa: E402
 from converters.synthetic import SynthConfig, write_dataroot  # noqa: E402
 from trajbench import schema  # noqa: E402
 from trajbench.cli import app  # noqa: E402
+from trajbench.core.errors import DataError  # noqa: E402
 from trajbench.data import ShardDataset  # noqa: E402
-from trajbench.errors import DataError  # noqa: E402
 
 VERSION = "v1.0-trainval"
 SPLIT = "train_val"  # the one synthetic scene (scene-0061) is in train_val

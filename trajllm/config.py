@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 
 BACKBONES = ("gpt2", "minilm", "random-gpt2")
 VARIANTS = ("full", "no_llm", "no_lora", "no_lane")

@@ -7,7 +7,7 @@ With ``mode_prior="constant_velocity"`` the decoder's logits become
 where mu_k are mode k's locations (``sg``: detached, so the prior trains only the
 classifier, never pulls the trajectories), c_t = p_0 + t * dt * v is the target's
 constant-velocity extrapolation (p_0 its current position, v = (p_0 - p_{-1}) / dt
-from the last two valid history points, 0 with fewer: ``trajbench.kinematics``, the same
+from the last two valid history points, 0 with fewer: ``trajbench.interface.kinematics``, the same
 rule as ``baselines.physics.constant_velocity``), S = ``POSITION_SCALE`` (10 m) and
 ``beta = softplus(w)`` one learned scalar, initialised at 1 (a mode 10 m from the
 extrapolation starts e times less likely). The winner cross-entropy trains w with the
@@ -24,7 +24,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from trajbench.kinematics import constant_velocity_path
+from trajbench.interface.kinematics import constant_velocity_path
 from trajllm.encoder import POSITION_SCALE
 
 

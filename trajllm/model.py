@@ -7,7 +7,7 @@
     p, M'  = LaneAwareModule(s_target, f~) (variant no_lane: absent, M' empty)
     mu, b, pi = LaplaceDecoder(g_target, s_target, M')
     mu    <- mu + c                 (option trajectory_anchor: c the target's constant-
-                                     velocity extrapolation, trajbench.kinematics)
+                                     velocity extrapolation, trajbench.interface.kinematics)
     pi    <- pi - beta * d          (option mode_prior, trajllm.mode_prior)
 
 ``forward`` returns a :class:`TrajLLMOutput`; ``loss`` the dict of terms
@@ -21,10 +21,10 @@ from dataclasses import dataclass
 import torch
 from torch import nn
 
+from trajbench.core.errors import ConfigError
 from trajbench.data import Batch
-from trajbench.errors import ConfigError
 from trajbench.interface import Prediction
-from trajbench.kinematics import constant_velocity_path
+from trajbench.interface.kinematics import constant_velocity_path
 from trajllm.config import TrajLLMConfig
 from trajllm.decoder import LaplaceDecoder
 from trajllm.encoder import SparseContextEncoder

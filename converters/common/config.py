@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from trajbench import schema
-from trajbench.errors import ConfigError, DataError
+from trajbench.core.errors import ConfigError, DataError
 
 FRAMES = ("agent", "translate")
 # Every global coordinate a converter reads (positions, lane and map points) must satisfy

@@ -31,8 +31,8 @@ from converters.common.shards import (
     write_drivable_area,
 )
 from trajbench import schema
-from trajbench.errors import ConfigError, DataError
-from trajbench.manifest import MANIFEST_FILE, Manifest, ShardEntry, SplitCount
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.schema.manifest import MANIFEST_FILE, Manifest, ShardEntry, SplitCount
 
 # The extractor runs in worker processes; it is set before the pool forks so large
 # read-only state (tables, lane maps) is shared copy-on-write instead of pickled.

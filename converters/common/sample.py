@@ -20,7 +20,7 @@ from converters.common.config import ConvertConfig
 from converters.common.lanes import LaneMap
 from converters.geometry import nearest_segment_labels
 from trajbench import schema
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 
 @dataclass

@@ -20,7 +20,7 @@ import shapely
 
 from converters.common.config import ConvertConfig
 from trajbench import schema
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ annotations; :mod:`~converters.nuscenes.chains` walks each annotation's past and
 shard job into rows and checks the values read; :mod:`~converters.nuscenes.convert`
 (:func:`convert_nuscenes`) runs it all and writes the manifest's nuScenes fields. Each
 module's docstring states its rules. The map files are read by
-:mod:`converters.nuscenes_map`; the official scene lists by :mod:`trajbench.splits`.
+:mod:`converters.nuscenes_map`; the official scene lists by :mod:`trajbench.core.splits`.
 """
 
 from converters.nuscenes.chains import (
@@ -35,8 +35,8 @@ from converters.nuscenes.split_plan import (
     resolve_splits,
 )
 from converters.nuscenes.tables import TABLES, NuScenesTables, agent_type_of_category, read_tables
-from trajbench.sources import SYNTHETIC_MARKER
-from trajbench.splits import SCENE_SPLITS_FILE
+from trajbench.core.sources import SYNTHETIC_MARKER
+from trajbench.core.splits import SCENE_SPLITS_FILE
 
 __all__ = [
     "BUFFER_SECONDS",

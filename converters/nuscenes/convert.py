@@ -50,9 +50,9 @@ from converters.nuscenes.split_plan import (
 from converters.nuscenes.tables import read_tables
 from converters.nuscenes_map import LocationMap, load_location_map, map_path
 from trajbench import schema
-from trajbench.errors import DataError
-from trajbench.manifest import Manifest
-from trajbench.sources import SYNTHETIC_MARKER, nuscenes_manifest_label
+from trajbench.core.errors import DataError
+from trajbench.core.sources import SYNTHETIC_MARKER, nuscenes_manifest_label
+from trajbench.schema.manifest import Manifest
 
 
 def data_source_of(dataroot: Path, version: str) -> str:

@@ -22,7 +22,7 @@ from converters.common import (
 )
 from converters.nuscenes.split_plan import SplitPlan
 from converters.nuscenes.tables import NuScenesTables
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 SOURCE = "nuscenes"
 

@@ -27,8 +27,8 @@ import numpy as np
 
 from converters.nuscenes.tables import NuScenesTables
 from trajbench import schema
-from trajbench.errors import ConfigError, DataError
-from trajbench.splits import nuscenes_scene_splits
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.splits import nuscenes_scene_splits
 
 VERSIONS = ("v1.0-trainval", "v1.0-mini")
 PREDICTION_FILE = Path("maps") / "prediction" / "prediction_scenes.json"
@@ -61,7 +61,7 @@ def resolve_splits(names: Iterable[str], version: str) -> tuple[str, ...]:
 def official_split_scenes(split: str) -> list[str]:
     """Scene names of a prediction split, in the official order (no devkit needed).
 
-    From :func:`trajbench.splits.nuscenes_scene_splits` (official ``train`` cut into
+    From :func:`trajbench.core.splits.nuscenes_scene_splits` (official ``train`` cut into
     ``train_val`` and ``train``).
     """
     scenes = nuscenes_scene_splits()

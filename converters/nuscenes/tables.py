@@ -33,7 +33,7 @@ import numpy as np
 
 from converters.geometry import yaw_from_quaternion
 from trajbench import schema
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 TABLES = ("category", "log", "scene", "sample", "instance", "sample_annotation")
 

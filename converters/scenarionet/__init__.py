@@ -166,7 +166,7 @@ from converters.scenarionet.unpickler import (
     allocation_limit,
     load_pickle,
 )
-from trajbench.sources import scenarionet_manifest_label as data_source_label
+from trajbench.core.sources import scenarionet_manifest_label as data_source_label
 
 __all__ = [
     "AGENT_TYPE_OF",

@@ -32,8 +32,8 @@ from converters.scenarionet.selection import (
 )
 from converters.scenarionet.splits import SPLIT_MODES, SPLIT_NAME, assign_splits
 from converters.scenarionet.unpickler import load_pickle
-from trajbench.errors import ConfigError, DataError
-from trajbench.sources import scenarionet_manifest_label
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.sources import scenarionet_manifest_label
 
 SUMMARY_FILE = "dataset_summary.pkl"
 MAPPING_FILE = "dataset_mapping.pkl"

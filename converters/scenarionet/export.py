@@ -57,8 +57,8 @@ from converters.nuscenes_map import (
 from converters.scenarionet.drivable import OUTLINE_PREFIX
 from converters.scenarionet.scenario import STEP_SECONDS, STEPS_PER_KEYFRAME
 from trajbench import schema
-from trajbench.errors import DataError
-from trajbench.sources import SYNTHETIC_MARKER
+from trajbench.core.errors import DataError
+from trajbench.core.sources import SYNTHETIC_MARKER
 
 SCENARIONET_RESOLUTION = 1.0  # ScenarioNet's points_distance for lane centrelines
 DEFAULT_MAP_RADIUS = 500.0

@@ -13,7 +13,7 @@ import shapely
 from converters.common import LaneInput, check_coordinates
 from converters.geometry import resample_polyline, wrap_angle
 from converters.scenarionet.scenario import _array, _text
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 CONNECT_TOLERANCE = 0.5  # metres between a lane's end and the next lane's start
 CONNECT_MAX_HEADING = math.radians(45.0)

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from converters.common import check_coordinates
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 SOURCE = "scenarionet"
 STEPS_PER_KEYFRAME = 5  # 10 Hz steps per 2 Hz keyframe

@@ -12,8 +12,8 @@ from converters.common import ConvertConfig, LaneMap, NeighborTrack, build_sampl
 from converters.scenarionet.lanes import build_lane_inputs, lane_records
 from converters.scenarionet.scenario import SOURCE, STEPS_PER_KEYFRAME, Scenario, Track
 from trajbench import schema
-from trajbench.errors import ConfigError
-from trajbench.geometry import polyline_length
+from trajbench.core.errors import ConfigError
+from trajbench.core.geometry import polyline_length
 
 PAST_KEYFRAMES = schema.HISTORY_STEPS - 1
 FUTURE_KEYFRAMES = schema.FUTURE_STEPS

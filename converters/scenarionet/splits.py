@@ -9,8 +9,8 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.errors import ConfigError, DataError
-from trajbench.splits import nuscenes_scene_splits
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.splits import nuscenes_scene_splits
 
 SPLIT_MODES = ("auto", "official", "seeded", "single")
 SPLIT_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,63}")

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 _BUILTIN_VALUE_TYPES = (
     "list",

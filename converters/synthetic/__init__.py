@@ -182,7 +182,7 @@ from converters.synthetic.writer import (
     write_dataroot,
     write_dataroot_summary,
 )
-from trajbench.splits import SCENE_SPLITS_FILE
+from trajbench.core.splits import SCENE_SPLITS_FILE
 
 __all__ = [
     "ATTRIBUTES",

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from converters.synthetic.names import LOCATIONS, VERSIONS, scene_priority
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 
 # category -> (share among moving road vehicles, width range, length range, height range,
 #              cruise speed range m/s)

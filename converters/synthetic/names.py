@@ -2,10 +2,10 @@
 
 The v1.0 table names and the category / attribute / visibility / sensor records the
 generator writes; the file names beside the devkit's (``SYNTHETIC.json`` is
-:data:`trajbench.sources.SYNTHETIC_MARKER`); the four map locations; and which official
+:data:`trajbench.core.sources.SYNTHETIC_MARKER`); the four map locations; and which official
 scene names ``--scenes N`` takes (:func:`scene_priority`) and which prediction split each
 is in (:func:`prediction_split_scenes`), both read from the scene-splits file through
-:mod:`trajbench.splits` (its one parser).
+:mod:`trajbench.core.splits` (its one parser).
 """
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from trajbench.errors import ConfigError
-from trajbench.sources import SYNTHETIC_MARKER
-from trajbench.splits import nuscenes_scene_splits, read_scene_splits
+from trajbench.core.errors import ConfigError
+from trajbench.core.sources import SYNTHETIC_MARKER
+from trajbench.core.splits import nuscenes_scene_splits, read_scene_splits
 
 VERSIONS = ("v1.0-trainval", "v1.0-mini")
 TABLE_NAMES = (
@@ -41,7 +41,7 @@ STATS_FILE = "SYNTHETIC_STATS.json"  # what was generated, next to real trainval
 FUTURE_STEPS = 12
 PAST_STEPS = 4
 # devkit: prediction train_val = the first NUM_IN_TRAIN_VAL scenes of official train,
-# read from the scene-splits file by trajbench.splits (its one parser)
+# read from the scene-splits file by trajbench.core.splits (its one parser)
 NUM_IN_TRAIN_VAL = read_scene_splits().num_in_train_val
 
 # name -> (canvas width m, canvas height m, drives on the left)

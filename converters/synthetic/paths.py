@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.geometry import wrap_angle
+from trajbench.core.geometry import wrap_angle
 
 STRAIGHT_RADIUS = 999.999  # the map expansion's radius for an arcline without arcs
 

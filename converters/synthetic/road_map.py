@@ -35,7 +35,7 @@ from converters.synthetic.paths import (
     reverse_pieces,
     sample_path,
 )
-from trajbench.geometry import wrap_angle
+from trajbench.core.geometry import wrap_angle
 
 
 def _s_bend(distance: float, lateral: float, rng: np.random.Generator) -> list[Piece]:

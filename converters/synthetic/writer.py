@@ -33,7 +33,7 @@ from converters.synthetic.records import _scene_records, _static_tables
 from converters.synthetic.road_map import build_map
 from converters.synthetic.scene import simulate_scene
 from converters.synthetic.stats import dataroot_stats
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 from trajbench.schema import atomic_path, atomic_write_bytes
 
 # Log start times (UTC seconds): Boston logs from 2018-07-23, Singapore from 2018-07-24.

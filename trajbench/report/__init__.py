@@ -23,12 +23,12 @@ are printed with, so two cells that read the same are highlighted the same. Rows
 ``rank=False`` (an oracle, a published reference) are printed but never highlighted
 and never take a rank from a fair competitor.
 
-Interval cells (:class:`~trajbench.bootstrap.Interval`, columns of kind ``interval``)
+Interval cells (:class:`~trajbench.eval.bootstrap.Interval`, columns of kind ``interval``)
 print ``estimate [low, high]``; where the interval excludes zero the cell is marked with
 a dagger (``†`` in Markdown, ``$^\\dagger$`` in LaTeX) and the table carries a legend line.
 They are never ranked.
 
-Every written table carries its :class:`~trajbench.provenance.Provenance` (data source,
+Every written table carries its :class:`~trajbench.eval.provenance.Provenance` (data source,
 backbone, preset, seeds, commit, date, command): Markdown as a list under the table,
 CSV as leading ``# key: value`` comment lines (read with
 ``pandas.read_csv(path, comment="#")``), JSON under ``"provenance"``, LaTeX as comment

@@ -17,9 +17,9 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.bootstrap import Interval
-from trajbench.io import atomic_write_bytes
-from trajbench.provenance import MODEL_OPTIONS_KEY, Provenance
+from trajbench.core.io import atomic_write_bytes
+from trajbench.eval.bootstrap import Interval
+from trajbench.eval.provenance import MODEL_OPTIONS_KEY, Provenance
 from trajbench.report.table import Stat
 
 
@@ -71,7 +71,7 @@ _PUBLISHED_KEYS = {"MR_endpoint": "MR"}
 class CurvePoint:
     """One ratio of a few-shot curve: metric key ("minADE", "minFDE", "MR_endpoint") ->
     its Stat over seeds and, where per-sample metrics exist, its 95 % bootstrap
-    interval (:func:`trajbench.bootstrap.bootstrap_mean`, seeds and samples resampled)."""
+    interval (:func:`trajbench.eval.bootstrap.bootstrap_mean`, seeds and samples resampled)."""
 
     ratio: float
     values: dict[str, Stat]

@@ -10,7 +10,7 @@ import json
 from typing import Any
 
 import leaderboards
-from trajbench.errors import ConfigError
+from trajbench.core.errors import ConfigError
 
 # Package data (``leaderboards/__init__.py``): found in a non-editable install too.
 LEADERBOARDS = leaderboards.data_dir()

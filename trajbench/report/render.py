@@ -1,11 +1,11 @@
 """Render a :class:`~trajbench.report.table.Table` as Markdown, CSV, JSON or LaTeX, and
 write it (:func:`write_table`).
 
-Interval cells (:class:`~trajbench.bootstrap.Interval`, columns of kind ``interval``)
+Interval cells (:class:`~trajbench.eval.bootstrap.Interval`, columns of kind ``interval``)
 print ``estimate [low, high]``; where the interval excludes zero the cell is marked with
 a dagger (``†`` in Markdown, ``$^\\dagger$`` in LaTeX) and the table carries a legend line.
 
-Every written table carries its :class:`~trajbench.provenance.Provenance` (data source,
+Every written table carries its :class:`~trajbench.eval.provenance.Provenance` (data source,
 backbone, preset, seeds, commit, date, command): Markdown as a list under the table,
 CSV as leading ``# key: value`` comment lines (read with
 ``pandas.read_csv(path, comment="#")``), JSON under ``"provenance"``, LaTeX as comment
@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.bootstrap import Interval, format_interval
-from trajbench.errors import ConfigError
-from trajbench.io import atomic_write_bytes, atomic_write_json
+from trajbench.core.errors import ConfigError
+from trajbench.core.io import atomic_write_bytes, atomic_write_json
+from trajbench.eval.bootstrap import Interval, format_interval
 from trajbench.report.table import Column, Stat, Table, format_params, has_intervals
 
 TABLE_FORMATS = ("md", "csv", "json", "tex")
@@ -32,7 +32,7 @@ TABLE_FORMATS = ("md", "csv", "json", "tex")
 DAGGER = "†"
 INTERVAL_LEGEND = (
     "† the 95 % paired-bootstrap interval of the difference excludes zero "
-    "(resampling seeds and samples; see trajbench.bootstrap)."
+    "(resampling seeds and samples; see trajbench.eval.bootstrap)."
 )
 
 

@@ -11,17 +11,17 @@ from typing import Any
 import numpy as np
 import pyarrow.parquet as pq
 
-from trajbench.errors import ConfigError, DataError
-from trajbench.geometry import to_global
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.geometry import to_global
+from trajbench.eval.run_record import RunRecord
 from trajbench.report.figures import SampleScene
-from trajbench.run_record import RunRecord
 from trajbench.schema import FUTURE_STEPS
 
 
 def run_record(run_dir: Path | str) -> dict[str, Any]:
-    """A run directory's ``config.json`` (written by :func:`trajbench.experiment.train`) as
-    its JSON object, read through :meth:`RunRecord.read <trajbench.run_record.RunRecord.read>`
-    (a :class:`~trajbench.errors.DataError` when the directory has none or it is not JSON;
+    """A run directory's ``config.json`` (written by :func:`trajbench.harness.experiment.train`) as
+    its JSON object, read through :meth:`RunRecord.read <trajbench.eval.run_record.RunRecord.read>`
+    (a :class:`~trajbench.core.errors.DataError` when the directory has none or it is not JSON;
     a section the file lacks is empty)."""
     return RunRecord.read(run_dir).to_dict()
 

@@ -2,7 +2,7 @@
 
 Metric cells are :class:`Stat` (mean, sample standard deviation over seeds, count), plain
 floats (published numbers), or ``None`` (not available, printed ``-``); interval cells
-are :class:`~trajbench.bootstrap.Interval` (columns of kind ``interval``, never ranked).
+are :class:`~trajbench.eval.bootstrap.Interval` (columns of kind ``interval``, never ranked).
 
 Highlighting (:meth:`Table.highlights`) follows the paper: in every ranked column the
 best value is bold and the second best underlined; **lower is better for every metric**
@@ -21,7 +21,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from trajbench.provenance import Provenance
+from trajbench.eval.provenance import Provenance
 
 CellKind = Literal["text", "check", "int", "params", "metric", "interval"]
 

@@ -7,13 +7,13 @@ A package of single-purpose modules, every public name re-exported here
   row <-> table conversions (:func:`validate_row`, :func:`rows_to_table`,
   :func:`reshape_row`, :func:`iter_samples`);
 - :mod:`trajbench.schema.manifest`: ``manifest.json`` as the typed
-  :class:`~trajbench.schema.manifest.Manifest` (also importable as ``trajbench.manifest``)
+  :class:`~trajbench.schema.manifest.Manifest` (also importable as ``trajbench.schema.manifest``)
   and its checked raw read :func:`read_manifest`;
 - :mod:`trajbench.schema.shards`: shard files: :func:`write_shard`, the shard entries of
   the manifest and the checked reading and verification (:func:`read_split`,
   :func:`verify_split`, ...), which check the shards against the :class:`Manifest`;
-- from the ground below: the atomic writers and JSON reading (:mod:`trajbench.io`) and
-  the frame transforms (:mod:`trajbench.geometry`).
+- from the ground below: the atomic writers and JSON reading (:mod:`trajbench.core.io`) and
+  the frame transforms (:mod:`trajbench.core.geometry`).
 
 Every converter (nuScenes, ScenarioNet, synthetic) writes this schema and every model
 reads it, so it is the contract between the two halves of the project.
@@ -91,14 +91,14 @@ from ``splits[split].samples``, and NaN / infinite coordinates. :func:`verify_sp
 from __future__ import annotations
 
 # the sample frame's transforms: schema.to_local / schema.to_global
-from trajbench.geometry import (
+from trajbench.core.geometry import (
     rotation_matrix,
     to_global,
     to_local,
 )
 
 # the atomic writers and JSON reading, for every caller that imports them from here
-from trajbench.io import (
+from trajbench.core.io import (
     atomic_path,
     atomic_write_bytes,
     atomic_write_json,

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
-from trajbench.errors import DataError
+from trajbench.core.errors import DataError
 
 SCHEMA_VERSION = "1.0"
 HISTORY_STEPS = 5

@@ -5,7 +5,7 @@ The converter core writes it (:func:`converters.common.run_conversion` builds a
 reader goes through :meth:`Manifest.read` (the file of a shard folder, checked by
 :func:`read_manifest` to be a JSON object of this schema version) or
 :meth:`Manifest.from_json` (an object already parsed). The shard readers of
-:mod:`trajbench.schema.shards` check the shards against it; ``trajbench.manifest``
+:mod:`trajbench.schema.shards` check the shards against it; ``trajbench.schema.manifest``
 re-exports this module. The on-disk format is a contract
 and stays as it is: :meth:`Manifest.to_json` gives back exactly the object it was read
 from, so a manifest read and written again is the same file byte for byte.
@@ -15,7 +15,7 @@ test manifests carry fewer; ``None`` means absent):
 
 - ``schema_version``, ``source`` (the shards' ``source`` column), ``source_label`` (the
   converter's description of its input, with its path), ``data_source`` (the
-  ``MANIFEST_*`` wording of :mod:`trajbench.sources`), ``fingerprint`` (sha256 of the
+  ``MANIFEST_*`` wording of :mod:`trajbench.core.sources`), ``fingerprint`` (sha256 of the
   source files), ``config`` (the converter config);
 - ``splits``: split -> :class:`SplitCount` (``{"samples": n, "shards": m}``; a bare
   count ``n`` is read as ``{"samples": n}``);
@@ -26,7 +26,7 @@ test manifests carry fewer; ``None`` means absent):
   ``scenes``, ``scenes_outside_version``, ``category_map``; ScenarioNet's
   ``scenarionet``, ``selection``, ``split``).
 
-A field of the wrong JSON type is a :class:`~trajbench.errors.DataError` naming the file
+A field of the wrong JSON type is a :class:`~trajbench.core.errors.DataError` naming the file
 and the field. Part of :mod:`trajbench.schema`: it imports only the schema version, the
 atomic writer and the errors (so the shard readers can use it without a cycle).
 """
@@ -38,8 +38,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from trajbench.errors import DataError
-from trajbench.io import atomic_write_json, read_json
+from trajbench.core.errors import DataError
+from trajbench.core.io import atomic_write_json, read_json
 from trajbench.schema.columns import SCHEMA_VERSION
 
 MANIFEST_FILE = "manifest.json"

@@ -4,7 +4,7 @@ A shard is one zstd Parquet file ``<root>/<split>/shard-NNNNN.parquet`` written
 atomically by :func:`write_shard`; ``<root>/manifest.json`` (the commit point of a
 conversion) lists every shard with its rows, bytes and sha256. Every reader goes
 through :func:`read_split_columns` / :func:`open_shard`, which refuse with a one-line
-:class:`~trajbench.errors.DataError` naming the file: a shard missing from or not listed
+:class:`~trajbench.core.errors.DataError` naming the file: a shard missing from or not listed
 in the manifest, a size or footer row count that differs from it, an unreadable
 (truncated, empty, foreign) Parquet file, a wrong schema version or missing columns, a
 total that differs from ``splits[split].samples``, and NaN / infinite coordinates
@@ -22,8 +22,8 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from trajbench.errors import DataError
-from trajbench.io import atomic_path, file_sha256
+from trajbench.core.errors import DataError
+from trajbench.core.io import atomic_path, file_sha256
 from trajbench.schema.columns import (
     _DICTIONARY_COLUMNS,
     ARROW_SCHEMA,

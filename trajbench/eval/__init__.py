@@ -1,0 +1,2 @@
+"""Numbers from predictions: metrics, the evaluation loop, bootstrap intervals, provenance
+and the typed run records."""

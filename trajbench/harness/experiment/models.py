@@ -1,0 +1,134 @@
+"""Model factories: how ``RunConfig(model=...)`` builds its model and how a checkpoint
+rebuilds it (:func:`register_model`; ``trajllm``, ``lstm`` and ``lstm_cv`` are registered
+here)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from torch import nn
+
+from baselines.learned import build_learned_baseline
+from trajbench.core.errors import ConfigError
+from trajbench.harness.experiment.config import RunConfig
+from trajllm.config import TrajLLMConfig, preset
+from trajllm.model import backbone_label, build_model
+
+
+@dataclass
+class BuiltModel:
+    """A freshly built model plus what the trainer and the run directory need to know.
+
+    ``config`` is a JSON-able dict from which the model factory's ``rebuild`` makes the
+    same architecture again (stored in config.json and in every checkpoint).
+    """
+
+    module: nn.Module
+    config: dict[str, Any]
+    backbone: str
+    top_c: int | None = None
+
+
+@dataclass
+class ModelFactory:
+    build: Callable[[RunConfig], BuiltModel]
+    rebuild: Callable[[Mapping[str, Any]], nn.Module]
+
+
+_MODEL_FACTORIES: dict[str, ModelFactory] = {}
+
+
+def register_model(
+    name: str,
+    build: Callable[[RunConfig], BuiltModel],
+    rebuild: Callable[[Mapping[str, Any]], nn.Module],
+) -> None:
+    """Make ``RunConfig(model=name)`` build with ``build`` and checkpoints rebuild with
+    ``rebuild`` (tests register small stand-ins this way)."""
+    _MODEL_FACTORIES[name] = ModelFactory(build, rebuild)
+
+
+def _trajllm_config(config: RunConfig, model_options: bool = True) -> Any:
+    """The preset with the run's variant, K, seed, backbone and top_c, then (unless
+    ``model_options`` is False) the training options' ``model_options`` over them."""
+    overrides: dict[str, Any] = {
+        "variant": config.variant,
+        "num_modes": config.k,
+        "seed": config.seed,
+    }
+    # training hyper-parameters come from TrainingOptions, not from the model config
+    for name, value in (
+        ("backbone", config.training.backbone),
+        ("backbone_path", config.training.backbone_path),
+        ("top_c", config.top_c),
+    ):
+        if value is not None:
+            overrides[name] = value
+    built = preset(config.training.preset, **overrides)
+    given = dict(config.training.model_options) if model_options else {}
+    unknown = sorted(set(given) - {f.name for f in fields(TrajLLMConfig)})
+    if unknown:
+        raise ConfigError(f"--model-option: unknown Traj-LLM config keys {unknown}")
+    # replace, not preset(): a None value (e.g. backbone_dropout=none) is a value here
+    return replace(built, **given) if given else built
+
+
+def _build_trajllm(config: RunConfig) -> BuiltModel:
+    model_config = _trajllm_config(config)
+    return BuiltModel(
+        module=build_model(model_config),
+        config=model_config.to_dict(),
+        backbone=str(backbone_label(model_config)),
+        top_c=int(model_config.top_c),
+    )
+
+
+def _rebuild_trajllm(values: Mapping[str, Any]) -> nn.Module:
+    module: nn.Module = build_model(TrajLLMConfig.from_dict(dict(values)))
+    return module
+
+
+def _build_lstm(config: RunConfig, trajectory_anchor: bool = False) -> BuiltModel:
+    """The learned baseline (the preset's hidden size), trained with the same options;
+    ``trajectory_anchor``: model ``lstm_cv`` (its positions are residuals on the target's
+    constant-velocity path, :mod:`baselines.learned`)."""
+    if config.training.model_options:
+        raise ConfigError(
+            f"--model-option {sorted(config.training.model_options)}: Traj-LLM model options "
+            "do not apply to the LSTM baseline (it has its own config)"
+        )
+    hyper = _trajllm_config(config, model_options=False)
+    values: dict[str, Any] = {"k": config.k, "hidden": int(hyper.hidden)}
+    if trajectory_anchor:  # absent for "lstm": its stored configs stay as they were
+        values["trajectory_anchor"] = True
+    return BuiltModel(
+        module=build_learned_baseline(**values),
+        config=values,
+        backbone="none (LSTM baseline)",
+    )
+
+
+def _build_lstm_cv(config: RunConfig) -> BuiltModel:
+    return _build_lstm(config, trajectory_anchor=True)
+
+
+def _rebuild_lstm(values: Mapping[str, Any]) -> nn.Module:
+    module: nn.Module = build_learned_baseline(
+        k=int(values["k"]),
+        hidden=int(values["hidden"]),
+        trajectory_anchor=bool(values.get("trajectory_anchor", False)),
+    )
+    return module
+
+
+register_model("trajllm", _build_trajllm, _rebuild_trajllm)
+register_model("lstm", _build_lstm, _rebuild_lstm)
+register_model("lstm_cv", _build_lstm_cv, _rebuild_lstm)
+
+
+def _factory(name: str) -> ModelFactory:
+    if name not in _MODEL_FACTORIES:
+        raise ConfigError(f"unknown model {name!r}; choose one of {sorted(_MODEL_FACTORIES)}")
+    return _MODEL_FACTORIES[name]
