@@ -95,7 +95,7 @@ def demand_rate(preset_name: str, batch: Any, steps: int) -> dict[str, Any]:
     torch.manual_seed(0)
     model = build_model(config).train()
     trainable = [p for p in model.parameters() if p.requires_grad]
-    optimiser = torch.optim.AdamW(trainable, lr=config.lr, weight_decay=config.weight_decay)
+    optimiser = torch.optim.AdamW(trainable, lr=1e-3, weight_decay=0.01)
     times = []
     for i in range(steps + 1):
         start = time.perf_counter()

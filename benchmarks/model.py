@@ -67,6 +67,9 @@ ISSUE11 = Path(__file__).resolve().parent / "results" / "model-issue11.json"
 LOAD_AT_IMPORT = os.getloadavg()
 PAPER_MS_PER_BATCH_OF_12 = 98.0
 
+# the batch each preset's cases are timed at (the figures in benchmarks/README.md use it)
+BENCH_BATCH = {"tiny": 8, "small": 32, "paper": 132}
+
 
 def _case_header(
     kind: str, preset_name: str, device: str, lane_scan: str, batch: int, agents: int, lanes: int
@@ -216,7 +219,7 @@ def run_training(preset_name: str, steps: int, device: str = "cpu") -> dict[str,
     torch.manual_seed(0)
     model = build_model(config).to(device).train()
     lanes = 32 if preset_name == "tiny" else 64
-    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes, device=device)
+    batch = synthetic_batch(BENCH_BATCH[preset_name], agents=12, lanes=lanes, device=device)
     rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     times, cpu_times = _train_times(model, batch, steps, device)
     step_s, cpu_s = statistics.median(times), statistics.median(cpu_times)
@@ -227,17 +230,17 @@ def run_training(preset_name: str, steps: int, device: str = "cpu") -> dict[str,
     reference_cpu_s = statistics.median(reference_cpu_times)
     return {
         **_case_header(
-            "training", preset_name, device, config.lane_scan, config.batch_size, 12, lanes
+            "training", preset_name, device, config.lane_scan, BENCH_BATCH[preset_name], 12, lanes
         ),
         "backbone": backbone_label(config),
         "trainable_params": count_trainable_parameters(model),
         "s_per_step_median": step_s,
-        "samples_per_s": config.batch_size / step_s,
+        "samples_per_s": BENCH_BATCH[preset_name] / step_s,
         "cpu_s_per_step_median": cpu_s,
-        "samples_per_cpu_s": config.batch_size / cpu_s,
+        "samples_per_cpu_s": BENCH_BATCH[preset_name] / cpu_s,
         "steps": len(times),
         "reference": "the same preset's no_llm variant, same batch, same process",
-        "reference_samples_per_s": config.batch_size / reference_s,
+        "reference_samples_per_s": BENCH_BATCH[preset_name] / reference_s,
         "reference_cpu_s_per_step_median": reference_cpu_s,
         "ratio_to_reference": step_s / reference_s,
         "cpu_ratio_to_reference": cpu_s / reference_cpu_s,
@@ -261,7 +264,7 @@ def run_path_comparison(preset_name: str, steps: int) -> dict[str, Any]:
     model = build_model(config).train()
     assert model.interaction is not None and model.lane is not None
     lanes = 32 if preset_name == "tiny" else 64
-    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
+    batch = synthetic_batch(BENCH_BATCH[preset_name], agents=12, lanes=lanes)
     optimiser = training_optimiser(model)
     names = ("reference_paths", "reference_lane_scan", "fast_paths")
     cpu: dict[str, list[float]] = {name: [] for name in names}
@@ -282,7 +285,7 @@ def run_path_comparison(preset_name: str, steps: int) -> dict[str, Any]:
     return {
         "kind": "path-comparison",
         "preset": preset_name,
-        "batch": config.batch_size,
+        "batch": BENCH_BATCH[preset_name],
         "agents": 12,
         "lanes": lanes,
         "steps": steps,
@@ -315,7 +318,7 @@ def profile_step(preset_name: str, steps: int, foreach: bool = True) -> dict[str
     torch.manual_seed(0)
     model = build_model(config).train()
     lanes = 32 if preset_name == "tiny" else 64
-    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
+    batch = synthetic_batch(BENCH_BATCH[preset_name], agents=12, lanes=lanes)
     optimiser = training_optimiser(model, foreach=foreach)
     starts: dict[str, float] = {}
     spent: dict[str, float] = {}
@@ -364,7 +367,7 @@ def profile_step(preset_name: str, steps: int, foreach: bool = True) -> dict[str
     operator_total_us = sum(e.self_cpu_time_total for e in events)
     return {
         "preset": preset_name,
-        "batch": config.batch_size,
+        "batch": BENCH_BATCH[preset_name],
         "agents": 12,
         "lanes": lanes,
         "lane_scan": config.lane_scan,
@@ -424,8 +427,8 @@ def run_compile(preset_name: str, device: str, steps: int, dynamic: bool | None)
     compiled = build_model(config).to(device)
     compile_model(compiled, torch.device(device), dynamic=dynamic)  # as --compile does
     lanes = 32 if preset_name == "tiny" else 64
-    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes, device=device)
-    other = synthetic_batch(config.batch_size, agents=9, lanes=lanes - 7, seed=1, device=device)
+    batch = synthetic_batch(BENCH_BATCH[preset_name], agents=12, lanes=lanes, device=device)
+    other = synthetic_batch(BENCH_BATCH[preset_name], agents=9, lanes=lanes - 7, seed=1, device=device)
     optimisers = {"eager": training_optimiser(eager), "compiled": training_optimiser(compiled)}
     models = {"eager": eager, "compiled": compiled}
 
@@ -485,7 +488,7 @@ def run_compile(preset_name: str, device: str, steps: int, dynamic: bool | None)
     }
     return {
         **_case_header(
-            "compile", preset_name, device, config.lane_scan, config.batch_size, 12, lanes
+            "compile", preset_name, device, config.lane_scan, BENCH_BATCH[preset_name], 12, lanes
         ),
         "other_shape": {"agents": 9, "lanes": lanes - 7},
         "compile_settings": {**settings, "dynamic": str(dynamic)},
@@ -596,7 +599,7 @@ def run_step_cpu(preset_name: str, steps: int, optimiser_kind: str) -> dict[str,
     torch.manual_seed(0)
     model = build_model(config).train()
     lanes = 32 if preset_name == "tiny" else 64
-    batch = synthetic_batch(config.batch_size, agents=12, lanes=lanes)
+    batch = synthetic_batch(BENCH_BATCH[preset_name], agents=12, lanes=lanes)
     optimiser = training_optimiser(model, foreach=optimiser_kind == "foreach")
     wall, cpu = [], []
     for i in range(steps + 1):
@@ -612,7 +615,7 @@ def run_step_cpu(preset_name: str, steps: int, optimiser_kind: str) -> dict[str,
     return {
         "kind": "step",
         "preset": preset_name,
-        "batch": config.batch_size,
+        "batch": BENCH_BATCH[preset_name],
         "optimiser": optimiser_kind,
         "trajllm": str(Path(trajllm.__file__).resolve().parent),
         "torch_threads": torch.get_num_threads(),
@@ -620,8 +623,8 @@ def run_step_cpu(preset_name: str, steps: int, optimiser_kind: str) -> dict[str,
         "cpu_ms_median": 1000 * statistics.median(cpu),
         "cpu_ms_min": 1000 * min(cpu),
         "wall_ms_median": 1000 * statistics.median(wall),
-        "samples_per_cpu_s": config.batch_size / statistics.median(cpu),
-        "samples_per_s": config.batch_size / statistics.median(wall),
+        "samples_per_cpu_s": BENCH_BATCH[preset_name] / statistics.median(cpu),
+        "samples_per_s": BENCH_BATCH[preset_name] / statistics.median(wall),
         "load_average_at_end": os.getloadavg(),
     }
 

@@ -32,17 +32,3 @@ def test_convert_help_does_not_import_torch() -> None:
     modules = _imported_modules("convert", "--help")
     assert "converters.common" in modules  # the convert command module was loaded
     assert "torch" not in modules
-
-
-def test_params_preset_names_match_the_presets() -> None:
-    from trajbench.cli.commands.params import PRESET_NAMES
-    from trajllm.config import PRESETS
-
-    assert list(PRESET_NAMES) == list(PRESETS)
-
-
-def test_help_variant_names_match_the_variant_registry() -> None:
-    from trajbench.cli.commands.options import VARIANT_NAMES
-    from trajllm.config import VARIANT_PARTS, VARIANTS
-
-    assert VARIANT_NAMES == VARIANTS and set(VARIANT_PARTS) == set(VARIANTS)

@@ -14,9 +14,9 @@ from baselines.physics import constant_velocity, history_kinematics
 from trajbench.core.errors import ConfigError
 from trajbench.interface.kinematics import DT_S, constant_velocity_path
 from trajllm import build_model, preset
-from trajllm.config import base_preset
 from trajllm.encoder import POSITION_SCALE
 from trajllm.mode_prior import ConstantVelocityPrior
+from trajllm.presets import base_preset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

@@ -20,7 +20,7 @@ from trajbench.harness import sweep
 from trajbench.harness.options import TrainingOptions
 from trajbench.harness.sweep import model_options as mo
 from trajbench.schema import atomic_write_json
-from trajllm.config import preset_options
+from trajllm.presets import preset_options
 
 
 @pytest.fixture(scope="module")
@@ -100,10 +100,6 @@ def test_a_key_given_twice_is_an_error() -> None:
         ("seed", "--seed"),
         ("backbone", "--backbone"),
         ("backbone_path", "--backbone-path"),
-        ("lr", "--lr"),
-        ("weight_decay", "--weight-decay"),
-        ("batch_size", "--batch-size"),
-        ("epochs", "--steps"),
         ("history_steps", "fixed by the data"),
         ("future_steps", "fixed by the data"),
         ("num_agent_types", "fixed by the data"),

@@ -17,7 +17,7 @@ from trajbench.harness.options import TrainingOptions
 from trajbench.harness.sweep import RunSpec, SweepSettings
 from trajbench.harness.sweep.model_options import describe_in_effect, identity_suffix
 from trajbench.harness.sweep.settings import run_name
-from trajllm.config import PRESETS, base_preset, identity_options, preset, preset_options
+from trajllm.presets import PRESETS, base_preset, identity_options, preset, preset_options
 
 BOTH = {"mode_prior": "constant_velocity", "trajectory_anchor": "constant_velocity"}
 

@@ -20,7 +20,7 @@ from trajbench.data import nested_subset
 from trajbench.harness import sweep
 from trajbench.harness.sweep.model_options import identity_suffix
 from trajbench.schema import atomic_write_json
-from trajllm.config import preset_options
+from trajllm.presets import preset_options
 
 VARIANT_SCORE = {"full": 1.0, "no_lora": 1.1, "no_lane": 1.2, "no_llm": 1.3}
 

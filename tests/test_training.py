@@ -23,7 +23,6 @@ from trajbench import schema
 from trajbench.core.errors import ConfigError
 from trajbench.harness.experiment import RunConfig, load_checkpoint, resolve_device, train
 from trajbench.harness.options import (
-    TRAINING_PRESETS,
     TrainingOptions,
     converged,
     fewshot_steps,
@@ -131,8 +130,8 @@ def test_decay_exclusion_rule_on_parameter_names() -> None:
 
 
 def test_parameter_groups_of_the_tiny_model() -> None:
-    from trajllm.config import preset
     from trajllm.model import build_model
+    from trajllm.presets import preset
 
     model = build_model(preset("tiny"))
     named = named_trainable(model)
@@ -386,8 +385,10 @@ def test_options_from_cli_puts_given_flags_over_a_base() -> None:
 
 
 def test_presets_and_round_trip() -> None:
-    assert set(TRAINING_PRESETS) == {"tiny", "small", "paper"}
-    paper = TRAINING_PRESETS["paper"]
+    from trajllm.presets import PRESETS
+
+    assert set(PRESETS) == {"tiny", "small", "paper"}
+    paper = PRESETS["paper"].training
     assert (paper.batch_size, paper.lr, paper.steps) == (132, 1e-3, 50 * math.ceil(32186 / 132))
     options = TrainingOptions(steps=7, precision="bf16", select_split="none")
     assert TrainingOptions.from_dict(options.to_dict()) == options

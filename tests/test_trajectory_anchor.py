@@ -11,7 +11,8 @@ from test_trajllm import make_batch
 from trajbench.core.errors import ConfigError
 from trajbench.interface.kinematics import constant_velocity_path
 from trajllm import build_model, preset
-from trajllm.config import TrajLLMConfig, base_preset
+from trajllm.config import TrajLLMConfig
+from trajllm.presets import base_preset
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 

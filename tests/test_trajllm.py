@@ -169,13 +169,10 @@ def test_names_and_labels() -> None:
 
 def test_presets_and_config_errors() -> None:
     paper = preset("paper")
-    assert (paper.hidden, paper.lora_rank, paper.mamba_layers, paper.batch_size) == (
-        128,
-        64,
-        3,
-        132,
-    )
-    assert paper.backbone == "gpt2" and paper.backbone_layers is None and paper.lr == 1e-3
+    assert (paper.hidden, paper.lora_rank, paper.mamba_layers) == (128, 64, 3)
+    assert paper.backbone == "gpt2" and paper.backbone_layers is None
+    # the optimizer and the budget are the training options', not the model config's
+    assert not {"lr", "batch_size", "epochs", "weight_decay"} & set(paper.to_dict())
     with pytest.raises(ConfigError, match="unknown preset"):
         preset("huge")
     with pytest.raises(ConfigError, match="unknown Traj-LLM config keys"):

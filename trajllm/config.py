@@ -1,8 +1,9 @@
-"""One plain dataclass configures Traj-LLM, plus the named presets ``tiny``/``small``/``paper``.
+"""One plain dataclass configures the Traj-LLM architecture; the named presets are in
+:mod:`trajllm.presets`.
 
 Sizes follow the paper (Section V-A and the commented-out line of the seed): hidden 128,
-one encoder layer, GPT-2 with LoRA rank 64 on Query and Key, three Mamba layers, AdamW
-with lr 1e-3, batch 132, lane-loss weight lambda = 0.9. ``top_c`` follows LAformer
+one encoder layer, GPT-2 with LoRA rank 64 on Query and Key, three Mamba layers,
+lane-loss weight lambda = 0.9. ``top_c`` follows LAformer
 (2 candidate segments per future step for K = 5, 4 for K = 10).
 """
 
@@ -56,7 +57,10 @@ VARIANT_PARTS = {
 
 @dataclass
 class TrajLLMConfig:
-    """Every knob of the model and of its training, with the paper's values by default.
+    """Every knob of the model architecture and its losses, with the paper's values by default.
+
+    The optimizer and the budget are not here: they are the training options'
+    (:class:`trajllm.presets.Preset` holds a preset's defaults for both).
 
     LoRA scaling is ``lora_alpha / lora_rank`` (1.0 for the defaults). ``lane_scan``
     chooses how the lane module (Mamba) reads the target and the lanes and how its
@@ -90,14 +94,14 @@ class TrajLLMConfig:
     - ``detach_mode_head``: the probability head reads the mode features detached, so
       the classification loss trains the head only and never the mode features.
     - ``mode_prior`` (beyond the paper; on in ``tiny``, off in ``small`` and ``paper``,
-      see :func:`preset_options`): ``constant_velocity``
+      see :class:`trajllm.presets.Preset`): ``constant_velocity``
       adds ``-beta * d_k`` to each mode's logit, with ``d_k`` the mean distance (in units
       of ``POSITION_SCALE``) between mode k's detached locations and the target's
       constant-velocity extrapolation, and ``beta = softplus(w) >= 0`` one learned scalar
       (see :mod:`trajllm.mode_prior`). One scalar cannot memorise the training scenes,
       which the head's MLP does (``docs/mode-head-diagnosis.md``).
     - ``trajectory_anchor`` (beyond the paper; on in ``tiny``, off in ``small`` and
-      ``paper``, see :func:`preset_options`):
+      ``paper``, see :class:`trajllm.presets.Preset`):
       ``constant_velocity`` makes the decoder's locations residuals on the target's
       constant-velocity extrapolation, ``mu_{k,t} = c_t + S * sum_{u<=t} d_{k,u}`` (the
       same ``c`` as the mode prior), so an untrained model predicts about that
@@ -146,11 +150,7 @@ class TrajLLMConfig:
     # losses
     lane_loss_weight: float = 0.9
     variant: str = "full"
-    # training hyper-parameters (read by the trainer)
-    lr: float = 1e-3
-    weight_decay: float = 0.01
-    batch_size: int = 132
-    epochs: int = 50
+    # the seed of the initial weights (:func:`trajllm.model.build_model`)
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -167,7 +167,7 @@ class TrajLLMConfig:
         positive = (
             "hidden", "num_heads", "encoder_layers", "lora_rank", "mamba_expand",
             "mamba_state", "mamba_conv", "top_c", "num_modes", "future_steps",
-            "history_steps", "batch_size", "epochs", "random_gpt2_layers",
+            "history_steps", "random_gpt2_layers",
             "random_gpt2_width", "random_gpt2_heads",
         )  # fmt: skip
         for name in positive:
@@ -231,109 +231,20 @@ class TrajLLMConfig:
     def from_dict(cls, values: dict[str, Any]) -> TrajLLMConfig:
         """The config stored by :meth:`to_dict`; keys of :data:`LEGACY_VALUES` that are
         absent (a config written before they existed) take their legacy value."""
-        _check_keys(values)
+        check_config_keys(values)
         return cls(**{**LEGACY_VALUES, **values})
 
 
-def default_top_c(num_modes: int) -> int:
-    """LAformer's candidate count: 2 segments per step for K <= 5, 4 for larger K."""
-    return 2 if num_modes <= 5 else 4
-
-
-_PRESETS: dict[str, dict[str, Any]] = {
-    # seconds on CPU; real pretrained MiniLM weights (first 2 layers), shipped offline
-    "tiny": dict(
-        hidden=32, num_heads=4, backbone="minilm", backbone_layers=2, lora_rank=4,
-        lora_alpha=4.0, mamba_layers=1, mamba_state=8, latent_dim=8,
-        dropout=0.0, batch_size=8, epochs=2,
-        # MiniLM's own 0.1, kept explicitly: measured better than 0 with normalised_decoder
-        # (docs/model-fixes-measurements.md)
-        backbone_dropout=0.1,
-    ),
-    # minutes on a laptop: all 6 MiniLM layers
-    "small": dict(
-        hidden=64, num_heads=4, backbone="minilm", backbone_layers=None, lora_rank=16,
-        lora_alpha=16.0, mamba_layers=2, mamba_state=16, latent_dim=16,
-        dropout=0.1, batch_size=32, epochs=10,
-    ),
-    # the published setting
-    "paper": dict(
-        hidden=128, num_heads=8, encoder_layers=1, backbone="gpt2", backbone_layers=None,
-        lora_rank=64, lora_alpha=64.0, mamba_layers=3, mamba_state=16, lane_scan="concat",
-        latent_dim=16,
-        dropout=0.1, lr=1e-3, weight_decay=0.01, batch_size=132, epochs=50,
-    ),
-}  # fmt: skip
-
-PRESETS = tuple(_PRESETS)
-
-# Options beyond the paper that a preset turns on over its base values (``_PRESETS``),
-# each chosen by a measurement recorded before it was made a default:
-# ``tiny`` takes the mode prior and the trajectory anchor
-# (leaderboards/results/real-nuscenes-mini-scenarionet/trajectory-anchor/decision.md: rule
-# written before the runs, met on train_val at 10 % and 100 % of the data). ``paper``
-# stays the published model. They are part of a run's identity
-# (:func:`identity_options`), so a run trained before a preset turned one on is never
-# taken for a run of the preset as it is now.
-_PRESET_OPTIONS: dict[str, dict[str, Any]] = {
-    "tiny": {"mode_prior": "constant_velocity", "trajectory_anchor": "constant_velocity"},
-    "small": {},
-    "paper": {},
-}
-
-
-def _check_preset(name: str) -> None:
-    """ConfigError unless ``name`` is one of :data:`PRESETS`."""
-    if name not in _PRESETS:
-        raise ConfigError(f"unknown preset {name!r}; choose one of {PRESETS}")
-
-
-def _check_keys(keys: Any) -> None:
+def check_config_keys(keys: Any) -> None:
     """ConfigError naming the keys that are not :class:`TrajLLMConfig` fields."""
     unknown = sorted(set(keys) - {f.name for f in fields(TrajLLMConfig)})
     if unknown:
         raise ConfigError(f"unknown Traj-LLM config keys: {unknown}")
 
 
-def preset_options(name: str) -> dict[str, Any]:
-    """The beyond-the-paper options preset ``name`` turns on over its base values
-    (``{}`` for ``paper``); :func:`preset` applies them."""
-    _check_preset(name)
-    return dict(_PRESET_OPTIONS[name])
-
-
-def base_preset(name: str) -> TrajLLMConfig:
-    """Preset ``name`` without its :func:`preset_options`: the reference a run's
-    :func:`identity_options` are measured from."""
-    _check_preset(name)
-    return TrajLLMConfig(**_PRESETS[name])
-
-
-def identity_options(name: str, options: dict[str, Any]) -> dict[str, Any]:
-    """What sets a run of preset ``name`` with model ``options`` apart from the preset's
-    base: ``{**preset_options(name), **options}`` less every entry equal to the base
-    value (sorted keys). The same model config always gives the same dict, whether a
-    value came from the preset or from ``--model-option``; ``{}`` is the base itself."""
-    base = base_preset(name)
-    merged = {**preset_options(name), **dict(options)}
-    _check_keys(merged)
-    return {k: merged[k] for k in sorted(merged) if getattr(base, k) != merged[k]}
-
-
-def preset(name: str, **overrides: Any) -> TrajLLMConfig:
-    """The named preset (its base values and :func:`preset_options`) with ``overrides``
-    applied (None values are ignored).
-
-    When ``num_modes`` is overridden and ``top_c`` is not, ``top_c`` follows
-    :func:`default_top_c`.
-    """
-    _check_preset(name)
-    _check_keys(overrides)
-    values = {**_PRESETS[name], **_PRESET_OPTIONS[name]}
-    values.update({k: v for k, v in overrides.items() if v is not None})
-    if "num_modes" in overrides and overrides["num_modes"] is not None and "top_c" not in overrides:
-        values["top_c"] = default_top_c(int(overrides["num_modes"]))
-    return TrajLLMConfig(**values)
+def default_top_c(num_modes: int) -> int:
+    """LAformer's candidate count: 2 segments per step for K <= 5, 4 for larger K."""
+    return 2 if num_modes <= 5 else 4
 
 
 def with_variant(config: TrajLLMConfig, variant: str) -> TrajLLMConfig:

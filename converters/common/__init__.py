@@ -8,7 +8,8 @@ atomic) and the manifest. Nothing here knows which dataset the numbers came from
 Modules: :mod:`~converters.common.config` (settings, coordinate check),
 :mod:`~converters.common.lanes` (lane map), :mod:`~converters.common.sample` (one row),
 :mod:`~converters.common.shards` (plan, fingerprints, shard origin) and
-:mod:`~converters.common.conversion` (running a conversion, the manifest writer).
+:mod:`~converters.common.conversion` (running a conversion, the manifest writer),
+:mod:`~converters.common.protocol` (the :class:`Converter` protocol and its registry lookup).
 """
 
 from converters.common.config import (
@@ -19,6 +20,7 @@ from converters.common.config import (
 )
 from converters.common.conversion import run_conversion
 from converters.common.lanes import LaneInput, LaneMap
+from converters.common.protocol import Converter, load_converter
 from converters.common.sample import NeighborBatch, NeighborTrack, build_sample
 from converters.common.shards import (
     PIN_FILE,
@@ -35,6 +37,8 @@ from converters.common.shards import (
 )
 
 __all__ = [
+    "Converter",
+    "load_converter",
     "COORDINATE_LIMIT",
     "FRAMES",
     "PIN_FILE",

@@ -19,7 +19,12 @@ from converters.nuscenes.chains import (
     follow_chain,
     history_indices,
 )
-from converters.nuscenes.convert import convert_nuscenes, data_source_of
+from converters.nuscenes.convert import (
+    CONVERTER,
+    NuScenesConverter,
+    convert_nuscenes,
+    data_source_of,
+)
 from converters.nuscenes.extraction import QUATERNION_TOLERANCE, SOURCE
 from converters.nuscenes.split_plan import (
     MINI_SPLITS,
@@ -39,6 +44,8 @@ from trajbench.core.sources import SYNTHETIC_MARKER
 from trajbench.core.splits import SCENE_SPLITS_FILE
 
 __all__ = [
+    "CONVERTER",
+    "NuScenesConverter",
     "BUFFER_SECONDS",
     "FUTURE_SECONDS",
     "KEYFRAME_HZ",

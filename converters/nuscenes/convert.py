@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import multiprocessing.pool
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
@@ -307,3 +307,30 @@ def _convert(
         },
     )
     return manifest
+
+
+class NuScenesConverter:
+    """The :class:`~converters.common.protocol.Converter` of nuScenes dataroots
+    (:func:`convert_nuscenes`); it takes no source-specific options."""
+
+    name = "nuscenes"
+    option_names: tuple[str, ...] = ()
+
+    def convert(
+        self,
+        source: Path,
+        out: Path,
+        *,
+        version: str,
+        splits: Sequence[str],
+        config: ConvertConfig,
+        progress: bool,
+        log: Callable[[str], None],
+        options: Mapping[str, Any],
+    ) -> dict[str, Any]:
+        return convert_nuscenes(
+            source, out, version=version, splits=splits, config=config, progress=progress, log=log
+        )
+
+
+CONVERTER = NuScenesConverter()

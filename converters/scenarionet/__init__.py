@@ -113,8 +113,10 @@ Every public name of these modules but the exporter's is importable from
 from __future__ import annotations
 
 from converters.scenarionet.convert import (
+    CONVERTER,
     MAPPING_FILE,
     SUMMARY_FILE,
+    ScenarioNetConverter,
     convert_scenarionet,
     discover_scenarios,
     options_fingerprint,
@@ -169,6 +171,8 @@ from converters.scenarionet.unpickler import (
 from trajbench.core.sources import scenarionet_manifest_label as data_source_label
 
 __all__ = [
+    "CONVERTER",
+    "ScenarioNetConverter",
     "AGENT_TYPE_OF",
     "ALLOCATION_FACTOR",
     "ALLOCATION_SLACK",

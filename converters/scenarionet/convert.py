@@ -5,7 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -295,3 +295,33 @@ def options_fingerprint(content: str, options: Mapping[str, Any]) -> str:
     digest = hashlib.sha256(content.encode())
     digest.update(json.dumps(options, sort_keys=True).encode())
     return digest.hexdigest()
+
+
+class ScenarioNetConverter:
+    """The :class:`~converters.common.protocol.Converter` of ScenarioNet folders
+    (:func:`convert_scenarionet`); ``version`` is not used (the pickles carry theirs)."""
+
+    name = "scenarionet"
+    option_names: tuple[str, ...] = (
+        "split_mode", "val_fraction", "split_seed", "select_fraction", "min_displacement",
+        "include_sdc",
+    )  # fmt: skip
+
+    def convert(
+        self,
+        source: Path,
+        out: Path,
+        *,
+        version: str,
+        splits: Sequence[str],
+        config: ConvertConfig,
+        progress: bool,
+        log: Callable[[str], None],
+        options: Mapping[str, Any],
+    ) -> dict[str, Any]:
+        return convert_scenarionet(
+            source, out, splits=splits, config=config, progress=progress, **dict(options)
+        )
+
+
+CONVERTER = ScenarioNetConverter()

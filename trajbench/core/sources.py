@@ -1,4 +1,11 @@
-"""The data sources trajbench knows and every label it gives them, in one place.
+"""The data sources trajbench knows, in one registry: :data:`SOURCES`.
+
+A source is one folder under ``converters/`` (its :class:`~converters.common.protocol.Converter`)
+plus one :class:`SourceSpec` entry in :data:`SOURCES`, which names the converter by
+import path (``"converters.nuscenes:CONVERTER"``, resolved by the CLI only, so this ground
+module imports nothing above it) and gives the labels tables print for its data. The CLI's
+``--source`` choices, the table labels (:func:`trajbench.eval.provenance.data_source`) and
+the docs all read this registry.
 
 Two wordings exist today, both kept here verbatim (changing either changes written
 files): the ``data_source`` a converter writes into the manifest (the ``MANIFEST_*``
@@ -12,6 +19,9 @@ ScenarioNet"``. A ground module: it imports nothing from trajbench.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+
+from trajbench.core.errors import ConfigError
 
 # the file `trajbench synth` writes at a dataroot's root; its presence marks the dataroot synthetic
 SYNTHETIC_MARKER = "SYNTHETIC.json"
@@ -52,3 +62,58 @@ TABLE_SCENARIONET_MINI = "real nuScenes-mini via ScenarioNet"
 TABLE_SCENARIONET = "real nuScenes via ScenarioNet"
 TABLE_NUSCENES_MINI = "real nuScenes v1.0-mini"
 TABLE_NUSCENES_FULL = "full nuScenes (v1.0-trainval)"
+
+
+# --------------------------------------------------------------------------- the registry
+
+
+@dataclass(frozen=True)
+class SourceSpec:
+    """One data source: the manifest's and the shards' ``source`` value, where its
+    converter is, and the labels a table prints for its data.
+
+    - ``converter``: ``"package.module:ATTRIBUTE"``, an object implementing
+      :class:`converters.common.protocol.Converter`;
+    - ``table_label``: the label of the source's data; ``table_label_mini``: the label
+      when the shards hold the nuScenes v1.0-mini subset (None: the same label);
+    - ``summary``: one line for ``--help`` and the docs.
+    """
+
+    name: str
+    converter: str
+    summary: str
+    table_label: str
+    table_label_mini: str | None = None
+
+    def label(self, mini: bool) -> str:
+        """The table label of this source's data (mini or not)."""
+        return self.table_label_mini if mini and self.table_label_mini else self.table_label
+
+
+SOURCES: dict[str, SourceSpec] = {
+    spec.name: spec
+    for spec in (
+        SourceSpec(
+            name="nuscenes",
+            converter="converters.nuscenes:CONVERTER",
+            summary="a nuScenes dataroot: v1.0 JSON tables, map expansion, prediction split",
+            table_label=TABLE_NUSCENES_FULL,
+            table_label_mini=TABLE_NUSCENES_MINI,
+        ),
+        SourceSpec(
+            name="scenarionet",
+            converter="converters.scenarionet:CONVERTER",
+            summary="a folder of ScenarioNet scenario pickles (read by a restricted unpickler)",
+            table_label=TABLE_SCENARIONET,
+            table_label_mini=TABLE_SCENARIONET_MINI,
+        ),
+    )
+}
+SOURCE_NAMES: tuple[str, ...] = tuple(SOURCES)
+
+
+def source_spec(name: str) -> SourceSpec:
+    """The registered source ``name``; a :class:`ConfigError` listing them otherwise."""
+    if name not in SOURCES:
+        raise ConfigError(f"unknown source {name!r}; use one of {list(SOURCE_NAMES)}")
+    return SOURCES[name]

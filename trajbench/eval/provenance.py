@@ -19,6 +19,7 @@ from typing import Any
 
 from trajbench.core.errors import DataError
 from trajbench.core.sources import (
+    SOURCES,
     TABLE_NUSCENES_FULL,
     TABLE_NUSCENES_MINI,
     TABLE_SCENARIONET,
@@ -125,10 +126,10 @@ def data_source(root: Path | str) -> DataSource:
 
     - ``synthetic``, or a nuScenes conversion whose manifest ``data_source`` says
       synthetic (a `trajbench synth` dataroot) -> "synthetic"
-    - ``scenarionet`` -> "real nuScenes-mini via ScenarioNet" when mini, else "real
-      nuScenes via ScenarioNet"
-    - ``nuscenes`` -> "real nuScenes v1.0-mini" when mini, else "full nuScenes
-      (v1.0-trainval)"
+    - a registered source (:data:`trajbench.core.sources.SOURCES`) -> its
+      :meth:`~trajbench.core.sources.SourceSpec.label`: ``scenarionet`` "real
+      nuScenes-mini via ScenarioNet" when mini, else "real nuScenes via ScenarioNet";
+      ``nuscenes`` "real nuScenes v1.0-mini" when mini, else "full nuScenes (v1.0-trainval)"
 
     Raises :class:`DataError` when the folder has no manifest or mixes sources.
     """
@@ -152,10 +153,8 @@ def data_source(root: Path | str) -> DataSource:
     if kind == "synthetic" or declared_data.startswith("synthetic"):
         # `trajbench synth` dataroots pass through the nuScenes converter, which says so
         kind, label = "synthetic", DATA_SOURCE_SYNTHETIC
-    elif kind == "scenarionet":
-        label = DATA_SOURCE_SCENARIONET_MINI if mini else DATA_SOURCE_SCENARIONET
-    elif kind == "nuscenes":
-        label = DATA_SOURCE_NUSCENES_MINI if mini else DATA_SOURCE_NUSCENES_FULL
+    elif kind in SOURCES:
+        label = SOURCES[kind].label(mini)
     else:
         label = kind
     return DataSource(kind=kind, label=label, mini=mini, root=str(root), splits=splits)

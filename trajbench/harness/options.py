@@ -3,7 +3,8 @@
 One :class:`TrainingOptions` is what every training command (``train``, ``ablate``,
 ``fewshot``, ``regress``, ``demo``) takes; the CLI declares each option once in
 :mod:`trajbench.cli.commands.options`. ``None`` fields are filled from the preset
-(:data:`TRAINING_PRESETS`) by :meth:`TrainingOptions.resolved`.
+(:class:`trajllm.presets.Preset`, the one definition of every preset) by
+:meth:`TrainingOptions.resolved`.
 
 This module imports no torch (``trajbench --help`` stays torch-free); the trainer that
 uses these options is :func:`trajbench.harness.experiment.train`.
@@ -25,8 +26,10 @@ from typing import Any
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.schema import MAX_AGENTS, MAX_LANES  # the caps' one definition, re-exported
 from trajbench.schema.manifest import Manifest, as_manifest
+from trajllm.presets import PRESET_NAMES, get_preset
 
-PRESETS = ("tiny", "small", "paper")
+PRESETS = PRESET_NAMES
+
 LR_SCHEDULES = ("warmup_cosine", "cosine", "constant")
 PRECISIONS = ("fp32", "bf16", "fp16")
 FEWSHOT_BUDGETS = ("equal", "proportional")
@@ -35,36 +38,6 @@ CONVERGENCE_TOLERANCE = 0.02
 CONVERGENCE_TAIL = 0.2
 # options that change how fast a run goes, or its float round-off, not what it learns
 NOT_LEARNED = ("device", "threads", "compile", "report_split")
-
-
-@dataclass(frozen=True)
-class TrainingPreset:
-    """The defaults a preset gives for the budget and the optimizer."""
-
-    steps: int
-    batch_size: int
-    lr: float
-    weight_decay: float
-
-
-# Provisional defaults (issue 8).
-#
-# ``tiny``: measured on the real nuScenes-mini scenes (ScenarioNet, seeded split: train
-# 687 samples / 5 scenes, train_val 85 / 1 scene = selection, val 206 / 2 scenes =
-# report; full variant, 16 agents, 64 lanes, batch 16, lr 2e-3, 1 thread). With 800
-# steps (18.6 epochs, warmup 40, cosine to 0) the train_val minADE_5 was 6.18 m at step
-# 40, 3.04 at 80, its best 3.036 at 200, then 3.1-3.6 until 800 (3.36), while the
-# training loss kept falling (46.6 -> 8.7): converged = true (the best is before 0.8 S).
-# On val the step-200 (best) checkpoint scores minADE_5 5.79 m and the last 3.34 m: a
-# one-scene selection split is a poor selector on this data.
-# ``paper``: the paper trains 50 epochs with batch 132 on nuScenes' 32,186 training
-# samples: 50 * ceil(32186 / 132) = 50 * 244 = 12,200 optimizer steps.
-# ``small``: between the two (not measured).
-TRAINING_PRESETS: dict[str, TrainingPreset] = {
-    "tiny": TrainingPreset(steps=800, batch_size=16, lr=2e-3, weight_decay=0.01),
-    "small": TrainingPreset(steps=4000, batch_size=32, lr=1e-3, weight_decay=0.01),
-    "paper": TrainingPreset(steps=12_200, batch_size=132, lr=1e-3, weight_decay=0.01),
-}
 
 
 @dataclass
@@ -127,8 +100,7 @@ class TrainingOptions:
 
     def validate(self) -> None:
         """Raise a one-line :class:`ConfigError` for a value that cannot work."""
-        if self.preset not in TRAINING_PRESETS:
-            raise ConfigError(f"unknown preset {self.preset!r}; choose one of {PRESETS}")
+        get_preset(self.preset)
         _positive_int("--steps", self.steps)
         _positive_int("--batch-size", self.batch_size)
         _positive_int("--eval-every", self.eval_every)
@@ -161,7 +133,7 @@ class TrainingOptions:
                 raise ConfigError(f"--warmup-steps must be an integer, got {self.warmup_steps}")
             if self.warmup_steps < 0:
                 raise ConfigError(f"--warmup-steps must be >= 0, got {self.warmup_steps}")
-            steps = self.steps if self.steps is not None else TRAINING_PRESETS[self.preset].steps
+            steps = self.steps if self.steps is not None else get_preset(self.preset).training.steps
             if self.warmup_steps >= steps:
                 raise ConfigError(
                     f"--warmup-steps ({self.warmup_steps}) must be smaller than --steps ({steps})"
@@ -175,7 +147,7 @@ class TrainingOptions:
     def resolved(self) -> TrainingOptions:
         """A copy with the preset's and the derived values filled in (validated)."""
         self.validate()
-        base = TRAINING_PRESETS[self.preset]
+        base = get_preset(self.preset).training
         steps = self.steps if self.steps is not None else base.steps
         values = replace(
             self,

@@ -111,7 +111,7 @@ from trajbench.harness.options import NO_SELECTION, TrainingOptions, TrainingVie
 from trajbench.harness.sweep import evaluate_predictor, synthetic_shards
 from trajbench.schema import atomic_write_json
 from trajbench.schema.manifest import Manifest
-from trajllm.config import identity_options
+from trajllm.presets import get_preset, identity_options
 
 BASELINE_FORMAT = 2  # 1: one seed, no measured spread (refused by the check)
 # Package data (``leaderboards/__init__.py``): the checkout's file in an editable install.
@@ -126,16 +126,12 @@ SPREAD_Z = 3.0
 
 
 def regress_training() -> TrainingOptions:
-    """The regression run's own preset: ``tiny``, 160 steps of batch 8 (4 epochs of the
-    313 training samples), 8 agents / 32 lane segments, 1 thread, no selection split
+    """The regression run: the ``tiny`` preset's ``regress`` study (160 steps of batch 8,
+    8 agents / 32 lane segments, 1 thread; :mod:`trajllm.presets`), no selection split
     (the last checkpoint is evaluated on ``val``)."""
     return TrainingOptions(
         preset="tiny",
-        steps=160,
-        batch_size=8,
-        max_agents=8,
-        max_lanes=32,
-        threads=1,
+        **get_preset("tiny").study("regress"),
         train_split="train",
         select_split=NO_SELECTION,
         report_split="val",

@@ -19,6 +19,7 @@ from typer.core import TyperCommand
 from trajbench.cli.commands import options as o
 from trajbench.core.errors import ConfigError
 from trajbench.harness.options import TrainingOptions
+from trajllm.config import VARIANTS
 
 MULTI_VALUE_OPTIONS = ("--k", "--seeds", "--variants", "--baselines")
 
@@ -115,7 +116,7 @@ def register(app: typer.Typer) -> None:
         seeds: o.Seeds = None,
         jobs: o.Jobs = 1,
         variants: list[str] = typer.Option(
-            None, "--variants", help=f"Subset of {' '.join(o.VARIANT_NAMES)} (default all)."
+            None, "--variants", help=f"Subset of {' '.join(VARIANTS)} (default all)."
         ),
         baselines: list[str] = typer.Option(
             None, "--baselines", help="Baselines to evaluate (default: every registered one)."

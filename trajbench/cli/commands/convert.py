@@ -22,11 +22,9 @@ import typer
 from rich.console import Console
 from rich.text import Text
 
-from converters.common import ConvertConfig
+from converters.common import ConvertConfig, load_converter
 from converters.scenarionet import DEFAULT_MIN_DISPLACEMENT
-from trajbench.core.errors import ConfigError
-
-SOURCES = ("nuscenes", "scenarionet")
+from trajbench.core.sources import SOURCE_NAMES
 
 
 def convert_source(
@@ -38,43 +36,29 @@ def convert_source(
     splits: list[str],
     config: ConvertConfig,
     progress: bool,
-    scenarionet_options: dict[str, Any] | None = None,
+    options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Dispatch to the converter of ``source``; returns the manifest.
-
-    ``scenarionet_options`` (split_mode, val_fraction, split_seed, min_displacement,
-    include_sdc) go to :func:`converters.scenarionet.convert_scenarionet`.
-    """
+    """Run the converter registered as ``source`` (:data:`trajbench.core.sources.SOURCES`);
+    returns the manifest. Of ``options`` only those the converter declares
+    (:attr:`~converters.common.protocol.Converter.option_names`) are passed on."""
+    converter = load_converter(source)
     console = Console(stderr=True)
 
     def log(message: str) -> None:
         if progress:
             console.print(Text(message, style="dim"), highlight=False)
 
-    if source == "nuscenes":
-        from converters.nuscenes import convert_nuscenes
-
-        return convert_nuscenes(
-            source_path,
-            out,
-            version=version,
-            splits=splits,
-            config=config,
-            progress=progress,
-            log=log,
-        )
-    if source == "scenarionet":
-        from converters.scenarionet import convert_scenarionet
-
-        return convert_scenarionet(
-            source_path,
-            out,
-            splits=splits,
-            config=config,
-            progress=progress,
-            **(scenarionet_options or {}),
-        )
-    raise ConfigError(f"unknown source {source!r}; use one of {list(SOURCES)}")
+    given = dict(options or {})
+    return converter.convert(
+        source_path,
+        out,
+        version=version,
+        splits=splits,
+        config=config,
+        progress=progress,
+        log=log,
+        options={k: given[k] for k in converter.option_names if k in given},
+    )
 
 
 def register(app: typer.Typer) -> None:
@@ -97,7 +81,9 @@ def register(app: typer.Typer) -> None:
             help="mini_train | mini_val | train | train_val | val | all (the version's splits); repeatable. "
             "With --split-mode single: the name of the one split every scene goes to (e.g. test).",
         ),
-        source: str = typer.Option("nuscenes", "--source", help="nuscenes | scenarionet."),
+        source: str = typer.Option(
+            "nuscenes", "--source", help=f"Registered source: {' | '.join(SOURCE_NAMES)}."
+        ),
         frame: str = typer.Option(
             "agent", "--frame", help="agent (heading along +y, as the devkit) | translate."
         ),
@@ -150,7 +136,7 @@ def register(app: typer.Typer) -> None:
             scenes_per_shard=scenes_per_shard,
             workers=workers,
         )
-        scenarionet_options = {
+        source_options = {
             "split_mode": split_mode,
             "val_fraction": val_fraction,
             "split_seed": split_seed,
@@ -166,7 +152,7 @@ def register(app: typer.Typer) -> None:
             splits=list(split),
             config=config,
             progress=not no_progress,
-            scenarionet_options=scenarionet_options if source == "scenarionet" else None,
+            options=source_options,
         )
         typer.echo(
             json.dumps(

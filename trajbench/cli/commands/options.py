@@ -31,10 +31,6 @@ from trajbench.harness.options import (
     TrainingOptions,
 )
 
-# The variant names of trajllm.config.VARIANTS, for the help texts: trajllm's package
-# imports torch, which `trajbench --help` must not (tests/test_imports.py checks they agree).
-VARIANT_NAMES = ("full", "no_llm", "no_lora", "no_lane")
-
 Shards = Annotated[
     Path, typer.Option("--shards", help="Converted shard folder (trajbench convert / synth).")
 ]

@@ -17,13 +17,12 @@ import typer
 from rich.console import Console
 from rich.table import Table
 
-from trajbench.cli.commands.options import VARIANT_NAMES
 from trajbench.core.errors import ConfigError, WeightsUnavailableError
+from trajllm.config import VARIANTS as VARIANT_NAMES
+from trajllm.presets import PRESET_NAMES
 
-if TYPE_CHECKING:  # trajllm's package imports torch: load it only when a command runs
+if TYPE_CHECKING:  # the model imports torch: load it only when a command runs
     from trajllm.config import TrajLLMConfig
-
-PRESET_NAMES = ("tiny", "small", "paper")  # trajllm.config.PRESETS (a test checks they agree)
 
 PAPER_TRAINABLE_M = {"full": 7.72, "no_lane": 5.01, "no_llm": 1.69}
 
@@ -117,7 +116,7 @@ def register(app: typer.Typer) -> None:
         """Count trainable and total parameters for each variant (the help names them)."""
         if k < 1:
             raise ConfigError(f"--k must be >= 1, got {k}")
-        from trajllm.config import preset
+        from trajllm.presets import preset
 
         config = preset(
             preset_name,

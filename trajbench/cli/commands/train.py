@@ -14,6 +14,7 @@ import typer
 from trajbench.cli.commands import options as o
 from trajbench.core.errors import ConfigError
 from trajbench.harness.options import TrainingOptions
+from trajllm.config import VARIANTS
 
 
 def register(app: typer.Typer) -> None:
@@ -29,7 +30,7 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(
             ..., "--out", help="Run directory to create (or continue with --resume)."
         ),
-        variant: str = typer.Option("full", "--variant", help=" | ".join(o.VARIANT_NAMES) + "."),
+        variant: str = typer.Option("full", "--variant", help=" | ".join(VARIANTS) + "."),
         k: int = typer.Option(5, "--k", help="Number of predicted modes K (5 or 10 in the paper)."),
         fraction: float = typer.Option(
             1.0, "--fraction", help="Nested seeded fraction of the train split, in (0, 1]."

@@ -13,8 +13,9 @@ from torch import nn
 from baselines.learned import build_learned_baseline
 from trajbench.core.errors import ConfigError
 from trajbench.harness.experiment.config import RunConfig
-from trajllm.config import TrajLLMConfig, preset
+from trajllm.config import TrajLLMConfig
 from trajllm.model import backbone_label, build_model
+from trajllm.presets import preset
 
 
 @dataclass

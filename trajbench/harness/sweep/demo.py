@@ -20,6 +20,7 @@ from trajbench.harness.sweep.settings import SweepSettings, resolve_splits
 from trajbench.harness.sweep.study import SweepOutcome
 from trajbench.harness.sweep.synthetic import synthetic_shards
 from trajbench.schema import atomic_write_bytes
+from trajllm.presets import get_preset
 
 
 @dataclass
@@ -49,11 +50,9 @@ class DemoConfig:
 
 
 def demo_training() -> TrainingOptions:
-    """The demo's own preset: ``tiny`` with MiniLM, batch 8 and 200 steps (5 epochs of
-    the 6 synthetic scenes' ~313 training samples), 16 agents / 48 lane segments."""
-    return TrainingOptions(
-        preset="tiny", steps=200, batch_size=8, backbone="minilm", max_agents=16, max_lanes=48
-    )
+    """The demo's budget: the ``tiny`` preset's ``demo`` study (MiniLM, batch 8, 200
+    steps, 16 agents / 48 lane segments; :mod:`trajllm.presets`)."""
+    return TrainingOptions(preset="tiny", **get_preset("tiny").study("demo"))
 
 
 @dataclass

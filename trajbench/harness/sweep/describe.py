@@ -15,9 +15,9 @@ from trajbench.harness.sweep.model_options import apply_model_options, describe_
 from trajbench.harness.sweep.settings import RunResult, RunSpec, SweepSettings, split_size
 from trajbench.report import tables
 from trajbench.schema.manifest import Manifest
-from trajllm.config import preset as make_preset
 from trajllm.llm import backbone_label
 from trajllm.model import build_model, count_trainable_parameters
+from trajllm.presets import preset as make_preset
 
 
 def trainable_parameters(spec: RunSpec, settings: SweepSettings) -> int | None:

@@ -36,7 +36,8 @@ from collections.abc import Iterable, Mapping
 from typing import Any
 
 from trajbench.core.errors import ConfigError
-from trajllm.config import TrajLLMConfig, identity_options, preset
+from trajllm.config import TrajLLMConfig
+from trajllm.presets import identity_options, preset
 
 FLAG = "--model-option"
 # field -> where it is set instead of --model-option
@@ -46,10 +47,6 @@ REFUSED: dict[str, str] = {
     "seed": "set by --seed (train) or --seeds (ablate, fewshot)",
     "backbone": "set by --backbone",
     "backbone_path": "set by --backbone-path",
-    "lr": "set by --lr (the trainer reads the training options, not the model config)",
-    "weight_decay": "set by --weight-decay (the trainer reads the training options)",
-    "batch_size": "set by --batch-size (the trainer reads the training options)",
-    "epochs": "derived from --steps (the trainer reads the training options)",
     "history_steps": "fixed by the data (the shard schema's history length)",
     "future_steps": "fixed by the data (the shard schema's future length)",
     "num_agent_types": "fixed by the data (the shard schema's agent type codes)",

@@ -18,7 +18,8 @@ from trajbench.harness.options import Splits, TrainingOptions, TrainingViews
 from trajbench.harness.options import resolve_splits as _resolve_run_splits
 from trajbench.harness.sweep.model_options import check_model_options, identity_suffix
 from trajbench.schema import split_row_count
-from trajllm.config import VARIANT_LABELS, VARIANT_PARTS, VARIANT_TABLE_ORDER, identity_options
+from trajllm.config import VARIANT_LABELS, VARIANT_PARTS, VARIANT_TABLE_ORDER
+from trajllm.presets import identity_options
 
 # Paper order of Tables V / VI (the labels and parts are trajllm.config's).
 VARIANTS = VARIANT_TABLE_ORDER
