@@ -124,8 +124,8 @@ def test_hold_last_valid_keeps_only_valid_points() -> None:
 
 
 def test_global_trajectories_are_each_samples_own_frame(shards: Path) -> None:
-    """The batched transform equals the per-sample ``schema.to_global`` it replaced (the
-    loop of commit 503e8dc), to float64 round-off, for every sample and mode."""
+    """The batched transform equals the per-sample ``schema.to_global``, to float64
+    round-off, for every sample and mode."""
     from trajbench import schema
 
     dataset = ShardDataset(shards, "mini_val")

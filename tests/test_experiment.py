@@ -184,7 +184,7 @@ def test_killed_between_last_pt_and_metrics_json_resumes_to_complete_metrics(
     straight: Path, shards: Path, tmp_path: Path
 ) -> None:
     """A kill after last.pt of the final evaluation but before metrics.json and DONE
-    (issue 10): the resumed run rewrites metrics.json/csv from last.pt's history."""
+    the resumed run rewrites metrics.json/csv from last.pt's history."""
     import shutil
 
     run = tmp_path / "cut"
@@ -302,7 +302,7 @@ def test_trajllm_beats_constant_velocity(larger_shards: Path, tmp_path: Path) ->
     epochs, about 20 s) at a constant lr without gradient clipping (the protocol this
     check was written for). With the defaults (warmup + cosine, clip 1.0) 96 steps are
     too few while the decoder emits raw metres: 8.7 m clipped, 7.4 m unclipped, against
-    4.6 m for constant velocity (issue 8 item 4 changes the decoder's units)."""
+    4.6 m for constant velocity (the decoder works in the encoder's units)."""
     run = train(
         RunConfig(
             shards=str(larger_shards),

@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -15,74 +14,6 @@ from shard_fixtures import write_shard_folder
 from trajbench import schema
 from trajbench.core.errors import ConfigError
 from trajbench.data import Batch, ShardDataset, collate, make_loader
-
-
-def reference_collate(
-    samples: Sequence[dict[str, Any]], lane_segment_points: int, max_agents: int, max_lanes: int
-) -> Batch:
-    """trajbench.data.collate as of commit f82bb88 (sample by sample), kept as the reference."""
-    b = len(samples)
-    h, f, p = schema.HISTORY_STEPS, schema.FUTURE_STEPS, lane_segment_points
-    n = max(1, min(max_agents, 1 + max(int(s["neighbor_count"]) for s in samples)))
-    lanes = max(1, min(max_lanes, max(int(s["lane_count"]) for s in samples)))
-    agent_history = np.zeros((b, n, h, 2), np.float32)
-    agent_history_mask = np.zeros((b, n, h), bool)
-    agent_type = np.zeros((b, n), np.int64)
-    lane_points = np.zeros((b, lanes, p, 2), np.float32)
-    lane_point_mask = np.zeros((b, lanes, p), bool)
-    lane_is_connector = np.zeros((b, lanes), np.float32)
-    lane_has_predecessor = np.zeros((b, lanes), np.float32)
-    lane_predecessor = np.full((b, lanes), -1, np.int64)
-    heading = np.zeros((b,), np.float64)
-    future = np.zeros((b, f, 2), np.float32)
-    future_mask = np.zeros((b, f), bool)
-    lane_label = np.full((b, f), -1, np.int64)
-    origin = np.zeros((b, 2), np.float64)
-    rotation = np.zeros((b,), np.float64)
-    for i, s in enumerate(samples):
-        agent_history[i, 0] = s["target_history"]
-        agent_history_mask[i, 0] = s["target_history_mask"]
-        agent_type[i, 0] = int(s["target_type"])
-        k = min(int(s["neighbor_count"]), n - 1)
-        if k:
-            agent_history[i, 1 : 1 + k] = s["neighbor_history"][:k]
-            agent_history_mask[i, 1 : 1 + k] = s["neighbor_history_mask"][:k]
-            agent_type[i, 1 : 1 + k] = s["neighbor_type"][:k]
-        m = min(int(s["lane_count"]), lanes)
-        if m:
-            lane_points[i, :m] = s["lane_points"][:m]
-            lane_point_mask[i, :m] = s["lane_point_mask"][:m]
-            lane_is_connector[i, :m] = s["lane_is_connector"][:m]
-            lane_has_predecessor[i, :m] = s["lane_has_predecessor"][:m]
-            pred = np.asarray(s["lane_predecessor"][:m], np.int64)
-            lane_predecessor[i, :m] = np.where(pred < m, pred, -1)
-        future[i] = s["target_future"]
-        future_mask[i] = s["target_future_mask"]
-        labels = np.asarray(s["lane_label"], np.int64)
-        lane_label[i] = np.where(labels < m, labels, -1)
-        origin[i] = (s["origin_x"], s["origin_y"])
-        rotation[i] = s["rotation"]
-        heading[i] = float(s["origin_yaw"]) + float(s["rotation"])
-    return Batch(
-        agent_history=torch.from_numpy(agent_history),
-        agent_history_mask=torch.from_numpy(agent_history_mask),
-        agent_mask=torch.from_numpy(agent_history_mask.any(axis=-1)),
-        agent_type=torch.from_numpy(agent_type),
-        lane_points=torch.from_numpy(lane_points),
-        lane_point_mask=torch.from_numpy(lane_point_mask),
-        lane_mask=torch.from_numpy(lane_point_mask.any(axis=-1)),
-        lane_is_connector=torch.from_numpy(lane_is_connector),
-        lane_has_predecessor=torch.from_numpy(lane_has_predecessor),
-        lane_predecessor=torch.from_numpy(lane_predecessor),
-        heading=torch.from_numpy(heading),
-        future=torch.from_numpy(future),
-        future_mask=torch.from_numpy(future_mask),
-        lane_label=torch.from_numpy(lane_label),
-        origin=torch.from_numpy(origin),
-        rotation=torch.from_numpy(rotation),
-        sample_id=[str(s["sample_id"]) for s in samples],
-        location=[str(s["location"]) for s in samples],
-    )
 
 
 def assert_same(a: Batch, b: Batch) -> None:
@@ -102,18 +33,66 @@ def dataset(tmp_path_factory: pytest.TempPathFactory) -> ShardDataset:
     return ShardDataset(root, "mini_train")
 
 
-@pytest.mark.parametrize("caps", [(32, 128), (2, 3), (1, 1)])
-def test_collate_equals_the_reference_bit_for_bit(
-    dataset: ShardDataset, caps: tuple[int, int]
+def _hand_sample(template: dict[str, Any]) -> dict[str, Any]:
+    """A sample with 3 neighbours and 4 lanes whose values are known by construction:
+    neighbour j's history is all (j + 1), lane l's points all (10 + l), lane l's
+    predecessor is l - 1 (lane 0 has none), and the future's lane labels are 0..3."""
+    h, f = schema.HISTORY_STEPS, schema.FUTURE_STEPS
+    p = len(template["lane_points"][0])
+    sample = dict(template)
+    sample.update(
+        target_history=np.full((h, 2), -1.0, np.float32),
+        target_history_mask=np.ones(h, bool),
+        target_type=0,
+        neighbor_count=3,
+        neighbor_history=np.stack([np.full((h, 2), j + 1.0, np.float32) for j in range(3)]),
+        neighbor_history_mask=np.ones((3, h), bool),
+        neighbor_type=np.array([1, 2, 0]),
+        lane_count=4,
+        lane_points=np.stack([np.full((p, 2), 10.0 + i, np.float32) for i in range(4)]),
+        lane_point_mask=np.ones((4, p), bool),
+        lane_is_connector=np.array([0.0, 1.0, 0.0, 1.0], np.float32),
+        lane_has_predecessor=np.array([0.0, 1.0, 1.0, 1.0], np.float32),
+        lane_predecessor=np.array([-1, 0, 1, 2]),
+        target_future=np.arange(2 * f, dtype=np.float32).reshape(f, 2),
+        target_future_mask=np.ones(f, bool),
+        lane_label=np.array([min(t // 3, 3) for t in range(f)]),
+        origin_x=100.0,
+        origin_y=-50.0,
+        origin_yaw=0.25,
+        rotation=1.0,
+    )
+    return sample
+
+
+def test_collate_by_hand_keeps_the_nearest_and_drops_cut_references(
+    dataset: ShardDataset,
 ) -> None:
-    samples = dataset.samples
-    for start, size in ((0, 1), (0, 8), (5, 13), (0, len(samples))):
-        chunk = samples[start : start + size]
-        got = collate(chunk, dataset.lane_segment_points, *caps)
-        assert_same(got, reference_collate(chunk, dataset.lane_segment_points, *caps))
-    # the caps really cut something, so the -1 remapping of labels and predecessors ran
-    small = collate(samples, dataset.lane_segment_points, 2, 3)
-    assert small.lane_mask.shape[1] == 3 and (small.lane_label == -1).any()
+    sample = _hand_sample(dataset.samples[0])
+    full = collate([sample], dataset.lane_segment_points, 32, 128)
+    assert full.agent_history.shape[1] == 4 and full.lane_points.shape[1] == 4
+    assert full.agent_history[0, :, 0, 0].tolist() == [-1.0, 1.0, 2.0, 3.0]
+    assert full.agent_type[0].tolist() == [0, 1, 2, 0]
+    assert full.lane_points[0, :, 0, 0].tolist() == [10.0, 11.0, 12.0, 13.0]
+    assert full.lane_predecessor is not None and full.lane_predecessor[0].tolist() == [-1, 0, 1, 2]
+    assert full.lane_label[0].tolist() == [min(t // 3, 3) for t in range(schema.FUTURE_STEPS)]
+    assert full.heading is not None and float(full.heading[0]) == pytest.approx(1.25)
+    assert full.origin[0].tolist() == [100.0, -50.0] and float(full.rotation[0]) == 1.0
+    # caps of 2 agents and 2 lanes: the target and the first (nearest) neighbour, the
+    # first two lanes; a label or predecessor pointing past the cut becomes -1
+    cut = collate([sample], dataset.lane_segment_points, 2, 2)
+    assert cut.agent_history[0, :, 0, 0].tolist() == [-1.0, 1.0]
+    assert cut.lane_points[0, :, 0, 0].tolist() == [10.0, 11.0]
+    assert cut.lane_predecessor is not None and cut.lane_predecessor[0].tolist() == [-1, 0]
+    assert cut.lane_label[0].tolist() == [
+        t // 3 if t < 6 else -1 for t in range(schema.FUTURE_STEPS)
+    ]
+    # a second sample with fewer agents and lanes is padded and masked
+    short = dict(sample, neighbor_count=0, lane_count=1)
+    both = collate([sample, short], dataset.lane_segment_points, 32, 128)
+    assert both.agent_mask[1].tolist() == [True, False, False, False]
+    assert both.lane_mask[1].tolist() == [True, False, False, False]
+    assert both.lane_label[1].tolist() == [0, 0, 0] + [-1] * (schema.FUTURE_STEPS - 3)
 
 
 @pytest.mark.parametrize("shuffle", [False, True])

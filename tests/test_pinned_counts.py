@@ -4,8 +4,8 @@ Other tests check counts against each other (the converted samples equal the pre
 split's entries, the marker agrees with the tables); a change that moves both sides at
 once passes those. These pins catch it: the same generator settings must give the same
 scenes, table sizes, prediction entries and converted samples, exactly. The numbers were
-read off `trajbench synth` + `trajbench convert` (converters.synthetic / converters.nuscenes
-at commit cba9ce9). A deliberate change to the generator or the selection rules updates
+read off `trajbench synth` + `trajbench convert` (converters.synthetic / converters.nuscenes).
+A deliberate change to the generator or the selection rules updates
 them in the same commit, saying why.
 """
 

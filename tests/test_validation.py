@@ -1,4 +1,4 @@
-"""No silent wrong data (issue 10): impossible input, damaged or foreign files, mixed folders.
+"""No silent wrong data: impossible input, damaged or foreign files, mixed folders.
 
 Every case runs the command line as a user would (``trajbench.cli.app``) and checks the
 exit code (2), a one-line message that names the file or record, and that nothing

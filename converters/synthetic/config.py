@@ -35,11 +35,11 @@ VEHICLE_TYPES: dict[
 
 
 # Real nuScenes v1.0-trainval, for comparison with what a dataroot holds (see
-# SYNTHETIC_STATS.json). Keyframes and boxes from ../shared/docs/reference.md and
-# issue 11 (1.4 M boxes over 40k keyframes, about 35 a keyframe); category shares
+# SYNTHETIC_STATS.json). Keyframes and boxes from the nuScenes paper and devkit
+# documentation (1.4 M boxes over 40k keyframes, about 35 a keyframe); category shares
 # are the published per-category annotation counts of trainval (nuscenes.org, data
 # annotation statistics), approximate, rounded to 0.01; mean track length = annotations / instances
-# (about 1.17 M / 64k). Lanes and connectors: "thousands each" per map (issue 11);
+# (about 1.17 M / 64k). Lanes and connectors: "thousands each" per map;
 # the real per-km2 figures are not in the reference, so none are claimed here.
 REAL_TRAINVAL: dict[str, Any] = {
     "annotations_per_keyframe": 35.0,

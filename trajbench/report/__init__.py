@@ -1,7 +1,7 @@
 """Result tables (Markdown, CSV, JSON, LaTeX) and figures (curves, qualitative plots).
 
 A package of single-purpose modules, every public name re-exported here
-(``from trajbench import report; report.write_table(...)`` as before):
+(``from trajbench import report; report.write_table(...)``):
 
 - :mod:`trajbench.report.table`: the table model (:class:`Stat`, :class:`Column`,
   :class:`Row`, :class:`Table` and its highlighting);

@@ -1,7 +1,7 @@
 """The one on-disk sample schema of trajbench: versioned Parquet shards.
 
 A package of single-purpose modules, every public name re-exported here
-(``from trajbench import schema; schema.read_split(...)`` as before):
+(``from trajbench import schema; schema.read_split(...)``):
 
 - :mod:`trajbench.schema.columns`: the columns, their Arrow types, the shapes, and the
   row <-> table conversions (:func:`validate_row`, :func:`rows_to_table`,

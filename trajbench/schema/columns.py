@@ -145,7 +145,7 @@ def rows_to_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
     ``o_0 = 0, o_{r+1} = o_r + size_r``; a string column is its UTF-8 bytes with
     offsets. A column whose values do not have the plain forms a converter writes
     (numeric arrays or lists, ``str``, lists of ``str``, Python / NumPy scalars) is
-    converted value by value by pyarrow instead, as before; both give the same table.
+    converted value by value by pyarrow instead; both give the same table.
     """
     return _table_of(_FlatRows.of(rows))
 

@@ -70,7 +70,7 @@ from trajbench.harness.experiment.validation import (
 )
 from trajbench.harness.options import Splits, TrainingOptions, resolve_splits
 
-# the evaluation loop's prediction pass and targets (trajbench.eval.evaluation), as before
+# the evaluation loop's prediction pass and targets (trajbench.eval.evaluation)
 predict_dataset = _evaluation.predict_dataset
 _targets = _evaluation.targets
 
