@@ -20,7 +20,7 @@ defaults, and 16/64, the real-data runs), on the same shards:
   ``--paper-demand-batch`` (12) samples: CPU training is compute-bound, so its
   samples/s hardly depends on the batch size (a stated approximation).
 
-Goal (issue 11): loader >= 20x what a ``tiny`` step consumes. The ratio loader / demand
+Goal: loader >= 20x what a ``tiny`` step consumes. The ratio loader / demand
 is reported per case. The loader runs while no training runs, so on a machine whose
 cores training also uses, the ratio is an upper bound for workers > 0.
 Writes ``benchmarks/results/loader.json`` with the load average at start and end.

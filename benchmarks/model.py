@@ -33,10 +33,10 @@ Cases (each runs in its own subprocess so that its peak RSS is its own):
   the trimmed sequential lane scan) against their references (the full-sequence HF
   forward, mambapy's parallel scan of every lane slot), interleaved on one model in one
   process (CPU time per training step).
-- ``--compare-with TREE``: issue 11's training-speed goal. CPU time per ``tiny`` training
+- ``--compare-with TREE``: the training-speed goal. CPU time per ``tiny`` training
   step of this tree and of another checkout (e.g. a worktree of 5cdb454, "today's code"
   when the issue was filed), in alternating subprocesses, one torch thread, into
-  ``results/model-issue11.json``. The step case (``--case step:<preset>:cpu:<optimizer>``)
+  ``results/model-step-speedup.json``. The step case (``--case step:<preset>:cpu:<optimizer>``)
   imports only ``trajllm`` and ``trajbench.data``, so it runs on either tree.
 
 Synthetic batches are built directly as :class:`trajbench.data.Batch` tensors with a
@@ -63,7 +63,7 @@ from trajbench.data import Batch
 
 RESULTS = Path(__file__).resolve().parent / "results" / "model.json"
 PROFILE = Path(__file__).resolve().parent / "results" / "model-profile.json"
-ISSUE11 = Path(__file__).resolve().parent / "results" / "model-issue11.json"
+STEP_SPEEDUP = Path(__file__).resolve().parent / "results" / "model-step-speedup.json"
 LOAD_AT_IMPORT = os.getloadavg()
 PAPER_MS_PER_BATCH_OF_12 = 98.0
 
@@ -123,8 +123,8 @@ def synthetic_batch(
 
 def training_optimiser(model: torch.nn.Module, foreach: bool = True) -> torch.optim.Optimizer:
     """AdamW(lr 1e-3, weight decay 0.01) on the trainable parameters; ``foreach`` as the
-    training loop (``trajbench.harness.experiment.loop``) builds it since issue 11. ``foreach=False``
-    is the plain AdamW of the code before (a Python loop over the parameter tensors; the
+    training loop (``trajbench.harness.experiment.loop``). ``foreach=False``
+    is the plain AdamW (a Python loop over the parameter tensors; the
     parameters it produces are bit-identical)."""
     trainable = [p for p in model.parameters() if p.requires_grad]
     return torch.optim.AdamW(trainable, lr=1e-3, weight_decay=0.01, foreach=foreach)
@@ -428,7 +428,9 @@ def run_compile(preset_name: str, device: str, steps: int, dynamic: bool | None)
     compile_model(compiled, torch.device(device), dynamic=dynamic)  # as --compile does
     lanes = 32 if preset_name == "tiny" else 64
     batch = synthetic_batch(BENCH_BATCH[preset_name], agents=12, lanes=lanes, device=device)
-    other = synthetic_batch(BENCH_BATCH[preset_name], agents=9, lanes=lanes - 7, seed=1, device=device)
+    other = synthetic_batch(
+        BENCH_BATCH[preset_name], agents=9, lanes=lanes - 7, seed=1, device=device
+    )
     optimisers = {"eager": training_optimiser(eager), "compiled": training_optimiser(compiled)}
     models = {"eager": eager, "compiled": compiled}
 
@@ -588,7 +590,7 @@ def write_profile(
 def run_step_cpu(preset_name: str, steps: int, optimiser_kind: str) -> dict[str, Any]:
     """Process CPU time (and wall time) per training step (zero_grad, loss, backward,
     AdamW step) of ``preset_name`` on CPU, one warm-up step, medians; ``optimiser_kind``
-    ``foreach`` (the training loop's since issue 11) or ``plain`` (AdamW's default on
+    ``foreach`` (the training loop's) or ``plain`` (AdamW's default on
     CPU, the loop's before). Uses only ``trajllm`` and ``trajbench.data`` (both exist in
     older trees), so :func:`compare_with` can run it on another checkout."""
     from trajllm import build_model, preset
@@ -696,7 +698,7 @@ def compare_with(
     this, ref = summary(runs["this"]), summary(runs["other"])
     payload = {
         "goal": (
-            "issue 11 item 5: tiny training samples/s >= 1.5x today's code (5cdb454)"
+            "tiny training samples/s >= 1.5x the reference tree's"
             if other_optimiser == "plain"
             else "the model alone: a tiny step of this tree against TREE's, the same AdamW"
         ),
@@ -836,20 +838,20 @@ def main() -> None:
     parser.add_argument(
         "--plain-adamw",
         action="store_true",
-        help="--profile with AdamW's default (no foreach): the training loop before issue 11",
+        help="--profile with AdamW's default (no foreach): the plain AdamW loop",
     )
     parser.add_argument(
         "--compare-with",
         type=Path,
         metavar="TREE",
-        help=f"tiny step CPU time against the checkout TREE, alternating, into {ISSUE11.name}",
+        help=f"tiny step CPU time against the checkout TREE, alternating, into {STEP_SPEEDUP.name}",
     )
     parser.add_argument("--rounds", type=int, default=3, help="alternations of --compare-with")
     parser.add_argument(
         "--other-optimiser",
         choices=("plain", "foreach"),
         default="plain",
-        help="AdamW of the --compare-with tree: plain (5cdb454's loop, issue 11) or foreach "
+        help="AdamW of the --compare-with tree: plain (AdamW's default loop) or foreach "
         "(the same loop as this tree, to compare the model alone)",
     )
     parser.add_argument(
@@ -861,7 +863,7 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     if args.compare_with:
-        out = args.output if args.output != RESULTS else ISSUE11
+        out = args.output if args.output != RESULTS else STEP_SPEEDUP
         r = compare_with(
             args.compare_with, args.rounds, args.steps or 15, out, args.other_optimiser
         )

@@ -11,7 +11,6 @@ one-off C++ builds), so that test is marked slow: the whole file took 50 s on a 
 
 from __future__ import annotations
 
-import hashlib
 import json
 from collections.abc import Iterator
 from pathlib import Path
@@ -38,10 +37,6 @@ from trajllm import build_model, preset
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 TOLERANCE = 1e-4
-# sha256 of json.dumps(TrainingOptions().resolved().learning_key(), sort_keys=True) at
-# ea44064, before the option existed: sweep fingerprints (e.g. tiny-34afcdc833) and run
-# names stay what they were
-DEFAULT_LEARNING_KEY_SHA256 = "a7c466d750cfaba036b06d1b25a577ce9f5b5518670c592edb21c4afedb4606a"
 # the smallest model that exercises every module: w/o LLM (no backbone to compile),
 # width 16, one Mamba layer of state 4
 SMALL = dict(variant="no_llm", hidden=16, num_heads=2, mamba_state=4, latent_dim=4)
@@ -68,8 +63,6 @@ def test_compile_is_a_training_option_outside_the_learning_key() -> None:
     assert TrainingOptions.from_dict(options.to_dict()) == options
     assert options.learning_key() == TrainingOptions(steps=7).learning_key()
     assert "compile" not in options.learning_key()
-    key = json.dumps(TrainingOptions(compile=True).resolved().learning_key(), sort_keys=True)
-    assert hashlib.sha256(key.encode()).hexdigest() == DEFAULT_LEARNING_KEY_SHA256
     with pytest.raises(ConfigError, match="--compile"):
         TrainingOptions(compile="yes").validate()  # type: ignore[arg-type]
 

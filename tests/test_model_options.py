@@ -38,7 +38,7 @@ def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
     [
         ("detach_mode_head=true", {"detach_mode_head": True}),
         ("detach_mode_head=FALSE", {"detach_mode_head": False}),
-        ("normalised_decoder=1", {"normalised_decoder": True}),
+        ("detach_mode_head=1", {"detach_mode_head": True}),
         ("lane_checkpoint=0", {"lane_checkpoint": False}),
         ("latent_dim=8", {"latent_dim": 8}),
         ("backbone_layers=+3", {"backbone_layers": 3}),
@@ -119,7 +119,7 @@ def test_every_other_field_is_overridable() -> None:
     names = {f.name for f in fields(TrajLLMConfig)}
     assert set(mo.overridable()) == names - set(mo.REFUSED)
     assert set(mo.REFUSED) <= names  # no refusal of a field that does not exist
-    assert {"mode_target", "mode_temperature", "detach_mode_head", "normalised_decoder"} <= set(
+    assert {"mode_target", "mode_temperature", "detach_mode_head", "lane_checkpoint"} <= set(
         mo.overridable()
     )
 

@@ -4,7 +4,7 @@ The one full measurement of a CI run is ``trajbench regress`` in scripts/test.sh
 unperturbed run must reproduce the committed baseline). Here one cheap real run (the
 committed seeds, 8 steps each) plants a regression in the model and in the baselines,
 and the other tests check the comparison, the seed mean, the measured tolerance, the
-table, format-1 baselines and ``--update`` on planted numbers.
+table and ``--update`` on planted numbers.
 """
 
 from __future__ import annotations
@@ -316,7 +316,7 @@ def test_update_writes_the_measurement_and_keeps_the_tolerance(
     assert written["format"] == regress.BASELINE_FORMAT and "commit" in written["produced_by"]
 
 
-def test_regress_config_holds_training_options_and_reads_the_old_flat_form() -> None:
+def test_regress_config_holds_training_options() -> None:
     from trajbench.harness.options import TrainingOptions
 
     default = regress.RegressConfig()
@@ -328,10 +328,8 @@ def test_regress_config_holds_training_options_and_reads_the_old_flat_form() -> 
     )
     assert default.training.select_split == "none" and default.val_split == "val"
     assert regress.RegressConfig.from_dict(default.to_dict()) == default
-    flat = {"epochs": 8, "batch_size": 4, "max_agents": 6, "val_split": "val", "k": 10}
-    old = regress.RegressConfig.from_dict(flat)
-    assert (old.k, old.training.batch_size, old.training.max_agents) == (10, 4, 6)
-    assert old.training.steps == 160  # epochs are no budget any more: the default steps
+    given = regress.RegressConfig.from_dict({"k": 10, "training": {"batch_size": 4}})
+    assert (given.k, given.training.batch_size, given.training.steps) == (10, 4, 160)
     with pytest.raises(ConfigError, match="unknown keys"):
         regress.RegressConfig.from_dict({"wings": 2})
 
@@ -453,37 +451,3 @@ def test_regress_config_checks_its_seeds() -> None:
         regress.RegressConfig(seeds=(0,), spread_seeds=(0, 1))
     with pytest.raises(ConfigError, match="include"):
         regress.measure(default, seeds=(0, 1))  # refused before any work
-
-
-def _format1(committed: dict[str, Any]) -> dict[str, Any]:
-    """The committed baseline as the one-seed format 1 wrote it."""
-    old = {k: v for k, v in committed.items() if k not in ("spread", "per_seed")}
-    config = {k: v for k, v in committed["config"].items() if k not in ("seeds", "spread_seeds")}
-    return dict(old, format=1, config=dict(config, seed=0))
-
-
-def test_a_format1_baseline_is_refused_by_the_check_and_upgraded_by_update(
-    measured: regress.Measurement,
-    committed: dict[str, Any],
-    tmp_path: Path,
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
-    path = tmp_path / "old.json"
-    path.write_text(json.dumps(_format1(committed)))
-    with pytest.raises(DataError, match="format-1 .*one seed.*--update"):
-        regress.load_baseline(path)
-    result = _invoke(["--baseline", str(path)], measured, monkeypatch)
-    assert result.exit_code != 0 and isinstance(result.exception, DataError)
-    assert f"trajbench regress --baseline {path} --update" in str(result.exception)
-    upgraded = regress.load_baseline(path, upgrade=True)
-    assert upgraded["upgraded_from"] == 1 and "seed" not in upgraded["config"]
-    assert regress.RegressConfig.from_dict(upgraded["config"]) == regress.RegressConfig()
-    # --update reads it and writes the current format, with the measured spread
-    result = _invoke(["--baseline", str(path), "--update"], measured, monkeypatch)
-    assert result.exit_code == 0, result.output
-    assert "format-1 (one-seed) baseline" in " ".join(result.output.split())
-    written = regress.load_baseline(path)
-    assert written["format"] == regress.BASELINE_FORMAT == 2
-    assert written["config"]["seeds"] == list(regress.RegressConfig().seeds)
-    assert written["spread"]["allowed"] == pytest.approx(committed["spread"]["allowed"])
-    assert written["tolerance"] == committed["tolerance"]

@@ -306,9 +306,9 @@ def _fake_run(tmp_path: Path, k: int = 3) -> Path:
                 "shards": str(shards),
                 "model": "trajllm",
                 "variant": "full",
-                "val_split": "mini_val",
+                "training": {"report_split": "mini_val"},
             },
-            "data": {"val_split": "mini_val"},
+            "data": {"report_split": "mini_val"},
         },
     )
     rows: dict[str, list[object]] = {
@@ -521,20 +521,16 @@ def test_run_details_and_the_selection_statement(tmp_path: Path) -> None:
         {"converged": True, "selection_split": None},
         {"run": {"training": {"select_split": "none"}}, "data": {"selection_split": None}},
     )
-    legacy = run("legacy", {"best_epoch": 3}, {"data": {"val_split": "val"}})
     unknown = run("unknown", {}, {"run": {}})
     # DONE without the key: config.json's split counts, its "none" means no selection
     unfinished = run("unfinished", {}, {"data": {"selection_split": "train_val"}})
     option = run("option", {"best_epoch": 1}, {"run": {"training": {"select_split": "none"}}})
-    details = {
-        p.name: tables.run_details(p) for p in (selected, last, legacy, unknown, unfinished, option)
-    }
+    details = {p.name: tables.run_details(p) for p in (selected, last, unknown, unfinished, option)}
     assert details["unfinished"] == {"converged": None, "selection_split": "train_val"}
     assert details["option"] == {"converged": None, "selection_split": None}
     assert details["unknown"]["selection_split"] == tables.UNKNOWN_SELECTION
     assert details["sel"] == {"converged": False, "selection_split": "train_val"}
     assert details["last"] == {"converged": True, "selection_split": None}
-    assert details["legacy"] == {"converged": None, "selection_split": "val"}
     (unknown / "DONE").write_text('{"converged": tr')  # a damaged record is named, not guessed
     with pytest.raises(DataError, match="DONE"):
         tables.run_details(unknown)
@@ -549,7 +545,8 @@ def test_run_details_and_the_selection_statement(tmp_path: Path) -> None:
     assert tables.selection_text(results("last"), "val") == (
         "last checkpoint, no selection split; reported on val"
     )
-    assert "the reported split itself" in tables.selection_text(results("legacy"), "val")
+    itself = [SimpleNamespace(converged=None, selection_split="val")]
+    assert "the reported split itself" in tables.selection_text(itself, "val")
     assert tables.selection_text(results("unknown"), "val").startswith("checkpoint selection not")
     flags = [SimpleNamespace(converged=c) for c in (True, False, True)]
     assert tables.converged_text(flags) == "no (1 of 3 seeds)"

@@ -397,8 +397,8 @@ def test_presets_and_round_trip() -> None:
     flat = RunConfig.from_dict({"shards": "s", "out": "o", "k": 10, "steps": 7,
                                 "precision": "bf16", "select_split": "none"})  # fmt: skip
     assert flat == config
-    legacy = RunConfig.from_dict({"shards": "s", "out": "o", "epochs": 3, "val_split": "val"})
-    assert legacy.training.report_split == "val"
+    with pytest.raises(ConfigError, match="unknown"):
+        RunConfig.from_dict({"shards": "s", "out": "o", "val_split": "val"})
 
 
 def test_split_half_gain_on_hand_made_curves() -> None:

@@ -20,17 +20,6 @@ LANE_SCANS = ("concat", "per_step", "shared")
 MODE_TARGETS = ("winner", "soft")
 MODE_PRIORS = ("none", "constant_velocity")
 TRAJECTORY_ANCHORS = ("none", "constant_velocity")
-# Values of the fields added after checkpoints without them were written: a stored model
-# config that lacks one of these keys was trained (and is rebuilt) with this value.
-LEGACY_VALUES: dict[str, Any] = {
-    "normalised_decoder": False,
-    "backbone_dropout": 0.1,  # MiniLM's and GPT-2's own hidden / attention dropout
-    "mode_target": "winner",
-    "mode_temperature": 1.0,
-    "detach_mode_head": False,
-    "mode_prior": "none",
-    "trajectory_anchor": "none",
-}
 VARIANT_NAMES = {
     "full": "traj-llm",
     "no_llm": "traj-llm w/o LLM",
@@ -79,12 +68,8 @@ class TrajLLMConfig:
     Mamba layer (``tiny``) nothing is recomputed: one layer's tensors is what training
     keeps either way.
 
-    Corrections and options measured in ``docs/model-fixes-measurements.md``:
+    Corrections and options measured in ``docs/decisions/003-model-fixes.md``:
 
-    - ``normalised_decoder``: the decoder emits locations and Laplace scales in the
-      encoder's units (``POSITION_SCALE`` = 10 m) and multiplies them by
-      ``POSITION_SCALE`` at the output (see :mod:`trajllm.decoder`). False: raw metres
-      (the code before the fix).
     - ``backbone_dropout``: dropout inside the pretrained backbone (hidden states,
       attention probabilities, embeddings); None follows ``dropout``. The pretrained
       configs ship 0.1, which used to stay on whatever ``dropout`` said.
@@ -99,16 +84,13 @@ class TrajLLMConfig:
       of ``POSITION_SCALE``) between mode k's detached locations and the target's
       constant-velocity extrapolation, and ``beta = softplus(w) >= 0`` one learned scalar
       (see :mod:`trajllm.mode_prior`). One scalar cannot memorise the training scenes,
-      which the head's MLP does (``docs/mode-head-diagnosis.md``).
+      which the head's MLP does (``docs/decisions/004-mode-head-diagnosis.md``).
     - ``trajectory_anchor`` (beyond the paper; on in ``tiny``, off in ``small`` and
       ``paper``, see :class:`trajllm.presets.Preset`):
       ``constant_velocity`` makes the decoder's locations residuals on the target's
       constant-velocity extrapolation, ``mu_{k,t} = c_t + S * sum_{u<=t} d_{k,u}`` (the
       same ``c`` as the mode prior), so an untrained model predicts about that
       extrapolation and training learns the departures from it. It adds no parameter.
-
-    :meth:`from_dict` fills a missing field of that list with :data:`LEGACY_VALUES`
-    (the behaviour a checkpoint written before the field existed was trained with).
     """
 
     # encoder
@@ -140,7 +122,6 @@ class TrajLLMConfig:
     history_steps: int = 5
     num_agent_types: int = 3
     dropout: float = 0.1
-    normalised_decoder: bool = True
     backbone_dropout: float | None = None
     mode_target: str = "winner"
     mode_temperature: float = 1.0
@@ -229,10 +210,9 @@ class TrajLLMConfig:
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> TrajLLMConfig:
-        """The config stored by :meth:`to_dict`; keys of :data:`LEGACY_VALUES` that are
-        absent (a config written before they existed) take their legacy value."""
+        """The config stored by :meth:`to_dict` (a missing field takes its default)."""
         check_config_keys(values)
-        return cls(**{**LEGACY_VALUES, **values})
+        return cls(**values)
 
 
 def check_config_keys(keys: Any) -> None:

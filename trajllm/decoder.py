@@ -9,13 +9,12 @@ candidate lanes M' (top-c segments per future step with their scores). Then
     pi      = softmax_k(MLP(m_k)),  mu_{k,t} = S * sum_{u<=t} d_{k,u},  d_k = MLP(m_k) in R^{F x 2}
     b_k     = S * (ELU(MLP(m_k)) + 1 + 1e-3) > 0
 
-with S = ``POSITION_SCALE`` (10 m) when ``normalised_decoder`` is set: the heads work in
-the encoder's units (inputs are divided by S), and only the output is in metres. The
-last Linear of the location head is then initialised at 1/S of its default draw, so the
-initial prediction in metres equals the one without the correction; what changes is
-that a unit step of the head moves the prediction S metres, as a unit of input is S
-metres. Without ``normalised_decoder`` (the code before the fix), S = 1: the heads emit
-metres while reading tenths of decametres. With ``detach_mode_head``, pi reads m_k
+with S = ``POSITION_SCALE`` (10 m): the heads work in the encoder's units (inputs are
+divided by S), and only the output is in metres. The last Linear of the location head is
+initialised at 1/S of its default draw, so the initial prediction in metres is that of a
+head emitting metres directly; what S changes is that a unit step of the head moves the
+prediction S metres, as a unit of input is S metres
+(``docs/decisions/003-model-fixes.md``). With ``detach_mode_head``, pi reads m_k
 detached (the classification loss then trains the probability MLP only).
 
 The latent o_k is sampled in training mode and is zero (the prior mean) in eval mode,
@@ -53,14 +52,13 @@ class LaplaceDecoder(nn.Module):
         self.prob_head = MLP(d, 1)
         self.loc_head = MLP(d, config.future_steps * 2, hidden=2 * d)
         self.scale_head = MLP(d, config.future_steps * 2, hidden=2 * d)
-        self.output_scale = POSITION_SCALE if config.normalised_decoder else 1.0
+        self.output_scale = POSITION_SCALE
         self.detach_mode_head = config.detach_mode_head
-        if config.normalised_decoder:
-            last = self.loc_head.net[-1]
-            assert isinstance(last, nn.Linear)
-            with torch.no_grad():
-                last.weight.div_(POSITION_SCALE)
-                last.bias.div_(POSITION_SCALE)
+        last = self.loc_head.net[-1]
+        assert isinstance(last, nn.Linear)
+        with torch.no_grad():
+            last.weight.div_(POSITION_SCALE)
+            last.bias.div_(POSITION_SCALE)
 
     def forward(
         self,

@@ -12,7 +12,7 @@ rule as ``baselines.physics.constant_velocity``), S = ``POSITION_SCALE`` (10 m) 
 ``beta = softplus(w)`` one learned scalar, initialised at 1 (a mode 10 m from the
 extrapolation starts e times less likely). The winner cross-entropy trains w with the
 head's MLP. Why: the MLP learns the training scenes' ranking but it does not transfer
-to held-out scenes (``docs/mode-head-diagnosis.md``); a single scalar on a physical
+to held-out scenes (``docs/decisions/004-mode-head-diagnosis.md``); a single scalar on a physical
 distance cannot memorise scenes.
 """
 

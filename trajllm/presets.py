@@ -87,7 +87,7 @@ _PRESET_LIST = (
             latent_dim=8,
             dropout=0.0,
             # MiniLM's own 0.1, kept explicitly: measured better than 0 with the decoder
-            # in the encoder's units (docs/model-fixes-measurements.md)
+            # in the encoder's units (docs/decisions/003-model-fixes.md)
             backbone_dropout=0.1,
         ),  # fmt: skip
         # measured on the real nuScenes-mini scenes: the selection minADE_5 is best near

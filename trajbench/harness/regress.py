@@ -77,13 +77,10 @@ the converter or the data generator moves the numbers by more. When the data its
 changed (the converted manifest's fingerprint differs from the baseline's) the report
 says so.
 
-Baseline format (:data:`BASELINE_FORMAT` = 2): ``config`` (with ``seeds`` and
+Baseline format (:data:`BASELINE_FORMAT` = 1): ``config`` (with ``seeds`` and
 ``spread_seeds``), ``tolerance`` (the floor), ``spread`` (``z``, ``n``, ``seeds``, ``sd``
 and ``allowed`` by metric), ``metrics`` (Traj-LLM: the mean over ``seeds``), ``per_seed``
-(every spread seed's Traj-LLM values). A format-1 baseline (one seed, no measured spread)
-cannot be checked: :func:`load_baseline` refuses it with the ``--update`` command to run;
-``--update`` reads it, keeps its configuration and floor, and replaces its single
-``seed`` by the code's default ``seeds`` and ``spread_seeds``.
+(every spread seed's Traj-LLM values).
 """
 
 from __future__ import annotations
@@ -113,7 +110,7 @@ from trajbench.schema import atomic_write_json
 from trajbench.schema.manifest import Manifest
 from trajllm.presets import get_preset, identity_options
 
-BASELINE_FORMAT = 2  # 1: one seed, no measured spread (refused by the check)
+BASELINE_FORMAT = 1
 # Package data (``leaderboards/__init__.py``): the checkout's file in an editable install.
 DEFAULT_BASELINE = leaderboards.data_dir() / "regression.json"
 DEFAULT_TOLERANCE: dict[str, dict[str, float]] = {
@@ -136,18 +133,6 @@ def regress_training() -> TrainingOptions:
         select_split=NO_SELECTION,
         report_split="val",
     )
-
-
-# flat keys of baselines written before TrainingOptions, and where they go now
-_LEGACY_TRAINING_KEYS = {
-    "preset": "preset",
-    "batch_size": "batch_size",
-    "max_agents": "max_agents",
-    "max_lanes": "max_lanes",
-    "threads": "threads",
-    "train_split": "train_split",
-    "val_split": "report_split",
-}
 
 
 @dataclass(frozen=True)
@@ -197,14 +182,9 @@ class RegressConfig(TrainingViews):
 
     @classmethod
     def from_dict(cls, values: Mapping[str, Any]) -> RegressConfig:
-        """From ``to_dict``'s form, or an older flat one (``epochs`` is dropped: the
-        budget is ``training.steps``; the other training keys move into ``training``)."""
+        """From ``to_dict``'s form."""
         data = dict(values)
         training = {**regress_training().to_dict(), **dict(data.pop("training", None) or {})}
-        data.pop("epochs", None)
-        for old, new in _LEGACY_TRAINING_KEYS.items():
-            if old in data:
-                training[new] = data.pop(old)
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known)
         if unknown:
@@ -447,12 +427,9 @@ def failed(comparisons: list[Comparison]) -> bool:
     return any(c.status in ("worse", "missing") for c in comparisons)
 
 
-def load_baseline(path: Path, upgrade: bool = False) -> dict[str, Any]:
-    """The baseline file, format :data:`BASELINE_FORMAT`. A format-1 file (one seed, no
-    measured spread) is refused with the ``--update`` command to run, unless ``upgrade``
-    (what ``--update`` reads): then it comes back with its config's single ``seed``
-    dropped (the code's default ``seeds`` / ``spread_seeds`` apply), ``upgraded_from``
-    = 1, and no ``spread`` (its floor ``tolerance`` is kept)."""
+def load_baseline(path: Path) -> dict[str, Any]:
+    """The baseline file, format :data:`BASELINE_FORMAT`; a missing file is a
+    :class:`ConfigError` with the ``--update`` command that creates it."""
     if not path.is_file():
         raise ConfigError(
             f"regression baseline {path} not found; create it with "
@@ -462,18 +439,6 @@ def load_baseline(path: Path, upgrade: bool = False) -> dict[str, Any]:
         data: dict[str, Any] = json.loads(path.read_text())
     except ValueError as error:
         raise DataError(f"{path}: not valid JSON ({error})") from None
-    if data.get("format") == 1 and isinstance(data.get("metrics"), dict):
-        if not upgrade:
-            raise DataError(
-                f"{path}: a format-1 regression baseline (Traj-LLM trained with one seed, no "
-                "measured seed spread), which the multi-seed check cannot use; re-record it "
-                f"with `{UPDATE_COMMAND.format(path=path)}` and commit it"
-            )
-        config = dict(data.get("config") or {})
-        config.pop("seed", None)
-        data = {**data, "config": config, "upgraded_from": 1}
-        data.pop("spread", None)
-        return data
     if data.get("format") != BASELINE_FORMAT or not isinstance(data.get("metrics"), dict):
         raise DataError(
             f"{path}: not a trajbench regression baseline (format {BASELINE_FORMAT} with 'metrics')"

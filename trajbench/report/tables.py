@@ -227,23 +227,14 @@ def run_details(run_dir: Path | str) -> dict[str, Any]:
     """``converged`` (bool or None) and ``selection_split`` (a split name; None = the last
     checkpoint, no selection split) as the run recorded them in DONE / config.json
     (read as :class:`~trajbench.eval.run_record.RunDone` / :class:`~trajbench.eval.run_record.RunRecord`;
-    a missing file records nothing, an unreadable one is a DataError naming it).
-
-    A run from before selection splits existed records neither; its checkpoint was chosen
-    on its ``val_split`` (the trainer kept the best val epoch; ``run.val_split``, else
-    ``data.val_split``), and that is returned; a run that records no split at all gets
-    :data:`UNKNOWN_SELECTION`."""
+    a missing file records nothing, an unreadable one is a DataError naming it); a run
+    that records no selection gets :data:`UNKNOWN_SELECTION`."""
     run_dir = Path(run_dir)
     done = RunDone.read(run_dir)
     record = RunRecord.read(run_dir) if (run_dir / CONFIG_FILE).is_file() else None
     selection = _recorded_selection(done, record)
     if selection is _NOT_RECORDED:
-        legacy = None
-        if record is not None:
-            legacy = record.setting("val_split", _NOT_RECORDED)
-            if legacy is _NOT_RECORDED:
-                legacy = record.data.get("val_split")
-        selection = legacy if legacy else UNKNOWN_SELECTION
+        selection = UNKNOWN_SELECTION
     elif selection == NO_SELECTION:  # the trainer's "no selection" value
         selection = None
     return {

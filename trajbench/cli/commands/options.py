@@ -196,9 +196,7 @@ SelectSplit = Annotated[
 ]
 ReportSplit = Annotated[
     str | None,
-    typer.Option(
-        "--report-split", "--val-split", help=_help("Split that is reported", "val, else mini_val")
-    ),
+    typer.Option("--report-split", help=_help("Split that is reported", "val, else mini_val")),
 ]
 ModelOptions = Annotated[
     list[str] | None,

@@ -64,16 +64,15 @@ def register(app: typer.Typer) -> None:
 
 
 def _default_split(record: dict[str, object]) -> str:
-    """The split a run reports on: ``report_split`` (or the older ``val_split``) from
-    config.json's ``data`` or ``run`` (``run.training``) entries."""
+    """The split a run reports on: ``report_split`` from config.json's ``data`` or
+    ``run`` (``run.training``) entries."""
     from trajbench.core.errors import DataError
 
     places: list[object] = [record.get("data"), record.get("run")]
     run = record.get("run")
     if isinstance(run, dict):
         places.append(run.get("training"))
-    for key in ("report_split", "val_split"):
-        for place in places:
-            if isinstance(place, dict) and place.get(key):
-                return str(place[key])
+    for place in places:
+        if isinstance(place, dict) and place.get("report_split"):
+            return str(place["report_split"])
     raise DataError("the run's config.json names no report split; pass --split")

@@ -51,16 +51,9 @@ def register(app: typer.Typer) -> None:
 
         console = Console()
         baseline = baseline or r.DEFAULT_BASELINE
-        previous = r.load_baseline(baseline, upgrade=update) if baseline.is_file() else None
+        previous = r.load_baseline(baseline) if baseline.is_file() else None
         if previous is None and not update:
             r.load_baseline(baseline)  # raises with the hint to create it
-        if previous is not None and previous.get("upgraded_from"):
-            console.print(
-                f"note: {baseline} is a format-{previous['upgraded_from']} (one-seed) baseline; "
-                "its settings are kept, its seed is replaced by the default seeds",
-                highlight=False,
-                soft_wrap=True,
-            )
         config = (
             r.RegressConfig()
             if reset_config or previous is None

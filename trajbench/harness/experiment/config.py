@@ -20,8 +20,6 @@ MODELS = ("trajllm", "lstm", "lstm_cv")
 PRESETS = _training.PRESETS
 LR_SCHEDULES = _training.LR_SCHEDULES
 # RunConfig keys of config.json files written before TrainingOptions (read by from_dict)
-_LEGACY_KEYS = {"val_split": "report_split"}
-_LEGACY_DROPPED = ("epochs",)
 
 
 @dataclass
@@ -38,8 +36,7 @@ class RunConfig(TrainingViews):
 
     ``to_dict`` / ``from_dict`` give config.json's ``run`` entry: the per-run fields and
     ``training`` as a nested dict. ``from_dict`` also takes the training options flat
-    (``RunConfig.from_dict({"shards": s, "out": o, "steps": 40})``) and older flat
-    records (``val_split`` becomes ``report_split``; ``epochs`` is dropped).
+    (``RunConfig.from_dict({"shards": s, "out": o, "steps": 40})``).
     """
 
     shards: str
@@ -69,13 +66,6 @@ class RunConfig(TrainingViews):
         own = {f.name for f in fields(cls)} - {"training"}
         data = dict(values)
         nested = dict(data.pop("training", None) or {})
-        for old, new in _LEGACY_KEYS.items():
-            if old in data:
-                nested.setdefault(new, data.pop(old))
-        for old in _LEGACY_DROPPED:
-            data.pop(old, None)
-        if "grad_clip" in data and data["grad_clip"] is None:
-            data["grad_clip"] = 0.0  # legacy: None meant no clipping
         flat = {k: data.pop(k) for k in list(data) if k in _training.TRAINING_OPTION_NAMES}
         unknown = sorted(set(data) - own)
         if unknown:

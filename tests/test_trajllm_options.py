@@ -1,4 +1,4 @@
-"""Traj-LLM model fixes: decoder units, backbone dropout, mode-probability targets (tiny, seeded)."""
+"""Traj-LLM model options: decoder units, backbone dropout, mode-probability targets (tiny, seeded)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from torch import nn
 
 from trajbench.core.errors import ConfigError
 from trajllm import TrajLLM, TrajLLMConfig, build_model, preset
-from trajllm.config import LEGACY_VALUES
 from trajllm.decoder import LaplaceDecoder
 from trajllm.encoder import POSITION_SCALE
 from trajllm.losses import mode_ade, regression_and_classification, soft_mode_targets
@@ -20,8 +19,8 @@ from trajllm.losses import mode_ade, regression_and_classification, soft_mode_ta
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
-def _decoder(normalised: bool, seed: int = 0, **overrides: object) -> LaplaceDecoder:
-    config = preset("tiny", variant="no_lane", normalised_decoder=normalised, **overrides)
+def _decoder(seed: int = 0, **overrides: object) -> LaplaceDecoder:
+    config = preset("tiny", variant="no_lane", **overrides)
     torch.manual_seed(seed)
     return LaplaceDecoder(config)
 
@@ -31,10 +30,9 @@ def _inputs(b: int = 2, d: int = 32) -> tuple[torch.Tensor, torch.Tensor]:
     return torch.randn(b, d, generator=g), torch.randn(b, d, generator=g)
 
 
-@pytest.mark.parametrize("normalised", [False, True])
-def test_decoder_outputs_are_metres_of_a_known_bias(normalised: bool) -> None:
+def test_decoder_outputs_are_metres_of_a_known_bias() -> None:
     """Zero last layers plus a known bias: loc_t = S * (t + 1) * bias, scale = S * 1.001."""
-    decoder = _decoder(normalised).eval()
+    decoder = _decoder().eval()
     steps = decoder.future_steps
     bias = torch.tensor([0.3, -0.2]).repeat(steps)
     for head, value in ((decoder.loc_head, bias), (decoder.scale_head, torch.zeros(2 * steps))):
@@ -44,21 +42,23 @@ def test_decoder_outputs_are_metres_of_a_known_bias(normalised: bool) -> None:
             last.weight.zero_()
             last.bias.copy_(value)
     loc, scale, _ = decoder(*_inputs())
-    s = POSITION_SCALE if normalised else 1.0
+    s = POSITION_SCALE
     t = torch.arange(1, steps + 1, dtype=torch.float32)[:, None]
     expected = s * t * torch.tensor([0.3, -0.2])
     torch.testing.assert_close(loc, expected.expand_as(loc))
     torch.testing.assert_close(scale, torch.full_like(scale, s * (1.0 + 1e-3)))
 
 
-def test_normalised_decoder_starts_from_the_same_prediction_in_metres() -> None:
-    """Same seed: the 1/S initialisation of the last location layer cancels the output S."""
-    legacy, fixed = _decoder(False).eval(), _decoder(True).eval()
-    loc_legacy, scale_legacy, logits_legacy = legacy(*_inputs())
-    loc_fixed, scale_fixed, logits_fixed = fixed(*_inputs())
-    torch.testing.assert_close(loc_fixed, loc_legacy)
-    torch.testing.assert_close(logits_fixed, logits_legacy)
-    torch.testing.assert_close(scale_fixed, POSITION_SCALE * scale_legacy)
+def test_the_location_head_starts_at_one_over_the_output_scale() -> None:
+    """nn.Linear draws its weights from U(-1/sqrt(fan_in), 1/sqrt(fan_in)); the last
+    location layer is that draw divided by S, so the initial prediction in metres is
+    what a head emitting metres directly would give."""
+    last = _decoder(seed=0).loc_head.net[-1]
+    assert isinstance(last, nn.Linear)
+    bound = 1.0 / math.sqrt(last.in_features) / POSITION_SCALE
+    largest = float(last.weight.abs().max())
+    assert 0.9 * bound < largest <= bound
+    assert float(last.bias.abs().max()) <= bound
 
 
 def _backbone_dropouts(model: TrajLLM) -> list[float]:
@@ -75,10 +75,6 @@ def test_backbone_dropout_comes_from_the_config() -> None:
     assert hf.hidden_dropout_prob == 0.0 and hf.attention_probs_dropout_prob == 0.0
     assert set(_backbone_dropouts(build_model(preset("tiny", backbone_dropout=0.3)))) == {0.3}
     assert set(_backbone_dropouts(build_model(dataclasses.replace(follow, dropout=0.2)))) == {0.2}
-    # a stored config without the field is the pre-fix model: MiniLM's own 0.1
-    stored = preset("tiny").to_dict()
-    del stored["backbone_dropout"]
-    assert TrajLLMConfig.from_dict(stored).effective_backbone_dropout == 0.1
 
 
 def test_train_mode_is_deterministic_without_latent_and_dropout() -> None:
@@ -133,7 +129,7 @@ def test_detached_mode_head_sends_no_gradient_to_mode_features(detached: bool) -
         assert all(grad is not None for grad in mode_grads) and g.grad is not None
 
 
-def test_every_option_trains_a_step_and_legacy_configs_rebuild() -> None:
+def test_every_option_trains_a_step_and_its_config_rebuilds() -> None:
     batch = make_batch()
     config = preset(
         "tiny", mode_target="soft", mode_temperature=0.5, detach_mode_head=True, latent_dim=0
@@ -146,10 +142,6 @@ def test_every_option_trains_a_step_and_legacy_configs_rebuild() -> None:
     assert unused == []
     stored = config.to_dict()
     assert TrajLLMConfig.from_dict(stored) == config
-    for name in LEGACY_VALUES:
-        del stored[name]
-    legacy = TrajLLMConfig.from_dict(stored)
-    assert {name: getattr(legacy, name) for name in LEGACY_VALUES} == LEGACY_VALUES
 
 
 def test_option_errors() -> None:
@@ -163,11 +155,9 @@ def test_option_errors() -> None:
 
 @pytest.mark.parametrize("name", ["tiny", "small", "paper"])
 def test_preset_defaults_of_the_fixes(name: str) -> None:
-    """Chosen by measurement (docs/model-fixes-measurements.md): normalised decoder in every
-    preset; backbone dropout 0.1 everywhere (tiny says so explicitly, the others follow
+    """Chosen by measurement (docs/decisions/003-model-fixes.md): backbone dropout 0.1 everywhere (tiny says so explicitly, the others follow
     their dropout 0.1); the paper's winner cross-entropy kept; no detached head."""
     config = preset(name)
-    assert config.normalised_decoder is True
     assert config.backbone_dropout == (0.1 if name == "tiny" else None)
     assert config.effective_backbone_dropout == 0.1
     assert (config.mode_target, config.detach_mode_head) == ("winner", False)
