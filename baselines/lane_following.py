@@ -187,6 +187,7 @@ class LaneFollowing:
         point_mask: np.ndarray,
         steps: int,
         heading: float = HEADING,
+        dt: float = DT,
     ) -> tuple[list[np.ndarray], list[float]]:
         cfg = self.config
         segments = [points[i][point_mask[i]] for i in range(len(points))]
@@ -194,13 +195,13 @@ class LaneFollowing:
         if not segments:
             return [], []
         successors = self._successors(segments)
-        arc = speed * DT * np.arange(1, steps + 1, dtype=np.float64)
+        arc = speed * dt * np.arange(1, steps + 1, dtype=np.float64)
         needed = float(arc[-1]) + 1e-6
         modes: list[np.ndarray] = []
         scores: list[float] = []
         distances, pieces, directions, feet = project_point_to_polylines(origin, segments)
         heading_gaps = np.abs(wrap_angle(directions - heading))
-        merge = np.clip(1.0 - DT * np.arange(1, steps + 1) / cfg.merge_time, 0.0, 1.0)
+        merge = np.clip(1.0 - dt * np.arange(1, steps + 1) / cfg.merge_time, 0.0, 1.0)
         for index in range(len(segments)):
             distance, piece = float(distances[index]), int(pieces[index])
             heading_gap = float(heading_gaps[index])
@@ -266,7 +267,7 @@ class LaneFollowing:
             raise ConfigError(f"num_modes must be >= 1, got {num_modes}")
         steps = int(batch.future.shape[1])
         kin = batch_kinematics(batch)
-        cv = constant_velocity(kin, steps)
+        cv = constant_velocity(kin, steps, batch.step_s)
         points = batch.lane_points.detach().cpu().numpy().astype(np.float64)
         point_mask = (batch.lane_point_mask & batch.lane_mask[..., None]).detach().cpu().numpy()
         b = batch.size
@@ -281,6 +282,7 @@ class LaneFollowing:
                 point_mask[i],
                 steps,
                 float(kin.heading[i]),
+                batch.step_s,
             )
             modes, scores = self._deduplicate(modes, scores, num_modes)
             lane_counts[i] = len(modes)

@@ -2,8 +2,8 @@
 kinematic models, and the physics oracle.
 
 Everything works in the batch's agent frame: the target's history
-``batch.agent_history[:, 0]`` [B, H, 2] (mask ``agent_history_mask[:, 0]``), 2 Hz
-(dt = 0.5 s), oldest first, the current position last (= (0, 0)), and the current
+``batch.agent_history[:, 0]`` [B, H, 2] (mask ``agent_history_mask[:, 0]``), on the
+batch's time grid (dt = ``batch.step_s``: 0.5 s for nuScenes, 0.1 s for AV2), oldest first, the current position last (= (0, 0)), and the current
 heading along +y (the schema's ``agent`` frame, rotation = pi/2 - yaw). In a
 ``translate``-frame batch the heading-based models take the heading from
 ``Batch.heading`` (the global yaw there).
@@ -28,8 +28,8 @@ devkit turns its NaN into 0):
   mid-arc, so consecutive chords differ by w * dt); in general ours measures the turn
   0.25 s earlier and is free of annotation yaw noise. A chord shorter than 1 mm has no
   direction, and then w = 0.
-- dt = 0.5 s exactly (the batch is on the 2 Hz grid; the devkit uses the recorded
-  timestamp difference, about 0.5 s).
+- dt = ``batch.step_s`` exactly (0.5 s on the nuScenes grid; the devkit uses the
+  recorded timestamp difference, about 0.5 s).
 
 Roll-outs (t_n = n * dt, n = 1..F; unit vector u(psi) = (cos psi, sin psi)):
 
@@ -66,7 +66,7 @@ from trajbench.core.geometry import wrap_angle
 from trajbench.data import Batch
 from trajbench.interface import Prediction
 
-DT = 1.0 / schema.SAMPLE_RATE_HZ
+DT = schema.NUSCENES_GRID.step_s  # the default step of the numpy functions; a Batch has its own
 HEADING = np.pi / 2  # the agent frame's heading: +y
 MIN_CHORD_M = 1e-3
 HEADING_UPDATES = ("start", "midpoint")
@@ -144,9 +144,13 @@ def history_kinematics(
 
 
 def batch_kinematics(batch: Batch) -> Kinematics:
+    """The target's kinematics at the batch's own step (``batch.step_s``)."""
     heading = None if batch.heading is None else _numpy(batch.heading)
     return history_kinematics(
-        _numpy(batch.target_history), _numpy(batch.target_history_mask), heading=heading
+        _numpy(batch.target_history),
+        _numpy(batch.target_history_mask),
+        dt=batch.step_s,
+        heading=heading,
     )
 
 
@@ -247,7 +251,7 @@ class ConstantVelocity:
     name = "constant velocity"
 
     def predict(self, batch: Batch, num_modes: int) -> Prediction:
-        path = constant_velocity(batch_kinematics(batch), _future_steps(batch))
+        path = constant_velocity(batch_kinematics(batch), _future_steps(batch), batch.step_s)
         return _repeat_modes(batch, path, num_modes)
 
 
@@ -257,7 +261,9 @@ class ConstantVelocityHeading:
     name = "constant velocity and heading"
 
     def predict(self, batch: Batch, num_modes: int) -> Prediction:
-        path = constant_velocity_and_heading(batch_kinematics(batch), _future_steps(batch))
+        path = constant_velocity_and_heading(
+            batch_kinematics(batch), _future_steps(batch), batch.step_s
+        )
         return _repeat_modes(batch, path, num_modes)
 
 
@@ -288,7 +294,9 @@ class PhysicsOracle:
     def select(self, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
         """(candidates [B, 4, F, 2], chosen model index [B] into :data:`PHYSICS_MODELS`)."""
         kin = batch_kinematics(batch)
-        paths = physics_rollouts(kin, _future_steps(batch), heading_update=self.heading_update)
+        paths = physics_rollouts(
+            kin, _future_steps(batch), batch.step_s, heading_update=self.heading_update
+        )
         future = _numpy(batch.future).astype(np.float64)
         mask = _numpy(batch.future_mask).astype(bool)
         if not mask.any(axis=1).all():

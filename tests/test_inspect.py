@@ -31,7 +31,7 @@ def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_summary_counts_history_and_speed(shards: Path) -> None:
     summary = summarize(shards)
     assert summary.data_source == "synthetic nuScenes-format dataroot via ScenarioNet"
-    assert summary.schema_version == "1.0" and summary.lane_segment_points == 10
+    assert summary.schema_version == "2.0" and summary.lane_segment_points == 10
     (split,) = summary.splits
     assert split.split == "mini_train" and split.samples == 58  # 29 keyframes x 2 scenes
     # keyframes 0, 5, 10, 15 have 1, 2, 3, 4 history points; the other 25 all 5

@@ -52,6 +52,7 @@ def _write_job(job: ShardJob) -> tuple[ShardJob, int, str]:
         path,
         lane_segment_points=_SHARD_CONTEXT["lane_segment_points"],
         where=f"{_SHARD_CONTEXT['source_label']} ({job.split}, scenes {job.scenes[0]}..{job.scenes[-1]})",
+        grid=_SHARD_CONTEXT["grid"],
         extra_metadata={
             SHARD_SOURCE_KEY: _SHARD_CONTEXT["source"],
             SHARD_FINGERPRINT_KEY: _SHARD_CONTEXT["fingerprint"],
@@ -90,7 +91,8 @@ class ConversionRequest:
     manifest); ``jobs`` the planned shards and ``extract`` the rows of one; ``config``
     the converter config and ``fingerprint`` the sha256 of the source files (both pinned
     in every shard); ``extra_manifest`` the converter's own manifest fields;
-    ``drivable_areas`` location -> geometry for ``maps/``; ``progress`` a progress bar.
+    ``drivable_areas`` location -> geometry for ``maps/``; ``progress`` a progress bar;
+    ``time_grid`` the samples' grid (recorded in the manifest and every shard).
     """
 
     out: Path
@@ -103,6 +105,7 @@ class ConversionRequest:
     extra_manifest: Mapping[str, Any] | None = None
     progress: bool = True
     drivable_areas: Mapping[str, shapely.Geometry] | None = None
+    time_grid: schema.TimeGrid = schema.NUSCENES_GRID
 
 
 def run_conversion(
@@ -117,6 +120,7 @@ def run_conversion(
     extra_manifest: Mapping[str, Any] | None = None,
     progress: bool = True,
     drivable_areas: Mapping[str, shapely.Geometry] | None = None,
+    time_grid: schema.TimeGrid = schema.NUSCENES_GRID,
 ) -> dict[str, Any]:
     """Write every planned shard (skipping finished ones), the maps, and then the manifest.
 
@@ -145,6 +149,7 @@ def run_conversion(
             extra_manifest=extra_manifest,
             progress=progress,
             drivable_areas=drivable_areas,
+            time_grid=time_grid,
         )
     )
 
@@ -164,6 +169,7 @@ def run_request(request: ConversionRequest) -> dict[str, Any]:
         "fingerprint": fingerprint,
         "config": config.to_json(),
         "schema_version": schema.SCHEMA_VERSION,
+        "time_grid": request.time_grid.to_json(),
     }
     pin = out / PIN_FILE
     manifest_path = out / MANIFEST_FILE
@@ -248,6 +254,7 @@ def _convert_and_commit(
         source_label=source_label,
         fingerprint=request.fingerprint,
         config_text=cfg_text,
+        grid=request.time_grid,
     )
     columns = [
         TextColumn("[bold]convert"),
@@ -306,9 +313,10 @@ def _convert_and_commit(
         config=config.to_json(),
         splits=dict(sorted(splits.items())),
         shards=dict(sorted(shards.items())),
-        history_steps=schema.HISTORY_STEPS,
-        future_steps=schema.FUTURE_STEPS,
-        sample_rate_hz=schema.SAMPLE_RATE_HZ,
+        history_steps=request.time_grid.history_steps,
+        future_steps=request.time_grid.future_steps,
+        sample_rate_hz=request.time_grid.rate_hz,
+        time_grid=request.time_grid,
         lane_segment_points=config.lane_segment_points,
     ).with_fields(request.extra_manifest or {}, out / MANIFEST_FILE)
     manifest.write(out)

@@ -47,10 +47,13 @@ class NeighborBatch:
     history_mask: np.ndarray
 
     @classmethod
-    def from_tracks(cls, tracks: Sequence[NeighborTrack]) -> NeighborBatch:
-        """Stack a list of tracks (an empty list gives N = 0 with H = HISTORY_STEPS)."""
+    def from_tracks(
+        cls, tracks: Sequence[NeighborTrack], history_steps: int | None = None
+    ) -> NeighborBatch:
+        """Stack a list of tracks (an empty list gives N = 0 with H = ``history_steps``,
+        0 when not given)."""
         if not tracks:
-            h = schema.HISTORY_STEPS
+            h = history_steps or 0
             return cls([], np.zeros(0, np.int64), np.zeros((0, h, 2)), np.zeros((0, h), bool))
         return cls(
             [nb.instance_token for nb in tracks],
@@ -114,7 +117,9 @@ def build_sample(
 
     # neighbours: one NumPy pass over all of them
     batch = (
-        neighbors if isinstance(neighbors, NeighborBatch) else NeighborBatch.from_tracks(neighbors)
+        neighbors
+        if isinstance(neighbors, NeighborBatch)
+        else NeighborBatch.from_tracks(neighbors, len(history_mask))
     )
     nb_types = np.asarray(batch.agent_type)
     nb_history = np.asarray(batch.history, dtype=np.float64)
@@ -134,7 +139,7 @@ def build_sample(
     near = distance <= config.neighbor_radius
     chosen, distance = chosen[near], distance[near]
     kept = chosen[np.argsort(distance, kind="stable")][: config.max_neighbors]
-    h = schema.HISTORY_STEPS
+    h = len(history_mask)
     n_hist = np.zeros((len(kept), h, 2), np.float32)
     n_mask = np.zeros((len(kept), h), bool)
     if len(kept):

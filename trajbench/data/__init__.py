@@ -15,6 +15,10 @@ P points per lane segment):
 - ``heading`` [B]: the target's current heading in the batch frame (pi/2 in the agent
   frame, the global yaw in the translate frame)
 - ``origin`` [B, 2] (float64), ``rotation`` [B] (float64), ``sample_id`` list[str]
+- ``step_s``: seconds between two history / future points (the shards' time grid)
+
+H and F are the lengths of the shards' time grid (:class:`trajbench.schema.TimeGrid`,
+:attr:`ShardDataset.grid`), read from the shards; a batch holds samples of one grid.
 """
 
 from __future__ import annotations
@@ -52,6 +56,8 @@ class Batch:
     location: list[str]
     lane_predecessor: torch.Tensor | None = None  # filled with -1 when not given
     heading: torch.Tensor | None = None  # filled with pi/2 (agent frame) when not given
+    # seconds per step; a Batch built by hand without one is on the nuScenes grid
+    step_s: float = schema.NUSCENES_GRID.step_s
 
     def __post_init__(self) -> None:
         if self.lane_predecessor is None:
@@ -99,6 +105,7 @@ class ShardDataset(torch.utils.data.Dataset):
         self.root = Path(root)
         self.split = split
         self.lane_segment_points = schema.lane_segment_points_of(table)
+        self.grid = schema.time_grid_of(table)
         self.max_agents = max_agents
         self.max_lanes = max_lanes
         samples = list(schema.iter_samples(table))
@@ -115,7 +122,9 @@ class ShardDataset(torch.utils.data.Dataset):
         return self.samples[index]
 
     def collate(self, samples: Sequence[dict[str, Any]]) -> Batch:
-        return collate(samples, self.lane_segment_points, self.max_agents, self.max_lanes)
+        return collate(
+            samples, self.lane_segment_points, self.max_agents, self.max_lanes, self.grid.step_s
+        )
 
     def batches(self, batch_size: int) -> Iterator[Batch]:
         for start in range(0, len(self), batch_size):
@@ -127,10 +136,23 @@ def collate(
     lane_segment_points: int,
     max_agents: int = schema.MAX_AGENTS,
     max_lanes: int = schema.MAX_LANES,
+    step_s: float = schema.NUSCENES_GRID.step_s,
 ) -> Batch:
-    """Pad a list of reshaped samples (see :func:`trajbench.schema.reshape_row`)."""
+    """Pad a list of reshaped samples (see :func:`trajbench.schema.reshape_row`) of one
+    time grid: H and F are the samples' own lengths, ``step_s`` their step."""
     b = len(samples)
-    h, f, p = schema.HISTORY_STEPS, schema.FUTURE_STEPS, lane_segment_points
+    h, f, p = (
+        len(samples[0]["target_history_mask"]),
+        len(samples[0]["target_future_mask"]),
+        lane_segment_points,
+    )
+    for s in samples:
+        if len(s["target_history_mask"]) != h or len(s["target_future_mask"]) != f:
+            raise DataError(
+                f"sample {s['sample_id']}: {len(s['target_history_mask'])} history / "
+                f"{len(s['target_future_mask'])} future steps, the batch's first has {h} / {f}; "
+                "one batch holds one time grid"
+            )
     n = max(1, min(max_agents, 1 + max(int(s["neighbor_count"]) for s in samples)))
     lanes = max(1, min(max_lanes, max(int(s["lane_count"]) for s in samples)))
 
@@ -196,6 +218,7 @@ def collate(
         rotation=torch.from_numpy(rotation),
         sample_id=[str(s["sample_id"]) for s in samples],
         location=[str(s["location"]) for s in samples],
+        step_s=float(step_s),
     )
 
 

@@ -393,15 +393,22 @@ SHARD_PROPERTIES = (
     "lane_segment_points",
     "history_steps",
     "future_steps",
+    "time_step_s",
 )
 
 
 def shard_properties(manifest: Mapping[str, Any]) -> dict[str, Any]:
     """What a model depends on in a shard folder, from its manifest (None = not recorded):
-    schema version, frame (``config.frame``), lane segment points, history / future steps."""
+    schema version, frame (``config.frame``), lane segment points, history / future steps
+    and the step in seconds (the time grid; a 1.0 manifest is on the nuScenes grid)."""
     config = manifest.get("config")
     config = config if isinstance(config, Mapping) else {}
+    grid = manifest.get("time_grid")
+    step = grid.get("step_s") if isinstance(grid, Mapping) else None
+    if step is None and manifest.get("schema_version") == "1.0":
+        step = schema.NUSCENES_GRID.step_s
     return {
+        "time_step_s": step,
         "schema_version": manifest.get("schema_version"),
         "frame": config.get("frame", manifest.get("frame")),
         "lane_segment_points": manifest.get("lane_segment_points"),
@@ -429,11 +436,12 @@ def check_shards_match(
     if run_side["lane_segment_points"] is None and data.get("lane_segment_points") is not None:
         run_side["lane_segment_points"] = data["lane_segment_points"]
     here = shard_properties(manifest)
-    # what this reader accepts is fixed by the schema: a readable shard has these
+    # what the shards themselves record (their file metadata) fills what the manifest lacks
     for name, value in (
         ("schema_version", schema.SCHEMA_VERSION),
-        ("history_steps", schema.HISTORY_STEPS),
-        ("future_steps", schema.FUTURE_STEPS),
+        ("history_steps", dataset.grid.history_steps),
+        ("future_steps", dataset.grid.future_steps),
+        ("time_step_s", dataset.grid.step_s),
     ):
         if here[name] is None:
             here[name] = value

@@ -132,7 +132,8 @@ def split_summary(root: Path, split: str) -> SplitSummary:
     """Statistics of one split (see the module docstring for each one)."""
     table = _read_columns(root, split, SUMMARY_COLUMNS)
     n = table.num_rows
-    h = schema.HISTORY_STEPS
+    grid = schema.time_grid_of(table)
+    h = grid.history_steps
     history = np.asarray(pc.list_flatten(table["target_history"]).to_numpy(), np.float64).reshape(
         n, h, 2
     )
@@ -143,7 +144,7 @@ def split_summary(root: Path, split: str) -> SplitSummary:
     valid_points = mask.sum(axis=1)
     with_previous = mask[:, -1] & mask[:, -2]
     speeds = np.linalg.norm(history[with_previous, -1] - history[with_previous, -2], axis=-1)
-    speeds = speeds * schema.SAMPLE_RATE_HZ
+    speeds = speeds / grid.step_s
     connectors = pc.list_flatten(table["lane_is_connector"]).to_numpy(zero_copy_only=False)
     labels = np.asarray(pc.list_flatten(table["lane_label"]).to_numpy(), np.int64)
     return SplitSummary(
@@ -204,11 +205,13 @@ def summary_table(summary: Summary) -> Any:
     row("samples", [str(s.samples) for s in summary.splits])
     row("surrounding agents / sample, mean (min..max)", [stats(s.agents) for s in summary.splits])
     row("lane segments / sample", [stats(s.lanes) for s in summary.splits])
-    for k in range(schema.HISTORY_STEPS, 0, -1):
+    steps = max((max(s.history_points, default=0) for s in summary.splits), default=0)
+    for k in range(steps, 0, -1):
         row(
-            f"history: {k} of {schema.HISTORY_STEPS} points",
+            f"history: {k} of {steps} points",
             [
-                f"{s.history_points[k]} ({100 * s.history_points[k] / max(s.samples, 1):.0f}%)"
+                f"{s.history_points.get(k, 0)} "
+                f"({100 * s.history_points.get(k, 0) / max(s.samples, 1):.0f}%)"
                 for s in summary.splits
             ],
         )

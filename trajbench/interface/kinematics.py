@@ -7,7 +7,8 @@ is the same rule on numpy arrays, and a test pins the two equal):
     c_t = p_0 + t * dt * v,   t = 1..F,   v = (p_0 - p_{-1}) / dt
 
 with p_0 the current (last) history point, v from the last two history points when both
-are valid and 0 otherwise, and dt = 1 / ``schema.SAMPLE_RATE_HZ`` (0.5 s).
+are valid and 0 otherwise, and dt the grid's step (``Batch.step_s``); dt cancels,
+c_t = p_0 + t (p_0 - p_{-1}), so the path is the same on every grid.
 """
 
 from __future__ import annotations

@@ -15,7 +15,6 @@ from trajbench.core.errors import ConfigError, DataError
 from trajbench.core.geometry import to_global
 from trajbench.eval.run_record import RunRecord
 from trajbench.report.figures import SampleScene
-from trajbench.schema import FUTURE_STEPS
 
 
 def run_record(run_dir: Path | str) -> dict[str, Any]:
@@ -74,9 +73,7 @@ def qualitative_scenes(
         sample_id = ids[int(index)]
         sample = by_id[sample_id]
         rows = table[table["sample_id"] == sample_id].sort_values("mode")
-        predictions = np.stack(
-            [np.asarray(t, np.float64).reshape(FUTURE_STEPS, 2) for t in rows[column]]
-        )
+        predictions = np.stack([np.asarray(t, np.float64).reshape(-1, 2) for t in rows[column]])
         probabilities = rows["probability"].to_numpy(np.float64)
         origin, rotation = (sample["origin_x"], sample["origin_y"]), float(sample["rotation"])
 

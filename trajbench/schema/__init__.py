@@ -3,6 +3,10 @@
 A package of single-purpose modules, every public name re-exported here
 (``from trajbench import schema; schema.read_split(...)``):
 
+- :mod:`trajbench.schema.grid`: the :class:`TimeGrid` (step, history and future
+  steps) of a dataset, and the nuScenes, AV2 and Waymo grids;
+- :mod:`trajbench.schema.optional`: the optional columns (heading, velocity, size,
+  track categories, neighbours' futures, lane successors and types);
 - :mod:`trajbench.schema.columns`: the columns, their Arrow types, the shapes, and the
   row <-> table conversions (:func:`validate_row`, :func:`rows_to_table`,
   :func:`reshape_row`, :func:`iter_samples`);
@@ -22,7 +26,7 @@ Layout of a converted dataset::
 
     OUT/
       manifest.json               counts per split, converter config, schema version,
-                                  source fingerprint
+                                  time grid, source fingerprint
       <split>/shard-00000.parquet one row per prediction sample, zstd compressed
       maps/<location>.drivable.wkb drivable area (shapely WKB, global coordinates),
                                   for the off-road metric
@@ -49,7 +53,7 @@ rotation                    float64      theta with local = R(theta) @ (global -
                                          ``pi/2 - yaw`` in the agent frame, 0 otherwise
 target_history              list<f32>    [H, 2], oldest first, current last (= 0, 0)
 target_history_mask         list<bool>   [H] True where a past point exists
-target_future               list<f32>    [F, 2], 0.5 s .. 6 s
+target_future               list<f32>    [F, 2], step .. F * step seconds ahead
 target_future_mask          list<bool>   [F]
 target_type                 int8         agent type code (see AGENT_TYPES)
 neighbor_count              int32        N surrounding agents
@@ -67,9 +71,13 @@ lane_predecessor            list<i32>    [L] index of the predecessor segment, -
 lane_label                  list<i32>    [F] nearest segment per future step, -1 none
 ==========================  ===========  ==========================================
 
-H = ``HISTORY_STEPS`` (5: current + 4 past at 2 Hz), F = ``FUTURE_STEPS`` (12),
-P = the ``lane_segment_points`` value stored in the file metadata and the manifest.
-Masked positions hold 0.
+H and F are the history steps (current included) and future steps of the folder's
+time grid (:mod:`trajbench.schema.grid`: nuScenes 0.5 s, 5, 12; AV2 0.1 s, 50, 60),
+recorded in the manifest's ``time_grid`` and in every shard's file metadata; a schema
+1.0 folder is on the nuScenes grid. P = the ``lane_segment_points`` value stored in the
+file metadata and the manifest. Masked positions hold 0. The optional columns of
+schema 2.0 (:mod:`trajbench.schema.optional`) follow these, in a shard whose source
+has them.
 
 Global coordinates are recovered with ``global = R(-rotation) @ local + origin``
 (see :func:`to_global`).
@@ -117,6 +125,7 @@ from trajbench.schema.columns import (
     MAX_AGENTS,
     MAX_LANES,
     PREDICTION_SPLITS,
+    READABLE_SCHEMA_VERSIONS,
     SAMPLE_RATE_HZ,
     SCHEMA_VERSION,
     file_metadata,
@@ -124,9 +133,18 @@ from trajbench.schema.columns import (
     lane_segment_points_of,
     reshape_row,
     rows_to_table,
+    schema_with,
+    time_grid_of,
     validate_row,
 )
+from trajbench.schema.grid import AV2_GRID, NUSCENES_GRID, WAYMO_GRID, TimeGrid
 from trajbench.schema.manifest import read_manifest
+from trajbench.schema.optional import (
+    LANE_TYPES,
+    OPTIONAL_COLUMNS,
+    OPTIONAL_SCHEMA,
+    TRACK_CATEGORIES,
+)
 from trajbench.schema.shards import (
     check_finite,
     open_shard,
@@ -142,6 +160,17 @@ from trajbench.schema.shards import (
 )
 
 __all__ = [
+    "AV2_GRID",
+    "LANE_TYPES",
+    "NUSCENES_GRID",
+    "OPTIONAL_COLUMNS",
+    "OPTIONAL_SCHEMA",
+    "READABLE_SCHEMA_VERSIONS",
+    "TRACK_CATEGORIES",
+    "TimeGrid",
+    "WAYMO_GRID",
+    "schema_with",
+    "time_grid_of",
     "AGENT_TYPES",
     "AGENT_TYPE_NAMES",
     "ARROW_SCHEMA",

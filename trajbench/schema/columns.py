@@ -1,8 +1,11 @@
-"""The Parquet columns of sample schema v1.0 and the row <-> table conversions.
+"""The Parquet columns of sample schema v2.0 and the row <-> table conversions.
 
 The column table (names, types, shapes, meaning) is in :mod:`trajbench.schema`'s
-docstring. Here: the constants (``SCHEMA_VERSION``, ``HISTORY_STEPS``, ``FUTURE_STEPS``,
-``AGENT_TYPES``, the loading caps ``MAX_AGENTS`` / ``MAX_LANES``, ...), ``ARROW_SCHEMA`` and its flattened list columns; one sample's
+docstring. Here: the constants (``SCHEMA_VERSION``, the nuScenes grid's
+``HISTORY_STEPS`` / ``FUTURE_STEPS``, ``AGENT_TYPES``, the loading caps ``MAX_AGENTS`` /
+``MAX_LANES``, ...), ``ARROW_SCHEMA`` (the columns every shard has) and
+``OPTIONAL_SCHEMA`` (those a converter writes where its source has them), and their
+flattened list columns; one sample's
 check (:func:`validate_row`: shapes from ``neighbor_count``, ``lane_count`` and P, finite
 coordinates) and the same check of many rows column by column (:func:`validate_rows`);
 sample dicts -> Arrow table (:func:`rows_to_table`, arrays flattened in row-major order,
@@ -21,11 +24,25 @@ import numpy as np
 import pyarrow as pa
 
 from trajbench.core.errors import DataError
+from trajbench.schema.grid import NUSCENES_GRID, TimeGrid
+from trajbench.schema.optional import (
+    OPTIONAL_COLUMNS,
+    OPTIONAL_FLOAT_COLUMNS,
+    OPTIONAL_SCHEMA,
+    check_optional_presence,
+    optional_columns,
+    optional_rows_pass,
+    optional_size,
+    reshape_optional,
+)
 
-SCHEMA_VERSION = "1.0"
-HISTORY_STEPS = 5
-FUTURE_STEPS = 12
-SAMPLE_RATE_HZ = 2.0
+SCHEMA_VERSION = "2.0"
+# what this trajbench reads: 1.0 shards (no time grid recorded) are on the nuScenes grid
+READABLE_SCHEMA_VERSIONS = ("1.0", "2.0")
+# the nuScenes grid's lengths and rate (every other grid comes from the manifest)
+HISTORY_STEPS = NUSCENES_GRID.history_steps
+FUTURE_STEPS = NUSCENES_GRID.future_steps
+SAMPLE_RATE_HZ = NUSCENES_GRID.rate_hz
 # The default caps of a loaded sample (trajbench.data.ShardDataset / collate, the training
 # options, the baselines' evaluation): a shard keeps every neighbour and lane segment,
 # nearest first; a batch takes the first MAX_AGENTS agents (the target included) and the
@@ -79,6 +96,14 @@ ARROW_SCHEMA = pa.schema(
 )
 
 COLUMNS = tuple(ARROW_SCHEMA.names)
+
+
+def schema_with(optional: Sequence[str]) -> pa.Schema:
+    """``ARROW_SCHEMA`` followed by the named optional columns, in schema order."""
+    names = [name for name in OPTIONAL_SCHEMA.names if name in set(optional)]
+    return pa.schema([*ARROW_SCHEMA, *(OPTIONAL_SCHEMA.field(name) for name in names)])
+
+
 _DICTIONARY_COLUMNS = [*_STRING_COLUMNS, "neighbor_id", "lane_token"]
 _LIST_DTYPES: dict[str, Any] = {
     "target_history": np.float32,
@@ -100,35 +125,43 @@ _FLOAT_ARRAYS = ("target_history", "target_future", "neighbor_history", "lane_po
 FLOAT_COLUMNS = ("origin_x", "origin_y", "origin_yaw", "rotation", *_FLOAT_ARRAYS)
 
 
-def validate_row(row: Mapping[str, Any], lane_segment_points: int, where: str) -> None:
-    """Check one sample's shapes and finiteness; raise :class:`DataError` naming it."""
+def validate_row(
+    row: Mapping[str, Any],
+    lane_segment_points: int,
+    where: str,
+    grid: TimeGrid = NUSCENES_GRID,
+) -> None:
+    """Check one sample's shapes (H, F from ``grid``) and finiteness, optional columns
+    included; raise :class:`DataError` naming it."""
     sample = f"{where}: sample {row.get('sample_id', '?')}"
     missing = [c for c in COLUMNS if c not in row]
     if missing:
         raise DataError(f"{sample}: missing fields {missing}")
     n, lanes = int(row["neighbor_count"]), int(row["lane_count"])
+    h, f = grid.history_steps, grid.future_steps
     expected = {
-        "target_history": HISTORY_STEPS * 2,
-        "target_history_mask": HISTORY_STEPS,
-        "target_future": FUTURE_STEPS * 2,
-        "target_future_mask": FUTURE_STEPS,
+        "target_history": h * 2,
+        "target_history_mask": h,
+        "target_future": f * 2,
+        "target_future_mask": f,
         "neighbor_id": n,
         "neighbor_type": n,
-        "neighbor_history": n * HISTORY_STEPS * 2,
-        "neighbor_history_mask": n * HISTORY_STEPS,
+        "neighbor_history": n * h * 2,
+        "neighbor_history_mask": n * h,
         "lane_points": lanes * lane_segment_points * 2,
         "lane_point_mask": lanes * lane_segment_points,
         "lane_token": lanes,
         "lane_is_connector": lanes,
         "lane_has_predecessor": lanes,
         "lane_predecessor": lanes,
-        "lane_label": FUTURE_STEPS,
+        "lane_label": f,
+        **{name: optional_size(name, n, lanes, h, f) for name in OPTIONAL_COLUMNS if name in row},
     }
     for name, size in expected.items():
         got = int(np.size(row[name]))
         if got != size:
             raise DataError(f"{sample}: field {name} has {got} values, expected {size}")
-    for name in _FLOAT_ARRAYS:
+    for name in (*_FLOAT_ARRAYS, *(c for c in OPTIONAL_FLOAT_COLUMNS if c in row)):
         values = np.asarray(row[name], dtype=np.float64)
         if values.size and not np.all(np.isfinite(values)):
             raise DataError(f"{sample}: non-finite coordinate in {name}")
@@ -150,7 +183,12 @@ def rows_to_table(rows: Sequence[Mapping[str, Any]]) -> pa.Table:
     return _table_of(_FlatRows.of(rows))
 
 
-def validate_rows(rows: Sequence[Mapping[str, Any]], lane_segment_points: int, where: str) -> None:
+def validate_rows(
+    rows: Sequence[Mapping[str, Any]],
+    lane_segment_points: int,
+    where: str,
+    grid: TimeGrid = NUSCENES_GRID,
+) -> None:
     """:func:`validate_row` of every row, in order, checked column by column.
 
     The rows pass when every column holds its expected number of values per row
@@ -159,15 +197,18 @@ def validate_rows(rows: Sequence[Mapping[str, Any]], lane_segment_points: int, w
     :func:`validate_row` runs row by row and raises for the first bad row, so the
     error is the one the row-by-row check gives.
     """
-    _check_flat(_FlatRows.of(rows), rows, lane_segment_points, where)
+    _check_flat(_FlatRows.of(rows), rows, lane_segment_points, where, grid)
 
 
 def checked_table(
-    rows: Sequence[Mapping[str, Any]], lane_segment_points: int, where: str
+    rows: Sequence[Mapping[str, Any]],
+    lane_segment_points: int,
+    where: str,
+    grid: TimeGrid = NUSCENES_GRID,
 ) -> pa.Table:
     """:func:`validate_rows` then :func:`rows_to_table`, flattening the columns once."""
     flat = _FlatRows.of(rows)
-    _check_flat(flat, rows, lane_segment_points, where)
+    _check_flat(flat, rows, lane_segment_points, where, grid)
     return _table_of(flat)
 
 
@@ -193,6 +234,7 @@ class _FlatRows:
 
     def __init__(self, rows: Sequence[Mapping[str, Any]]) -> None:
         self.count = len(rows)
+        self.rows = rows
         self.values: dict[str, list[Any]] = {}
         self.lists: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
         self.string_lists: dict[str, tuple[pa.Array, np.ndarray] | None] = {}
@@ -264,16 +306,22 @@ def _scalars(values: list[Any]) -> np.ndarray | None:
 
 
 def _check_flat(
-    flat: _FlatRows, rows: Sequence[Mapping[str, Any]], lane_segment_points: int, where: str
+    flat: _FlatRows,
+    rows: Sequence[Mapping[str, Any]],
+    lane_segment_points: int,
+    where: str,
+    grid: TimeGrid,
 ) -> None:
-    """Raise what ``validate_row`` raises for the first bad row, if any row is bad."""
-    if _rows_pass(flat, lane_segment_points):
+    """Raise what ``validate_row`` raises for the first bad row, if any row is bad
+    (an optional column must be in every row or in none)."""
+    check_optional_presence(rows, where)
+    if _rows_pass(flat, lane_segment_points, grid) and optional_rows_pass(rows, grid):
         return
     for row in rows:
-        validate_row(row, lane_segment_points, where)
+        validate_row(row, lane_segment_points, where, grid)
 
 
-def _rows_pass(flat: _FlatRows, lane_segment_points: int) -> bool:
+def _rows_pass(flat: _FlatRows, lane_segment_points: int, grid: TimeGrid) -> bool:
     """Whether every row passes :func:`validate_row`, decided column by column.
 
     True only when it is certain: the per-row sizes equal those validate_row expects,
@@ -286,22 +334,23 @@ def _rows_pass(flat: _FlatRows, lane_segment_points: int) -> bool:
         return False
     n, lanes = n.astype(np.int64), lanes.astype(np.int64)
     ones = np.ones(flat.count, dtype=np.int64)
+    h, f = grid.history_steps, grid.future_steps
     expected = {
-        "target_history": ones * (HISTORY_STEPS * 2),
-        "target_history_mask": ones * HISTORY_STEPS,
-        "target_future": ones * (FUTURE_STEPS * 2),
-        "target_future_mask": ones * FUTURE_STEPS,
+        "target_history": ones * (h * 2),
+        "target_history_mask": ones * h,
+        "target_future": ones * (f * 2),
+        "target_future_mask": ones * f,
         "neighbor_id": n,
         "neighbor_type": n,
-        "neighbor_history": n * (HISTORY_STEPS * 2),
-        "neighbor_history_mask": n * HISTORY_STEPS,
+        "neighbor_history": n * (h * 2),
+        "neighbor_history_mask": n * h,
         "lane_points": lanes * (lane_segment_points * 2),
         "lane_point_mask": lanes * lane_segment_points,
         "lane_token": lanes,
         "lane_is_connector": lanes,
         "lane_has_predecessor": lanes,
         "lane_predecessor": lanes,
-        "lane_label": ones * FUTURE_STEPS,
+        "lane_label": ones * f,
     }
     for name, size in expected.items():
         column = flat.lists.get(name) if name in _LIST_DTYPES else flat.string_lists.get(name)
@@ -395,7 +444,11 @@ def _table_of(flat: _FlatRows) -> pa.Table:
             if column is None:
                 column = pa.array(values, type=field_type)
         columns[name] = column
-    return pa.table(columns, schema=ARROW_SCHEMA)
+    optional = optional_columns(flat.rows)
+    if not optional:
+        return pa.table(columns, schema=ARROW_SCHEMA)
+    columns.update(optional)
+    return pa.table(columns, schema=schema_with(list(optional)))
 
 
 def _scalar_array(values: np.ndarray | None, name: str, type_: pa.DataType) -> pa.Array | None:
@@ -425,12 +478,15 @@ def _list_column(values: list[Any], dtype: Any, type_: pa.DataType) -> pa.Array:
 
 
 def file_metadata(
-    lane_segment_points: int, extra: Mapping[str, str] | None = None
+    lane_segment_points: int,
+    extra: Mapping[str, str] | None = None,
+    grid: TimeGrid = NUSCENES_GRID,
 ) -> dict[bytes, bytes]:
     meta = {
         "trajbench.schema_version": SCHEMA_VERSION,
-        "trajbench.history_steps": str(HISTORY_STEPS),
-        "trajbench.future_steps": str(FUTURE_STEPS),
+        "trajbench.history_steps": str(grid.history_steps),
+        "trajbench.future_steps": str(grid.future_steps),
+        "trajbench.time_step_s": repr(float(grid.step_s)),
         "trajbench.lane_segment_points": str(lane_segment_points),
     }
     meta.update(extra or {})
@@ -442,6 +498,21 @@ def lane_segment_points_of(table: pa.Table) -> int:
     return int(meta[b"trajbench.lane_segment_points"].decode())
 
 
+def time_grid_of(table: pa.Table) -> TimeGrid:
+    """The shard's time grid from its file metadata (a 1.0 shard without a recorded step
+    is on the nuScenes grid)."""
+    meta = table.schema.metadata or {}
+
+    def get(key: str, default: str) -> str:
+        return meta.get(f"trajbench.{key}".encode(), default.encode()).decode()
+
+    return TimeGrid(
+        step_s=float(get("time_step_s", repr(NUSCENES_GRID.step_s))),
+        history_steps=int(get("history_steps", str(NUSCENES_GRID.history_steps))),
+        future_steps=int(get("future_steps", str(NUSCENES_GRID.future_steps))),
+    )
+
+
 def iter_samples(table: pa.Table) -> Iterable[dict[str, Any]]:
     """Yield samples with arrays reshaped to their documented shapes."""
     points = lane_segment_points_of(table)
@@ -450,23 +521,28 @@ def iter_samples(table: pa.Table) -> Iterable[dict[str, Any]]:
 
 
 def reshape_row(row: dict[str, Any], lane_segment_points: int) -> dict[str, Any]:
+    """The row's arrays in their documented shapes; H and F are the lengths of the
+    row's history and future masks (the shard's time grid), the optional columns the
+    row holds are reshaped too."""
     n, lanes = int(row["neighbor_count"]), int(row["lane_count"])
+    h, f = len(row["target_history_mask"]), len(row["target_future_mask"])
     shapes = {
-        "target_history": (HISTORY_STEPS, 2),
-        "target_history_mask": (HISTORY_STEPS,),
-        "target_future": (FUTURE_STEPS, 2),
-        "target_future_mask": (FUTURE_STEPS,),
+        "target_history": (h, 2),
+        "target_history_mask": (h,),
+        "target_future": (f, 2),
+        "target_future_mask": (f,),
         "neighbor_type": (n,),
-        "neighbor_history": (n, HISTORY_STEPS, 2),
-        "neighbor_history_mask": (n, HISTORY_STEPS),
+        "neighbor_history": (n, h, 2),
+        "neighbor_history_mask": (n, h),
         "lane_points": (lanes, lane_segment_points, 2),
         "lane_point_mask": (lanes, lane_segment_points),
         "lane_is_connector": (lanes,),
         "lane_has_predecessor": (lanes,),
         "lane_predecessor": (lanes,),
-        "lane_label": (FUTURE_STEPS,),
+        "lane_label": (f,),
     }
     out = dict(row)
     for name, shape in shapes.items():
         out[name] = np.asarray(row[name], dtype=_LIST_DTYPES[name]).reshape(shape)
+    reshape_optional(row, out, n, lanes, h, f)
     return out

@@ -21,6 +21,9 @@ test manifests carry fewer; ``None`` means absent):
   count ``n`` is read as ``{"samples": n}``);
 - ``shards``: split -> :class:`ShardEntry` per shard file (file name, rows, bytes, sha256);
 - ``history_steps``, ``future_steps``, ``sample_rate_hz``, ``lane_segment_points``;
+- ``time_grid`` (schema 2.0): ``{"step_s", "history_steps", "future_steps"}``, the
+  :class:`~trajbench.schema.grid.TimeGrid` of every sample (:attr:`Manifest.grid`; a
+  1.0 manifest, which has none, is on the nuScenes grid);
 - ``nuscenes_version`` and ``locations`` where the converter knows them;
 - ``extra``: every other field, verbatim (the converters' own sections: nuScenes'
   ``scenes``, ``scenes_outside_version``, ``category_map``; ScenarioNet's
@@ -40,7 +43,8 @@ from typing import Any
 
 from trajbench.core.errors import DataError
 from trajbench.core.io import atomic_write_json, read_json
-from trajbench.schema.columns import SCHEMA_VERSION
+from trajbench.schema.columns import READABLE_SCHEMA_VERSIONS
+from trajbench.schema.grid import NUSCENES_GRID, TimeGrid
 
 MANIFEST_FILE = "manifest.json"
 
@@ -54,6 +58,7 @@ _TYPED = (
     "shards",
     *_INT_FIELDS,
     "sample_rate_hz",
+    "time_grid",
     "nuscenes_version",
     "locations",
 )
@@ -68,10 +73,10 @@ def read_manifest(root: Path) -> dict[str, Any]:
     manifest = read_json(path, "manifest")
     if not isinstance(manifest, dict):
         raise DataError(f"{path}: expected a JSON object, got {type(manifest).__name__}")
-    if manifest.get("schema_version") != SCHEMA_VERSION:
+    if manifest.get("schema_version") not in READABLE_SCHEMA_VERSIONS:
         raise DataError(
             f"{path}: schema version {manifest.get('schema_version')!r}, "
-            f"this trajbench reads {SCHEMA_VERSION!r}; convert the data again"
+            f"this trajbench reads {list(READABLE_SCHEMA_VERSIONS)}; convert the data again"
         )
     return manifest
 
@@ -167,6 +172,7 @@ class Manifest:
     future_steps: int | None = None
     sample_rate_hz: float | None = None
     lane_segment_points: int | None = None
+    time_grid: TimeGrid | None = None
     nuscenes_version: str | None = None
     locations: tuple[str, ...] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
@@ -210,6 +216,8 @@ class Manifest:
         if "sample_rate_hz" in data and not (_is_int(rate) or isinstance(rate, float)):
             raise _wrong(place, "sample_rate_hz", "a number", rate)
         values["sample_rate_hz"] = rate
+        if "time_grid" in data:
+            values["time_grid"] = TimeGrid.from_json(data["time_grid"], place)
         if "config" in data and not isinstance(data["config"], dict):
             raise _wrong(place, "config", "an object", data["config"])
         values["config"] = data.get("config")
@@ -253,6 +261,8 @@ class Manifest:
                 value = {s: [e.to_json() for e in entries] for s, entries in value.items()}
             elif name == "locations":
                 value = list(value)
+            elif name == "time_grid":
+                value = value.to_json()
             out[name] = value
         return out
 
@@ -267,6 +277,12 @@ class Manifest:
         return path
 
     # ------------------------------------------------------------------ questions
+
+    @property
+    def grid(self) -> TimeGrid:
+        """The samples' time grid: ``time_grid``; without one (schema 1.0, hand-written
+        manifests) the nuScenes grid, whose lengths a 1.0 converter wrote."""
+        return self.time_grid if self.time_grid is not None else NUSCENES_GRID
 
     def split_names(self, root: Path | str) -> list[str]:
         """The splits the manifest lists, in its order; when it lists none, the split

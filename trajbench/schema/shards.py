@@ -1,4 +1,4 @@
-"""Shard files of sample schema v1.0: writing, the manifest, checked reading, verification.
+"""Shard files of sample schema v2.0 (v1.0 read too): writing, the manifest, checked reading, verification.
 
 A shard is one zstd Parquet file ``<root>/<split>/shard-NNNNN.parquet`` written
 atomically by :func:`write_shard`; ``<root>/manifest.json`` (the commit point of a
@@ -26,14 +26,16 @@ from trajbench.core.errors import DataError
 from trajbench.core.io import atomic_path, file_sha256
 from trajbench.schema.columns import (
     _DICTIONARY_COLUMNS,
-    ARROW_SCHEMA,
     COLUMNS,
     FLOAT_COLUMNS,
-    SCHEMA_VERSION,
+    READABLE_SCHEMA_VERSIONS,
     checked_table,
     file_metadata,
+    schema_with,
 )
+from trajbench.schema.grid import NUSCENES_GRID, TimeGrid
 from trajbench.schema.manifest import MANIFEST_FILE, Manifest, ShardEntry
+from trajbench.schema.optional import OPTIONAL_COLUMNS, OPTIONAL_FLOAT_COLUMNS
 
 
 def write_shard(
@@ -42,16 +44,18 @@ def write_shard(
     lane_segment_points: int,
     where: str = "",
     extra_metadata: Mapping[str, str] | None = None,
+    grid: TimeGrid = NUSCENES_GRID,
 ) -> int:
-    """Validate ``rows`` and write them as one zstd Parquet shard, atomically.
+    """Validate ``rows`` (lengths of ``grid``) and write them as one zstd Parquet shard,
+    atomically; the file metadata records the grid.
 
     The shard appears under its final name only once it is complete: it is written
     to a hidden temporary file in the same directory and renamed. Returns the row count.
     """
     # validate_row of every row, checked column by column (validate_rows), then
     # rows_to_table, from one flattening of the columns
-    table = checked_table(rows, lane_segment_points, where or str(path))
-    table = table.replace_schema_metadata(file_metadata(lane_segment_points, extra_metadata))
+    table = checked_table(rows, lane_segment_points, where or str(path), grid)
+    table = table.replace_schema_metadata(file_metadata(lane_segment_points, extra_metadata, grid))
     # dictionary-encode only the (repetitive) string columns: numeric lists gain
     # nothing from it and it doubles the write time
     try:
@@ -109,8 +113,10 @@ def open_shard(path: Path, expected: ShardEntry | None = None) -> pq.ParquetFile
         ) from None
     meta = handle.schema_arrow.metadata or {}
     version = meta.get(b"trajbench.schema_version", b"?").decode(errors="replace")
-    if version != SCHEMA_VERSION:
-        raise DataError(f"{path}: schema version {version!r}, expected {SCHEMA_VERSION!r}")
+    if version not in READABLE_SCHEMA_VERSIONS:
+        raise DataError(
+            f"{path}: schema version {version!r}, expected one of {list(READABLE_SCHEMA_VERSIONS)}"
+        )
     names = set(handle.schema_arrow.names)
     missing = [c for c in COLUMNS if c not in names]
     if missing:
@@ -174,7 +180,7 @@ def split_shards(
 def check_finite(table: pa.Table, where: str) -> None:
     """Refuse NaN / infinite coordinates in the float columns present in ``table``."""
     ids = table.column("sample_id") if "sample_id" in table.column_names else None
-    for name in FLOAT_COLUMNS:
+    for name in (*FLOAT_COLUMNS, *OPTIONAL_FLOAT_COLUMNS):
         if name not in table.column_names:
             continue
         column = table.column(name).combine_chunks()
@@ -230,7 +236,9 @@ def read_split_columns(root: Path, split: str, columns: Sequence[str] | None = N
         if columns is None:
             meta = table.schema.metadata or {}
             try:
-                table = table.cast(ARROW_SCHEMA.with_metadata(meta))
+                optional = [c for c in table.column_names if c in OPTIONAL_COLUMNS]
+                table = table.select([*COLUMNS, *optional])
+                table = table.cast(schema_with(optional).with_metadata(meta))
             except (pa.ArrowException, ValueError) as error:
                 raise DataError(
                     f"{path}: columns do not match the trajbench schema ({error})"

@@ -6,13 +6,16 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
+from pathlib import Path
 from typing import Any
 
 from torch import nn
 
 from baselines.learned import build_learned_baseline
+from trajbench import schema
 from trajbench.core.errors import ConfigError
 from trajbench.harness.experiment.config import RunConfig
+from trajbench.schema.manifest import Manifest
 from trajllm.config import TrajLLMConfig
 from trajllm.model import backbone_label, build_model
 from trajllm.presets import preset
@@ -51,14 +54,26 @@ def register_model(
     _MODEL_FACTORIES[name] = ModelFactory(build, rebuild)
 
 
+def shard_grid(config: RunConfig) -> schema.TimeGrid | None:
+    """The time grid of the run's shard folder (its manifest), None without a manifest."""
+    if not (Path(config.shards) / "manifest.json").is_file():
+        return None
+    return Manifest.read(config.shards).grid
+
+
 def _trajllm_config(config: RunConfig, model_options: bool = True) -> Any:
-    """The preset with the run's variant, K, seed, backbone and top_c, then (unless
-    ``model_options`` is False) the training options' ``model_options`` over them."""
+    """The preset with the run's variant, K, seed, backbone and top_c and the shards'
+    history / future steps, then (unless ``model_options`` is False) the training
+    options' ``model_options`` over them."""
     overrides: dict[str, Any] = {
         "variant": config.variant,
         "num_modes": config.k,
         "seed": config.seed,
     }
+    grid = shard_grid(config)
+    if grid is not None:  # the lengths are the data's, not the preset's
+        overrides["history_steps"] = grid.history_steps
+        overrides["future_steps"] = grid.future_steps
     # training hyper-parameters come from TrainingOptions, not from the model config
     for name, value in (
         ("backbone", config.training.backbone),
@@ -102,6 +117,9 @@ def _build_lstm(config: RunConfig, trajectory_anchor: bool = False) -> BuiltMode
         )
     hyper = _trajllm_config(config, model_options=False)
     values: dict[str, Any] = {"k": config.k, "hidden": int(hyper.hidden)}
+    if hyper.future_steps != schema.NUSCENES_GRID.future_steps:
+        # absent on the nuScenes grid: the stored configs of those runs stay as they were
+        values["future_steps"] = int(hyper.future_steps)
     if trajectory_anchor:  # absent for "lstm": its stored configs stay as they were
         values["trajectory_anchor"] = True
     return BuiltModel(
@@ -119,6 +137,7 @@ def _rebuild_lstm(values: Mapping[str, Any]) -> nn.Module:
     module: nn.Module = build_learned_baseline(
         k=int(values["k"]),
         hidden=int(values["hidden"]),
+        future_steps=int(values.get("future_steps", schema.NUSCENES_GRID.future_steps)),
         trajectory_anchor=bool(values.get("trajectory_anchor", False)),
     )
     return module
