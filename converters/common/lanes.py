@@ -26,6 +26,8 @@ class LaneInput:
     points: np.ndarray  # [n, 2] discretised centreline in driving direction
     is_connector: bool = False
     predecessors: Sequence[str] = ()  # tokens of lanes that feed into this one
+    successors: Sequence[str] = ()  # tokens of lanes this one feeds into
+    lane_type: int = -1  # a ``schema.LANE_TYPES`` code, -1 when the source has none
 
 
 @dataclass
@@ -36,7 +38,9 @@ class LaneMap:
     ``predecessor`` [S] is the segment that leads into each one: the previous segment of
     the same lane, or the last segment of a predecessor lane (-1 when there is none).
     ``box_low`` / ``box_high`` [S, 2] are each segment's bounding box (min / max of its
-    valid points), derived from ``points`` and ``point_mask``.
+    valid points), derived from ``points`` and ``point_mask``. ``successor`` [S] is the
+    segment each one leads into (the next segment of the same lane, or the first segment
+    of a successor lane; -1 none) and ``lane_type`` [S] its lane's type code.
     """
 
     points: np.ndarray
@@ -45,6 +49,8 @@ class LaneMap:
     is_connector: np.ndarray
     predecessor: np.ndarray
     tree: shapely.STRtree = field(repr=False)
+    successor: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    lane_type: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int8))
     box_low: np.ndarray = field(init=False, repr=False)
     box_high: np.ndarray = field(init=False, repr=False)
 
@@ -59,6 +65,8 @@ class LaneMap:
         seg_token: list[str] = []
         seg_connector: list[bool] = []
         seg_pred: list[int] = []
+        seg_succ: list[int] = []
+        seg_type: list[int] = []
         lane_first: dict[str, int] = {}
         lane_last: dict[str, int] = {}
         lane_inputs = list(lanes)
@@ -73,6 +81,8 @@ class LaneMap:
                 seg_token.append(lane.token)
                 seg_connector.append(bool(lane.is_connector))
                 seg_pred.append(first + i - 1 if i > 0 else -1)
+                seg_succ.append(first + i + 1 if i < len(pieces) - 1 else -1)
+                seg_type.append(int(lane.lane_type))
             lane_first[lane.token] = first
             lane_last[lane.token] = len(seg_points) - 1
         # first segment of each lane: chain to the last segment of a predecessor lane
@@ -82,6 +92,10 @@ class LaneMap:
             for pred in lane.predecessors:
                 if pred in lane_last:
                     seg_pred[lane_first[lane.token]] = lane_last[pred]
+                    break
+            for succ in lane.successors:
+                if succ in lane_first:
+                    seg_succ[lane_last[lane.token]] = lane_first[succ]
                     break
         count = len(seg_points)
         # all segments at once (one NumPy fill, one shapely call per geometry type): a
@@ -107,6 +121,8 @@ class LaneMap:
             is_connector=np.asarray(seg_connector, dtype=bool),
             predecessor=np.asarray(seg_pred, dtype=np.int64),
             tree=shapely.STRtree(geoms),
+            successor=np.asarray(seg_succ, dtype=np.int64),
+            lane_type=np.asarray(seg_type, dtype=np.int8),
         )
 
     def __len__(self) -> int:

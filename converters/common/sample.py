@@ -90,6 +90,7 @@ def build_sample(
     lane_map: LaneMap,
     config: ConvertConfig,
     where: str,
+    lane_extras: bool = False,
 ) -> dict[str, Any]:
     """Assemble one schema row: normalise to the target frame, crop lanes, label steps.
 
@@ -99,6 +100,8 @@ def build_sample(
     a candidate with a non-finite valid coordinate is an error. Candidates with
     ``d = ||p_now - origin|| <= neighbor_radius`` are kept, nearest first (ties in input
     order), at most ``max_neighbors``; lane segments in the crop box, nearest first.
+    ``lane_extras`` adds the optional ``lane_successor`` (index in the sample, -1 none)
+    and ``lane_type`` columns.
     """
     history_mask = np.asarray(target_history_mask, bool)
     if not history_mask[-1]:
@@ -169,7 +172,7 @@ def build_sample(
         future_local, target_future, future_mask, seg_local, seg_mask, lane_map, candidates
     )
     lane_tokens = lane_map.token
-    return {
+    row = {
         "sample_id": sample_id,
         "split": split,
         "source": source,
@@ -204,6 +207,13 @@ def build_sample(
         "lane_predecessor": lane_predecessor,
         "lane_label": labels,
     }
+    if lane_extras:
+        succ = lane_map.successor[candidates] if len(candidates) else np.zeros(0, np.int64)
+        row["lane_successor"] = _positions(candidates, succ)
+        row["lane_type"] = (
+            lane_map.lane_type[candidates] if len(candidates) else np.zeros(0, np.int8)
+        )
+    return row
 
 
 def _positions(candidates: np.ndarray, wanted: np.ndarray) -> np.ndarray:

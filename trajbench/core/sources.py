@@ -62,6 +62,7 @@ TABLE_SCENARIONET_MINI = "real nuScenes-mini via ScenarioNet"
 TABLE_SCENARIONET = "real nuScenes via ScenarioNet"
 TABLE_NUSCENES_MINI = "real nuScenes v1.0-mini"
 TABLE_NUSCENES_FULL = "full nuScenes (v1.0-trainval)"
+TABLE_AV2 = "Argoverse 2 motion forecasting"
 
 
 # --------------------------------------------------------------------------- the registry
@@ -106,6 +107,12 @@ SOURCES: dict[str, SourceSpec] = {
             summary="a folder of ScenarioNet scenario pickles (read by a restricted unpickler)",
             table_label=TABLE_SCENARIONET,
             table_label_mini=TABLE_SCENARIONET_MINI,
+        ),
+        SourceSpec(
+            name="av2",
+            converter="converters.av2:CONVERTER",
+            summary="an Argoverse 2 motion-forecasting folder: scenario Parquet + map archive",
+            table_label=TABLE_AV2,
         ),
     )
 }

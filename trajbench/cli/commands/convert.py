@@ -10,6 +10,11 @@ written, with a message naming the file and the record (exit code 2).
 
 puts every scenario of a ScenarioNet folder (one is enough) in the one split ``test``,
 for ``trajbench evaluate --run RUN --shards DIR --split test``.
+
+    trajbench convert --source av2 ROOT --out DIR [--targets scored]
+
+reads Argoverse 2 motion forecasting as it ships (``ROOT/{train,val,test}/<id>/``) on
+its own time grid (0.1 s, 50 observed steps, 60 future).
 """
 
 from __future__ import annotations
@@ -126,6 +131,11 @@ def register(app: typer.Typer) -> None:
         include_sdc: bool = typer.Option(
             False, "--include-sdc", help="ScenarioNet: the ego as target and neighbour."
         ),
+        targets: str = typer.Option(
+            "focal",
+            "--targets",
+            help="AV2: focal (the single-agent task) | scored (adds every scored track).",
+        ),
     ) -> None:
         """Convert prediction samples to trajbench Parquet shards; print the per-split counts."""
         config = ConvertConfig(
@@ -143,6 +153,7 @@ def register(app: typer.Typer) -> None:
             "select_fraction": select_fraction,
             "min_displacement": min_displacement,
             "include_sdc": include_sdc,
+            "targets": targets,
         }
         manifest = convert_source(
             dataroot,

@@ -10,7 +10,11 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+from converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
 from converters.synthetic import DENSITIES, STATS_FILE, density_config, write_dataroot_summary
+from trajbench.core.errors import ConfigError
+
+FORMATS = ("nuscenes", "av2")
 
 
 def register(app: typer.Typer) -> None:
@@ -38,8 +42,28 @@ def register(app: typer.Typer) -> None:
             "realistic = real trainval's ~35 annotations per keyframe and category mix on "
             "city maps covering the real canvases.",
         ),
+        format_: str = typer.Option(
+            "nuscenes",
+            "--format",
+            help="nuscenes (a dataroot the devkit loads) | av2 (AV2's motion-forecasting "
+            "layout, ROOT/{train,val,test}/<id>/; --scenes is the train count, val and test "
+            "get a third and a sixth of it).",
+        ),
     ) -> None:
         """Write a synthetic nuScenes dataroot (tables, map expansion, prediction split) that the devkit loads."""
+        if format_ not in FORMATS:
+            raise ConfigError(f"--format must be one of {FORMATS}, got {format_!r}")
+        if format_ == "av2":
+            if out.exists() and any(out.iterdir()) and not overwrite:
+                raise ConfigError(f"{out} is not empty; pass --overwrite to write into it")
+            counts = write_av2_dataset(
+                out,
+                Av2SynthConfig(
+                    train=scenes, val=max(1, scenes // 3), test=max(1, scenes // 6), seed=seed
+                ),
+            )
+            Console().print(f"wrote a synthetic AV2-layout dataset to {out}: {counts}")
+            return
         config = density_config(
             density, scenes=scenes, seed=seed, version=version, overwrite=overwrite
         )
