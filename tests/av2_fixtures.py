@@ -53,9 +53,7 @@ def _track(
     )
 
 
-def make_scenario(
-    scenario_id: str, seed: int, test: bool = False, focal_steps: int = STEPS
-) -> Any:
+def make_scenario(scenario_id: str, seed: int, test: bool = False, focal_steps: int = STEPS) -> Any:
     """A scenario near (2500, -1300) in the city frame: focal, scored, unscored with a gap,
     a fragment, a pedestrian and a static object; ``test`` keeps observed states only."""
     rng = np.random.default_rng(seed)
@@ -65,7 +63,9 @@ def make_scenario(
     direction = np.array([np.cos(heading), np.sin(heading)])
     normal = np.array([-direction[1], direction[0]])
     tracks = [
-        _track("focal", "vehicle", 3, np.arange(min(focal_steps, last)), base, 9.0 * direction, rng),
+        _track(
+            "focal", "vehicle", 3, np.arange(min(focal_steps, last)), base, 9.0 * direction, rng
+        ),
         _track("17", "vehicle", 2, np.arange(last), base + 12 * direction, 7.0 * direction, rng),
         _track(
             "23",
@@ -76,7 +76,9 @@ def make_scenario(
             6.0 * direction,
             rng,
         ),
-        _track("31", "cyclist", 0, np.arange(35, min(80, last)), base + 5 * normal, 3 * direction, rng),
+        _track(
+            "31", "cyclist", 0, np.arange(35, min(80, last)), base + 5 * normal, 3 * direction, rng
+        ),
         _track("ped", "pedestrian", 1, np.arange(last), base + 8 * normal, 1.2 * normal, rng),
         _track("cone", "static", 1, np.arange(last), base + 20 * direction, 0 * direction, rng),
     ]
@@ -103,7 +105,9 @@ def make_map(center: np.ndarray, heading: float, seed: int) -> dict[str, Any]:
     normal = np.array([-direction[1], direction[0]])
     lanes = {}
 
-    def lane(lane_id: int, s0: float, s1: float, offset: float, left_n: int, right_n: int, **kw: Any) -> None:
+    def lane(
+        lane_id: int, s0: float, s1: float, offset: float, left_n: int, right_n: int, **kw: Any
+    ) -> None:
         def side(d: float, count: int) -> list[dict[str, float]]:
             s = np.sort(np.concatenate([[s0, s1], rng.uniform(s0, s1, count - 2)]))
             bend = 0.002 * (s - s0) ** 2 * kw.get("bend", 0.0)
@@ -139,7 +143,9 @@ def make_map(center: np.ndarray, heading: float, seed: int) -> dict[str, Any]:
         "left_lane_boundary": _points(tip[None], np.array([240.0])),
         "right_lane_boundary": _points(right, np.full(6, 240.1)),
     }
-    ring = center + np.array([[-40, -8], [80, -8], [80, 8], [-40, 8]]) @ np.stack([direction, normal])
+    ring = center + np.array([[-40, -8], [80, -8], [80, 8], [-40, 8]]) @ np.stack(
+        [direction, normal]
+    )
     return {
         "drivable_areas": {"7": {"id": 7, "area_boundary": _points(ring, np.zeros(4))}},
         "lane_segments": lanes,
@@ -154,7 +160,7 @@ def write_scenario(split_folder: Path, scenario: Any, seed: int) -> Path:
     serialization.serialize_argoverse_scenario_parquet(
         folder / f"scenario_{scenario.scenario_id}.parquet", scenario
     )
-    focal = next(t for t in scenario.tracks if t.track_id == "focal")
+    focal = next((t for t in scenario.tracks if t.track_id == "focal"), scenario.tracks[0])
     state = focal.object_states[min(49, len(focal.object_states) - 1)]
     archive = make_map(np.asarray(state.position), float(state.heading), seed)
     (folder / f"log_map_archive_{scenario.scenario_id}.json").write_text(json.dumps(archive))
@@ -166,7 +172,11 @@ def write_dataset(root: Path, train: int = 2, val: int = 1, test: int = 1) -> Pa
     for split, count, offset in (("train", train, 0), ("val", val, 100), ("test", test, 200)):
         for i in range(count):
             scenario_id = f"{offset + i:08d}-0000-4000-8000-{seed_hex(offset + i)}"
-            write_scenario(root / split, make_scenario(scenario_id, offset + i, test=split == "test"), offset + i)
+            write_scenario(
+                root / split,
+                make_scenario(scenario_id, offset + i, test=split == "test"),
+                offset + i,
+            )
     return root
 
 

@@ -25,7 +25,9 @@ serialization = pytest.importorskip("av2.datasets.motion_forecasting.scenario_se
 
 def _close(stored: np.ndarray, expected: np.ndarray, what: str) -> None:
     expected = np.asarray(expected, np.float64)
-    tolerance = np.maximum(1e-6, np.spacing(np.abs(expected).astype(np.float32)).astype(np.float64) / 2)
+    tolerance = np.maximum(
+        1e-6, np.spacing(np.abs(expected).astype(np.float32)).astype(np.float64) / 2
+    )
     error = np.abs(np.asarray(stored, np.float64) - expected)
     assert (error <= tolerance + 1e-12).all(), f"{what}: max error {error.max()} m"
 
@@ -75,7 +77,9 @@ def test_tracks_equal_av2_loader_in_agent_frame(converted: tuple[Path, Path]) ->
             ):
                 valid = np.array([t in by_step for t in steps])
                 np.testing.assert_array_equal(mask, valid)
-                expected = _local([by_step[t].position for t in steps if t in by_step], origin, theta)
+                expected = _local(
+                    [by_step[t].position for t in steps if t in by_step], origin, theta
+                )
                 _close(positions[mask], expected, "position")
                 assert not positions[~mask].any()
             both = np.concatenate([row["target_history_mask"], row["target_future_mask"]])
@@ -104,7 +108,9 @@ def test_neighbour_futures_and_categories(converted: tuple[Path, Path]) -> None:
         by_step = {s.timestep: s for s in tracks[track_id].object_states}
         valid = np.array([t in by_step for t in range(50, 110)])
         np.testing.assert_array_equal(row["neighbor_future_mask"][j], valid)
-        expected = _local([by_step[t].position for t in range(50, 110) if t in by_step], origin, theta)
+        expected = _local(
+            [by_step[t].position for t in range(50, 110) if t in by_step], origin, theta
+        )
         _close(row["neighbor_future"][j][valid], expected, "neighbour future")
         assert row["neighbor_category"][j] == tracks[track_id].category.value
 
@@ -123,7 +129,10 @@ def test_lane_points_equal_av2_centerlines(converted: tuple[Path, Path]) -> None
             line = static_map.get_lane_segment_centerline(int(token))[:, :2]
             pieces = [i for i, t in enumerate(tokens) if t == token]
             joined = np.concatenate(
-                [row["lane_points"][i][row["lane_point_mask"][i]][(1 if k else 0) :] for k, i in enumerate(pieces)]
+                [
+                    row["lane_points"][i][row["lane_point_mask"][i]][(1 if k else 0) :]
+                    for k, i in enumerate(pieces)
+                ]
             )
             _close(joined, _local(line, origin, theta), f"lane {token}")
             lane = static_map.vector_lane_segments[int(token)]

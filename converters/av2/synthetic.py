@@ -18,7 +18,6 @@ AV2's test split does.
 
 from __future__ import annotations
 
-import json
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -116,7 +115,9 @@ def _motion(rng: np.random.Generator, s0: float) -> np.ndarray:
     return s0 + np.concatenate([[0.0], np.cumsum(speed[:-1] * DT_S)])
 
 
-def _scenario_table(rng: np.random.Generator, scenario_id: str, test: bool) -> tuple[pa.Table, dict]:
+def _scenario_table(
+    rng: np.random.Generator, scenario_id: str, test: bool
+) -> tuple[pa.Table, dict]:
     start, heading, kappa, _ = _road(rng)
     tracks: list[dict] = []
     others = int(rng.integers(2, 6))

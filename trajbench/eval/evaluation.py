@@ -404,16 +404,16 @@ def shard_properties(manifest: Mapping[str, Any]) -> dict[str, Any]:
     config = manifest.get("config")
     config = config if isinstance(config, Mapping) else {}
     grid = manifest.get("time_grid")
-    step = grid.get("step_s") if isinstance(grid, Mapping) else None
-    if step is None and manifest.get("schema_version") == "1.0":
-        step = schema.NUSCENES_GRID.step_s
+    # a manifest without a time grid (schema 1.0, hand-written ones) is on the nuScenes grid
+    nuscenes = schema.NUSCENES_GRID
+    recorded = grid if isinstance(grid, Mapping) else nuscenes.to_json()
     return {
-        "time_step_s": step,
+        "time_step_s": recorded.get("step_s"),
         "schema_version": manifest.get("schema_version"),
         "frame": config.get("frame", manifest.get("frame")),
         "lane_segment_points": manifest.get("lane_segment_points"),
-        "history_steps": manifest.get("history_steps"),
-        "future_steps": manifest.get("future_steps"),
+        "history_steps": manifest.get("history_steps", recorded.get("history_steps")),
+        "future_steps": manifest.get("future_steps", recorded.get("future_steps")),
     }
 
 
