@@ -127,7 +127,7 @@ def read_scenario(path: Path, folder_id: str) -> Av2Scenario:
 
     def grid(values: np.ndarray, dtype: type, width: int = 0) -> np.ndarray:
         shape = (count, TOTAL_STEPS, width) if width else (count, TOTAL_STEPS)
-        out = np.zeros(shape, dtype=dtype)
+        out: np.ndarray = np.zeros(shape, dtype=dtype)
         out.reshape(count * TOTAL_STEPS, *shape[2:])[flat] = values
         return out
 
