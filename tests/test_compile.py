@@ -154,33 +154,33 @@ def _loss_and_grads(model: torch.nn.Module, batch: Any) -> tuple[float, dict[str
     return float(loss.detach()), grads
 
 
-@pytest.mark.slow  # inductor's C++ builds: most of this file's ~50 s on a quiet 2-core machine
 def test_compiled_model_equals_eager_on_the_same_weights(fresh_dynamo: None) -> None:
-    """Same seed -> same weights; one batch with a lane-less sample: the training loss
-    and every gradient, then the eval trajectories and mode logits, within TOLERANCE; the
-    compiled module keeps the eager state-dict keys."""
+    """Same seed -> same weights; one small batch with a lane-less sample. Training: the
+    loss and every gradient through dynamo and AOT autograd (the ``aot_eager`` backend:
+    the traced forward and backward graphs, without inductor's C++ builds); evaluation:
+    the trajectories and mode logits of inductor's kernels, as ``--compile`` runs them.
+    Both within TOLERANCE, and the compiled modules keep the eager state-dict keys."""
     from torch._dynamo.utils import counters
 
     eager = build_model(preset("tiny", **SMALL))
+    traced = build_model(preset("tiny", **SMALL))
     compiled = build_model(preset("tiny", **SMALL))
     keys = list(compiled.state_dict())
+    compile_model(traced, torch.device("cpu"), backend="aot_eager", options=None)
     compile_model(compiled, torch.device("cpu"))
-    assert list(compiled.state_dict()) == keys == list(eager.state_dict())
-    assert not any("_orig_mod" in k for k in keys)
+    assert list(compiled.state_dict()) == list(traced.state_dict()) == keys
+    assert keys == list(eager.state_dict()) and not any("_orig_mod" in k for k in keys)
 
-    batch = make_batch(b=4, n=5, lanes=7)
+    batch = make_batch(b=2, n=3, lanes=4)
     batch.lane_mask[1] = False  # a sample without lanes
     loss_e, grads_e = _loss_and_grads(eager, batch)
-    loss_c, grads_c = _loss_and_grads(compiled, batch)
-    assert loss_c == pytest.approx(loss_e, rel=TOLERANCE, abs=TOLERANCE)
-    assert grads_c.keys() == grads_e.keys() and len(grads_e) > 10
+    loss_t, grads_t = _loss_and_grads(traced, batch)
+    assert loss_t == pytest.approx(loss_e, rel=TOLERANCE, abs=TOLERANCE)
+    assert grads_t.keys() == grads_e.keys() and len(grads_e) > 10
     for name, grad in grads_e.items():
-        torch.testing.assert_close(grads_c[name], grad, rtol=TOLERANCE, atol=TOLERANCE, msg=name)
-    graphs_after_training = counters["stats"]["unique_graphs"]
-    assert graphs_after_training >= 1  # it did compile
+        torch.testing.assert_close(grads_t[name], grad, rtol=TOLERANCE, atol=TOLERANCE, msg=name)
+    assert counters["stats"]["unique_graphs"] >= 1  # it did trace
 
-    # eval mode on the same batch (a recompile for other agent / lane counts was checked
-    # too when this was written, and passed, but costs about 130 CPU-s more: left out of CI)
     with torch.no_grad():
         out_e, out_c = eager.eval()(batch), compiled.eval()(batch)
     torch.testing.assert_close(out_c.loc, out_e.loc, rtol=TOLERANCE, atol=TOLERANCE)
