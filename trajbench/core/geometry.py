@@ -19,42 +19,49 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from trajbench.core.arrays import NDArrayAny
+
 # --------------------------------------------------------------------------- angles
 
 
-def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+def wrap_angle(angle: NDArrayAny | float) -> NDArrayAny:
     """Wrap to [-pi, pi): (a + pi) mod 2 pi - pi."""
-    return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+    result: NDArrayAny = (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
+    return result
 
 
 # --------------------------------------------------------------------------- frames
 
 
-def rotation_matrix(theta: float) -> np.ndarray:
+def rotation_matrix(theta: float) -> NDArrayAny:
     """R(theta) = [[cos, -sin], [sin, cos]] (counter-clockwise by theta)."""
     c, s = np.cos(theta), np.sin(theta)
     return np.array([[c, -s], [s, c]])
 
 
 def to_local(
-    points: np.ndarray, origin: Sequence[float] | np.ndarray, rotation: float
-) -> np.ndarray:
+    points: NDArrayAny, origin: Sequence[float] | NDArrayAny, rotation: float
+) -> NDArrayAny:
     """local = R(rotation) @ (global - origin), for points of shape [..., 2]."""
     shifted = np.asarray(points, dtype=np.float64)[..., :2] - np.asarray(
         origin[:2], dtype=np.float64
     )
-    return shifted @ rotation_matrix(rotation).T
+    result: NDArrayAny = shifted @ rotation_matrix(rotation).T
+    return result
 
 
 def to_global(
-    points: np.ndarray, origin: Sequence[float] | np.ndarray, rotation: float
-) -> np.ndarray:
+    points: NDArrayAny, origin: Sequence[float] | NDArrayAny, rotation: float
+) -> NDArrayAny:
     """global = R(-rotation) @ local + origin: the inverse of :func:`to_local`."""
     local = np.asarray(points, dtype=np.float64)[..., :2]
-    return local @ rotation_matrix(-rotation).T + np.asarray(origin[:2], dtype=np.float64)
+    result: NDArrayAny = local @ rotation_matrix(-rotation).T + np.asarray(
+        origin[:2], dtype=np.float64
+    )
+    return result
 
 
-def to_global_batch(points: np.ndarray, origin: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+def to_global_batch(points: NDArrayAny, origin: NDArrayAny, rotation: NDArrayAny) -> NDArrayAny:
     """Per-sample frames to global: g_b = R(-theta_b) @ x_b + origin_b, for a whole batch.
 
     ``points`` [B, ..., 2] (e.g. trajectories [B, K, F, 2]), ``origin`` [B, 2], ``rotation``
@@ -75,7 +82,7 @@ def to_global_batch(points: np.ndarray, origin: np.ndarray, rotation: np.ndarray
 # --------------------------------------------------------------------------- polylines
 
 
-def polyline_length(points: np.ndarray) -> float:
+def polyline_length(points: NDArrayAny) -> float:
     """Sum of ||p_{i+1} - p_i|| over the polyline [P, >=2] (0 for fewer than two points)."""
     if len(points) < 2:
         return 0.0
@@ -83,8 +90,8 @@ def polyline_length(points: np.ndarray) -> float:
 
 
 def _project_onto_pieces(
-    qx: np.ndarray, qy: np.ndarray, lines: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    qx: NDArrayAny, qy: NDArrayAny, lines: NDArrayAny
+) -> tuple[NDArrayAny, NDArrayAny, NDArrayAny, NDArrayAny, NDArrayAny]:
     """The foot of each query point on each piece of each polyline.
 
     ``qx``, ``qy`` [Q, 1, 1]; ``lines`` [L, P, 2] (P >= 2). With piece start s_i = p_i and
@@ -104,8 +111,8 @@ def _project_onto_pieces(
 
 
 def point_to_polyline_distance(
-    points: np.ndarray, polylines: np.ndarray, point_mask: np.ndarray
-) -> np.ndarray:
+    points: NDArrayAny, polylines: NDArrayAny, point_mask: NDArrayAny
+) -> NDArrayAny:
     """Euclidean distance from each query point to each masked polyline.
 
     points [Q, 2]; polylines [L, P, 2] with point_mask [L, P] (valid points first).
@@ -131,12 +138,13 @@ def point_to_polyline_distance(
     if np.any(single):
         point_distance = np.linalg.norm(q[:, None, :] - lines[None, :, 0, :], axis=-1)
         distance = np.where(single[None], point_distance, distance)
-    return distance
+    result: NDArrayAny = distance
+    return result
 
 
 def project_point_to_polylines(
-    point: np.ndarray, polylines: Sequence[np.ndarray]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    point: NDArrayAny, polylines: Sequence[NDArrayAny]
+) -> tuple[NDArrayAny, NDArrayAny, NDArrayAny, NDArrayAny]:
     """The closest point of each polyline to one point.
 
     ``point`` [2]; ``polylines`` a non-empty list of S polylines [P_s >= 2, 2]. For each

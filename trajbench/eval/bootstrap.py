@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.errors import ConfigError
 
 DEFAULT_RESAMPLES = 1000
@@ -85,7 +86,7 @@ def check_resamples(resamples: int) -> int:
     return int(resamples)
 
 
-def _matrix(values: Any, name: str) -> np.ndarray:
+def _matrix(values: Any, name: str) -> NDArrayAny:
     array = np.asarray(values, dtype=np.float64)
     if array.ndim == 1:
         array = array[None, :]
@@ -96,7 +97,7 @@ def _matrix(values: Any, name: str) -> np.ndarray:
     return array
 
 
-def resample_means(values: Any, resamples: int, seed: int = DEFAULT_SEED) -> np.ndarray:
+def resample_means(values: Any, resamples: int, seed: int = DEFAULT_SEED) -> NDArrayAny:
     """The B resampled means of ``values`` [S, N] (see the module docstring), shape [B]."""
     d = _matrix(values, "values")
     resamples = check_resamples(resamples)
@@ -115,7 +116,7 @@ def resample_means(values: Any, resamples: int, seed: int = DEFAULT_SEED) -> np.
     return out
 
 
-def _interval(d: np.ndarray, resamples: int, seed: int, level: float) -> Interval:
+def _interval(d: NDArrayAny, resamples: int, seed: int, level: float) -> Interval:
     if not 0.0 < level < 1.0:
         raise ValueError(f"level must be in (0, 1), got {level}")
     means = resample_means(d, resamples, seed)

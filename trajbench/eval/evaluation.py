@@ -45,6 +45,7 @@ import torch
 from torch import nn
 
 from trajbench import schema
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.errors import ConfigError, DataError, TrajbenchError
 from trajbench.core.geometry import to_global_batch
 from trajbench.data import ShardDataset
@@ -74,8 +75,8 @@ class EvalResult:
     metrics: dict[str, float]
     per_sample: pd.DataFrame
     offroad: dict[str, Any]
-    trajectories: np.ndarray = field(repr=False)
-    probabilities: np.ndarray = field(repr=False)
+    trajectories: NDArrayAny = field(repr=False)
+    probabilities: NDArrayAny = field(repr=False)
     dataset: ShardDataset = field(repr=False)
 
     @property
@@ -88,7 +89,7 @@ class EvalResult:
 
 def predict_dataset(
     predictor: Any, dataset: ShardDataset, k: int, batch_size: int, device: torch.device | str
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[NDArrayAny, NDArrayAny]:
     """``predictor.predict`` over the dataset in order: trajectories [N, K, F, 2]
     (float64, batch frame) and probabilities [N, K].
 
@@ -123,14 +124,14 @@ def _name(predictor: Any) -> str:
     return str(getattr(predictor, "name", type(predictor).__name__))
 
 
-def targets(dataset: ShardDataset) -> tuple[np.ndarray, np.ndarray]:
+def targets(dataset: ShardDataset) -> tuple[NDArrayAny, NDArrayAny]:
     """Ground-truth futures [N, F, 2] (float64, batch frame) and masks [N, F]."""
     future = np.stack([np.asarray(s["target_future"], np.float64) for s in dataset.samples])
     mask = np.stack([np.asarray(s["target_future_mask"], bool) for s in dataset.samples])
     return future, mask
 
 
-def global_trajectories(dataset: ShardDataset, trajectories: np.ndarray) -> np.ndarray:
+def global_trajectories(dataset: ShardDataset, trajectories: NDArrayAny) -> NDArrayAny:
     """Batch-frame [N, M, F, 2] -> global (float64), sample i by its own frame:
     ``g_i = R(-rotation_i) @ x_i + origin_i``, all samples at once
     (:func:`trajbench.core.geometry.to_global_batch`)."""
@@ -143,7 +144,7 @@ def global_trajectories(dataset: ShardDataset, trajectories: np.ndarray) -> np.n
 # --------------------------------------------------------------------------- off-road
 
 
-def _hold_last_valid(future: np.ndarray, mask: np.ndarray) -> np.ndarray:
+def _hold_last_valid(future: NDArrayAny, mask: NDArrayAny) -> NDArrayAny:
     """Invalid steps replaced by the nearest earlier valid point (the first valid one
     before it), so that a path through [F] points follows the valid points only."""
     steps = np.arange(mask.shape[1])
@@ -154,8 +155,8 @@ def _hold_last_valid(future: np.ndarray, mask: np.ndarray) -> np.ndarray:
 
 
 def offroad_summary(
-    root: Path, dataset: ShardDataset, global_traj: np.ndarray
-) -> tuple[dict[str, Any], np.ndarray | None, np.ndarray | None]:
+    root: Path, dataset: ShardDataset, global_traj: NDArrayAny
+) -> tuple[dict[str, Any], NDArrayAny | None, NDArrayAny | None]:
     """(summary, per-sample predicted off-road [N], per-sample ground-truth off-road [N]).
 
     Predicted: :func:`trajbench.eval.metrics.offroad_rate`, the fraction of a sample's K modes
@@ -309,8 +310,8 @@ def read_per_sample(path: Path | str) -> pd.DataFrame:
 
 
 def predictions_table(
-    dataset: ShardDataset, traj: np.ndarray, prob: np.ndarray
-) -> tuple[Any, np.ndarray]:
+    dataset: ShardDataset, traj: NDArrayAny, prob: NDArrayAny
+) -> tuple[Any, NDArrayAny]:
     """Rows (sample, mode) with modes ranked by probability (mode 0 = most probable);
     also returns the ranked global trajectories [N, K, F, 2]."""
     import pyarrow as pa
@@ -479,7 +480,7 @@ def per_sample_matrix(
     column: str,
     where: str = "per-sample metrics",
     order: pd.Index | None = None,
-) -> np.ndarray:
+) -> NDArrayAny:
     """Stack one column of several per-sample frames (one per seed) into [S, N], rows in
     the given order, columns in ``order`` (default: the first frame's sample order).
     Every frame must hold the same samples."""

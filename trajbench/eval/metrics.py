@@ -53,6 +53,7 @@ from typing import Any
 import numpy as np
 import shapely
 
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.geometry import to_global_batch
 
 MISS_THRESHOLD_M = 2.0
@@ -62,7 +63,7 @@ METRIC_NAMES = ("minADE", "minFDE", "MR_endpoint", "MR_nuscenes", "brier_minFDE"
 # --------------------------------------------------------------------------- inputs
 
 
-def _as_array(value: Any, name: str) -> np.ndarray:
+def _as_array(value: Any, name: str) -> NDArrayAny:
     """A float64/bool numpy view of an array-like or a (possibly GPU) torch tensor."""
     if hasattr(value, "detach"):
         value = value.detach().cpu().numpy()
@@ -79,7 +80,7 @@ def _check(
     probabilities: Any | None,
     future: Any | None,
     future_mask: Any | None,
-) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+) -> tuple[NDArrayAny, NDArrayAny | None, NDArrayAny | None, NDArrayAny | None]:
     traj = _as_array(trajectories, "trajectories")
     if traj.ndim != 4 or traj.shape[-1] != 2:
         raise ValueError(f"trajectories must be [B, K, F, 2], got shape {traj.shape}")
@@ -124,7 +125,7 @@ def _check_k(k: int, num_modes: int) -> int:
 
 def _check_scored(
     trajectories: Any, probabilities: Any, future: Any, future_mask: Any | None, k: int
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+) -> tuple[NDArrayAny, NDArrayAny, NDArrayAny, NDArrayAny, int]:
     """The checked inputs of a per-sample top-k metric: (P, p, G, m, k), see :func:`_check`
     and :func:`_check_k` (the inputs are checked first, then k)."""
     traj, probs, gt, mask = _check(trajectories, probabilities, future, future_mask)
@@ -135,7 +136,7 @@ def _check_scored(
 # --------------------------------------------------------------------------- ranking
 
 
-def rank_modes(probabilities: Any) -> np.ndarray:
+def rank_modes(probabilities: Any) -> NDArrayAny:
     """Mode indices [B, K] by decreasing probability; ties keep the lower index first."""
     probs = _as_array(probabilities, "probabilities")
     if probs.ndim != 2:
@@ -143,7 +144,7 @@ def rank_modes(probabilities: Any) -> np.ndarray:
     return np.argsort(-probs, axis=1, kind="stable")
 
 
-def top_k_modes(trajectories: Any, probabilities: Any, k: int) -> tuple[np.ndarray, np.ndarray]:
+def top_k_modes(trajectories: Any, probabilities: Any, k: int) -> tuple[NDArrayAny, NDArrayAny]:
     """The k most probable modes, in rank order: ([B, k, F, 2], [B, k])."""
     traj, probs, _, _ = _check(trajectories, probabilities, None, None)
     assert probs is not None
@@ -156,29 +157,32 @@ def top_k_modes(trajectories: Any, probabilities: Any, k: int) -> tuple[np.ndarr
 # --------------------------------------------------------------------------- per mode
 
 
-def displacement_errors(trajectories: Any, future: Any) -> np.ndarray:
+def displacement_errors(trajectories: Any, future: Any) -> NDArrayAny:
     """e[b, k, t] = ||P[b, k, t] - G[b, t]||_2, shape [B, K, F]."""
     traj = _as_array(trajectories, "trajectories")
     gt = _as_array(future, "future")
-    return np.linalg.norm(traj - gt[:, None], axis=-1)
+    result: NDArrayAny = np.linalg.norm(traj - gt[:, None], axis=-1)
+    return result
 
 
-def ade_per_mode(trajectories: Any, future: Any, future_mask: Any | None = None) -> np.ndarray:
+def ade_per_mode(trajectories: Any, future: Any, future_mask: Any | None = None) -> NDArrayAny:
     """ADE[b, k] = sum_t m_t e[b, k, t] / sum_t m_t, shape [B, K]."""
     traj, _, gt, mask = _check(trajectories, None, future, future_mask)
     assert gt is not None and mask is not None
     errors = displacement_errors(traj, gt)
     weights = mask[:, None, :].astype(np.float64)
-    return (errors * weights).sum(axis=-1) / weights.sum(axis=-1)
+    result: NDArrayAny = (errors * weights).sum(axis=-1) / weights.sum(axis=-1)
+    return result
 
 
-def last_valid_step(future_mask: np.ndarray) -> np.ndarray:
+def last_valid_step(future_mask: NDArrayAny) -> NDArrayAny:
     """T[b] = index of the last True step of each row of a [B, F] mask."""
     mask = np.asarray(future_mask, dtype=bool)
-    return mask.shape[1] - 1 - np.argmax(mask[:, ::-1], axis=1)
+    result: NDArrayAny = mask.shape[1] - 1 - np.argmax(mask[:, ::-1], axis=1)
+    return result
 
 
-def fde_per_mode(trajectories: Any, future: Any, future_mask: Any | None = None) -> np.ndarray:
+def fde_per_mode(trajectories: Any, future: Any, future_mask: Any | None = None) -> NDArrayAny:
     """FDE[b, k] = e[b, k, T_b] at the last valid step T_b, shape [B, K]."""
     traj, _, gt, mask = _check(trajectories, None, future, future_mask)
     assert gt is not None and mask is not None
@@ -189,15 +193,16 @@ def fde_per_mode(trajectories: Any, future: Any, future_mask: Any | None = None)
 
 def max_error_per_mode(
     trajectories: Any, future: Any, future_mask: Any | None = None
-) -> np.ndarray:
+) -> NDArrayAny:
     """MaxErr[b, k] = max over valid t of e[b, k, t], shape [B, K]."""
     traj, _, gt, mask = _check(trajectories, None, future, future_mask)
     assert gt is not None and mask is not None
     errors = displacement_errors(traj, gt)
-    return np.where(mask[:, None, :], errors, -np.inf).max(axis=-1)
+    result: NDArrayAny = np.where(mask[:, None, :], errors, -np.inf).max(axis=-1)
+    return result
 
 
-def _ranked(per_mode: np.ndarray, probabilities: np.ndarray, k: int) -> np.ndarray:
+def _ranked(per_mode: NDArrayAny, probabilities: NDArrayAny, k: int) -> NDArrayAny:
     """per_mode values of the top-k modes, in rank order: [B, k]."""
     order = rank_modes(probabilities)[:, :k]
     return np.take_along_axis(per_mode, order, axis=1)
@@ -208,18 +213,20 @@ def _ranked(per_mode: np.ndarray, probabilities: np.ndarray, k: int) -> np.ndarr
 
 def min_ade(
     trajectories: Any, probabilities: Any, future: Any, k: int, future_mask: Any | None = None
-) -> np.ndarray:
+) -> NDArrayAny:
     """minADE_k per sample [B]: min over the top-k modes of the masked mean error."""
     traj, probs, gt, mask, k = _check_scored(trajectories, probabilities, future, future_mask, k)
-    return _ranked(ade_per_mode(traj, gt, mask), probs, k).min(axis=1)
+    result: NDArrayAny = _ranked(ade_per_mode(traj, gt, mask), probs, k).min(axis=1)
+    return result
 
 
 def min_fde(
     trajectories: Any, probabilities: Any, future: Any, k: int, future_mask: Any | None = None
-) -> np.ndarray:
+) -> NDArrayAny:
     """minFDE_k per sample [B]: min over the top-k modes of the error at the last valid step."""
     traj, probs, gt, mask, k = _check_scored(trajectories, probabilities, future, future_mask, k)
-    return _ranked(fde_per_mode(traj, gt, mask), probs, k).min(axis=1)
+    result: NDArrayAny = _ranked(fde_per_mode(traj, gt, mask), probs, k).min(axis=1)
+    return result
 
 
 def miss_rate_nuscenes(
@@ -229,7 +236,7 @@ def miss_rate_nuscenes(
     k: int,
     threshold: float = MISS_THRESHOLD_M,
     future_mask: Any | None = None,
-) -> np.ndarray:
+) -> NDArrayAny:
     """nuScenes miss indicator per sample [B] (1.0 = miss).
 
     miss = AND over the top-k modes of [max_t e[k', t] >= threshold]: a sample is a hit
@@ -237,7 +244,8 @@ def miss_rate_nuscenes(
     """
     traj, probs, gt, mask, k = _check_scored(trajectories, probabilities, future, future_mask, k)
     mode_missed = max_error_per_mode(traj, gt, mask) >= threshold
-    return _ranked(mode_missed.astype(np.float64), probs, k).min(axis=1)
+    result: NDArrayAny = _ranked(mode_missed.astype(np.float64), probs, k).min(axis=1)
+    return result
 
 
 def miss_rate_endpoint(
@@ -247,7 +255,7 @@ def miss_rate_endpoint(
     k: int,
     threshold: float = MISS_THRESHOLD_M,
     future_mask: Any | None = None,
-) -> np.ndarray:
+) -> NDArrayAny:
     """Endpoint (Argoverse) miss indicator per sample [B]: 1.0 iff minFDE_k > threshold."""
     return (min_fde(trajectories, probabilities, future, k, future_mask) > threshold).astype(
         np.float64
@@ -256,7 +264,7 @@ def miss_rate_endpoint(
 
 def brier_min_fde(
     trajectories: Any, probabilities: Any, future: Any, k: int, future_mask: Any | None = None
-) -> np.ndarray:
+) -> NDArrayAny:
     """brier-minFDE_k per sample [B] = minFDE_k + (1 - p~_best)^2.
 
     p~ = p / sum over the top-k of p (renormalised over the top k, as Argoverse's
@@ -274,13 +282,14 @@ def brier_min_fde(
     best = np.argmin(fde, axis=1)  # first minimum = most probable among equal FDEs
     rows = np.arange(len(best))
     p_best = top_p[rows, best] / total
-    return fde[rows, best] + (1.0 - p_best) ** 2
+    result: NDArrayAny = fde[rows, best] + (1.0 - p_best) ** 2
+    return result
 
 
 # --------------------------------------------------------------------------- off-road
 
 
-def to_global_trajectories(trajectories: Any, origin: Any, rotation: Any) -> np.ndarray:
+def to_global_trajectories(trajectories: Any, origin: Any, rotation: Any) -> NDArrayAny:
     """Batch-frame trajectories [B, K, F, 2] -> global: g = R(-theta_b) @ x + origin_b.
 
     The inverse of the schema's ``local = R(theta) @ (global - origin)``
@@ -293,7 +302,7 @@ def to_global_trajectories(trajectories: Any, origin: Any, rotation: Any) -> np.
     )
 
 
-def _densify(paths: np.ndarray, points_per_step: int) -> np.ndarray:
+def _densify(paths: NDArrayAny, points_per_step: int) -> NDArrayAny:
     """[N, F, 2] -> [N, (F - 1) * points_per_step + 1, 2], linear between the points."""
     if points_per_step <= 1 or paths.shape[1] < 2:
         return paths
@@ -309,7 +318,7 @@ def offroad_rate(
     drivable: Any,
     locations: Sequence[str] | None = None,
     points_per_step: int = 10,
-) -> np.ndarray:
+) -> NDArrayAny:
     """Per sample [B]: the fraction of its K modes not entirely inside the drivable area.
 
     offroad[b] = (1/K) * #{k : some point of path k lies outside A_b}, where A_b is the
@@ -334,7 +343,7 @@ def offroad_rate(
         missing = sorted(set(locations) - set(drivable))
         if missing:
             raise ValueError(f"no drivable area for locations {missing}; have {sorted(drivable)}")
-        groups: Iterable[tuple[Any, np.ndarray]] = [
+        groups: Iterable[tuple[Any, NDArrayAny]] = [
             (drivable[name], np.flatnonzero(np.asarray(locations) == name))
             for name in sorted(set(locations))
         ]
@@ -346,7 +355,8 @@ def offroad_rate(
         dense = _densify(traj[rows].reshape(-1, traj.shape[2], 2), points_per_step)
         inside = shapely.contains_xy(geometry, dense[..., 0], dense[..., 1])
         outside[rows] = (~inside.all(axis=-1)).reshape(len(rows), k)
-    return outside.mean(axis=1)
+    result: NDArrayAny = outside.mean(axis=1)
+    return result
 
 
 # --------------------------------------------------------------------------- summary
@@ -359,10 +369,10 @@ def compute_per_sample_metrics(
     future_mask: Any | None = None,
     ks: Sequence[int] = (5,),
     threshold: float = MISS_THRESHOLD_M,
-) -> dict[str, np.ndarray]:
+) -> dict[str, NDArrayAny]:
     """Per-sample values [B] under the names ``{metric}_{k}`` of :data:`METRIC_NAMES`."""
     traj, probs, gt, mask = _check(trajectories, probabilities, future, future_mask)
-    out: dict[str, np.ndarray] = {}
+    out: dict[str, NDArrayAny] = {}
     for k in ks:
         out[f"minADE_{k}"] = min_ade(traj, probs, gt, k, mask)
         out[f"minFDE_{k}"] = min_fde(traj, probs, gt, k, mask)

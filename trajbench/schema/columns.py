@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 import pyarrow as pa
 
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.errors import DataError
 from trajbench.schema.grid import NUSCENES_GRID, TimeGrid
 from trajbench.schema.optional import (
@@ -236,9 +237,9 @@ class _FlatRows:
         self.count = len(rows)
         self.rows = rows
         self.values: dict[str, list[Any]] = {}
-        self.lists: dict[str, tuple[np.ndarray, np.ndarray] | None] = {}
-        self.string_lists: dict[str, tuple[pa.Array, np.ndarray] | None] = {}
-        self.scalars: dict[str, np.ndarray | None] = {}
+        self.lists: dict[str, tuple[NDArrayAny, NDArrayAny] | None] = {}
+        self.string_lists: dict[str, tuple[pa.Array, NDArrayAny] | None] = {}
+        self.scalars: dict[str, NDArrayAny | None] = {}
         self.complete = True  # every row has every column
         for name in COLUMNS:
             try:
@@ -259,7 +260,7 @@ class _FlatRows:
         return cls(rows)
 
 
-def _flat_numbers(values: list[Any], dtype: Any) -> tuple[np.ndarray, np.ndarray] | None:
+def _flat_numbers(values: list[Any], dtype: Any) -> tuple[NDArrayAny, NDArrayAny] | None:
     """(values of all rows cast to ``dtype`` and concatenated, values per row), or None.
 
     One ``np.concatenate(values, dtype=dtype, casting="unsafe")``: each row's array is
@@ -281,7 +282,7 @@ def _flat_numbers(values: list[Any], dtype: Any) -> tuple[np.ndarray, np.ndarray
     return data.reshape(-1), sizes
 
 
-def _flat_string_lists(values: list[Any]) -> tuple[pa.Array, np.ndarray] | None:
+def _flat_string_lists(values: list[Any]) -> tuple[pa.Array, NDArrayAny] | None:
     """(string array of all strings, strings per row) of a list-of-strings column, or None.
 
     None unless every row's value is a list of ``str``.
@@ -294,7 +295,7 @@ def _flat_string_lists(values: list[Any]) -> tuple[pa.Array, np.ndarray] | None:
     return strings, np.fromiter(map(len, values), dtype=np.int64, count=len(values))
 
 
-def _scalars(values: list[Any]) -> np.ndarray | None:
+def _scalars(values: list[Any]) -> NDArrayAny | None:
     """The values of a numeric scalar column as one 1-D array, or None."""
     try:
         array = np.asarray(values)
@@ -371,7 +372,7 @@ def _rows_pass(flat: _FlatRows, lane_segment_points: int, grid: TimeGrid) -> boo
     return True
 
 
-def _offsets(sizes: np.ndarray) -> pa.Buffer:
+def _offsets(sizes: NDArrayAny) -> pa.Buffer:
     """int32 offsets ``0, s_0, s_0 + s_1, ...`` of the per-row sizes."""
     offsets = np.zeros(len(sizes) + 1, dtype=np.int32)
     np.cumsum(sizes, out=offsets[1:])
@@ -401,7 +402,7 @@ def _string_array(values: list[Any]) -> pa.Array | None:
     )
 
 
-def _numeric_array(data: np.ndarray, type_: pa.DataType) -> pa.Array:
+def _numeric_array(data: NDArrayAny, type_: pa.DataType) -> pa.Array:
     """A pyarrow array of a 1-D NumPy array already of the type's dtype (no nulls)."""
     if pa.types.is_boolean(type_):
         buffer = pa.py_buffer(np.packbits(data, bitorder="little"))
@@ -410,7 +411,7 @@ def _numeric_array(data: np.ndarray, type_: pa.DataType) -> pa.Array:
     return pa.Array.from_buffers(type_, len(data), [None, buffer])
 
 
-def _list_array(type_: pa.DataType, sizes: np.ndarray, values: pa.Array) -> pa.Array:
+def _list_array(type_: pa.DataType, sizes: NDArrayAny, values: pa.Array) -> pa.Array:
     return pa.Array.from_buffers(type_, len(sizes), [None, _offsets(sizes)], children=[values])
 
 
@@ -451,7 +452,7 @@ def _table_of(flat: _FlatRows) -> pa.Table:
     return pa.table(columns, schema=schema_with(list(optional)))
 
 
-def _scalar_array(values: np.ndarray | None, name: str, type_: pa.DataType) -> pa.Array | None:
+def _scalar_array(values: NDArrayAny | None, name: str, type_: pa.DataType) -> pa.Array | None:
     """A numeric scalar column from its array, or None where pyarrow should convert it."""
     if values is None:
         return None
@@ -504,7 +505,7 @@ def time_grid_of(table: pa.Table) -> TimeGrid:
     meta = table.schema.metadata or {}
 
     def get(key: str, default: str) -> str:
-        return meta.get(f"trajbench.{key}".encode(), default.encode()).decode()
+        return str(meta.get(f"trajbench.{key}".encode(), default.encode()).decode())
 
     return TimeGrid(
         step_s=float(get("time_step_s", repr(NUSCENES_GRID.step_s))),

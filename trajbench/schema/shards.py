@@ -65,7 +65,7 @@ def write_shard(
         raise OSError(
             error.errno, f"cannot write the shard ({error.strerror or error})", str(path)
         ) from None
-    return table.num_rows
+    return int(table.num_rows)
 
 
 def shard_paths(root: Path, split: str) -> list[Path]:
