@@ -23,6 +23,8 @@ COMMAND_MODULES = (
     "params",
     "train",
     "evaluate",
+    "export",
+    "score",
     "ablate",
     "fewshot",
     "plot",

@@ -46,17 +46,17 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.eval.metrics import MISS_THRESHOLD_M, rank_modes
+from trajbench.eval.metrics import (
+    AV2_METRIC_NAMES,
+    AV2_WORLD_METRIC_NAMES,
+    MISS_THRESHOLD_M,
+    rank_modes,
+)
 
 AV2_K = 6
 AV2_FUTURE_STEPS = 60
-AV2_SINGLE_AGENT_METRICS = ("av2_minADE", "av2_minFDE", "av2_MR", "av2_brier_minFDE")
-AV2_MULTI_AGENT_METRICS = (
-    "av2_world_minADE",
-    "av2_world_minFDE",
-    "av2_world_MR",
-    "av2_world_brier_minFDE",
-)
+AV2_SINGLE_AGENT_METRICS = AV2_METRIC_NAMES
+AV2_MULTI_AGENT_METRICS = AV2_WORLD_METRIC_NAMES
 
 
 def _float(value: Any, name: str) -> np.ndarray:

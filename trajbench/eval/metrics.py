@@ -57,6 +57,30 @@ from trajbench.core.geometry import to_global_batch
 
 MISS_THRESHOLD_M = 2.0
 METRIC_NAMES = ("minADE", "minFDE", "MR_endpoint", "MR_nuscenes", "brier_minFDE")
+# Argoverse 2's conventions (trajbench.eval.av2_metrics), under names of their own.
+AV2_METRIC_NAMES = ("av2_minADE", "av2_minFDE", "av2_MR", "av2_brier_minFDE")
+AV2_WORLD_METRIC_NAMES = (
+    "av2_world_minADE",
+    "av2_world_minFDE",
+    "av2_world_MR",
+    "av2_world_brier_minFDE",
+)
+# What a table or the scorer prints beside each metric: its convention in a few words.
+METRIC_CONVENTIONS = {
+    "minADE": "minADE (nuScenes: least ADE of the top-k modes)",
+    "minFDE": "minFDE (least final error of the top-k modes)",
+    "MR_nuscenes": "MR (nuScenes: every top-k mode's max error >= 2 m)",
+    "MR_endpoint": "MR (endpoint: minFDE > 2 m)",
+    "brier_minFDE": "brier-minFDE (top-k probabilities renormalised)",
+    "av2_minADE": "minADE (AV2: ADE of the min-FDE mode)",
+    "av2_minFDE": "minFDE (AV2)",
+    "av2_MR": "MR (AV2: minFDE > 2 m)",
+    "av2_brier_minFDE": "brier-minFDE (AV2: probability as submitted)",
+    "av2_world_minADE": "world minADE (AV2 multi-agent: ADE of the min-FDE world)",
+    "av2_world_minFDE": "world minFDE (AV2 multi-agent: least mean FDE over worlds)",
+    "av2_world_MR": "actor MR (AV2 multi-agent: tracks > 2 m in the best world)",
+    "av2_world_brier_minFDE": "world brier-minFDE (AV2 multi-agent)",
+}
 
 
 # --------------------------------------------------------------------------- inputs

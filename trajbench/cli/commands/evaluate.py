@@ -13,7 +13,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("evaluate")
     def evaluate_command(
-        run: Path = typer.Option(..., "--run", help="Run directory written by `trajbench train`."),
+        run: Path | None = typer.Option(
+            None, "--run", help="Run directory written by `trajbench train`."
+        ),
         split: str = typer.Option("val", "--split", help="Split to predict (e.g. val, mini_val)."),
         shards: Path | None = typer.Option(
             None, "--shards", help="Shard folder (default: the run's)."
@@ -25,6 +27,13 @@ def register(app: typer.Typer) -> None:
         threads: int | None = typer.Option(
             None, "--threads", help="torch CPU threads (default: the run's)."
         ),
+        baseline: str | None = typer.Option(
+            None, "--baseline", help="Evaluate this registered baseline instead of a run."
+        ),
+        out: Path | None = typer.Option(
+            None, "--out", help="With --baseline: folder for its predictions and metrics."
+        ),
+        k: int = typer.Option(5, "--k", help="With --baseline: modes (AV2: 6)."),
     ) -> None:
         """Write RUN/predictions_<split>.parquet, RUN/per_sample_<split>.parquet and
         RUN/metrics_<split>.json; print the metrics (k = 1 and K), the off-road rate and
@@ -32,13 +41,21 @@ def register(app: typer.Typer) -> None:
 
         Shards that do not match the run's (frame, lane segment points, history / future
         steps, schema version) are refused."""
-        from trajbench.harness.experiment import (
-            evaluate,  # imports torch: only when the command runs
-        )
+        if baseline is not None or run is None:
+            result = _evaluate_baseline(baseline, run, shards, split, out, k, device)
+        else:
+            from trajbench.harness.experiment import (
+                evaluate,  # imports torch: only when the command runs
+            )
 
-        result = evaluate(
-            run, split=split, shards=shards, checkpoint=checkpoint, device=device, threads=threads
-        )
+            result = evaluate(
+                run,
+                split=split,
+                shards=shards,
+                checkpoint=checkpoint,
+                device=device,
+                threads=threads,
+            )
         keys = (
             "split",
             "num_samples",
@@ -51,3 +68,24 @@ def register(app: typer.Typer) -> None:
         )
         summary = {key: result[key] for key in keys if key in result}
         typer.echo(json.dumps(summary, indent=2, sort_keys=True))
+
+
+def _evaluate_baseline(
+    baseline: str | None,
+    run: Path | None,
+    shards: Path | None,
+    split: str,
+    out: Path | None,
+    k: int,
+    device: str,
+) -> dict:
+    """``evaluate --baseline NAME --shards DIR --split S --out DIR``: the baseline's
+    predictions_/per_sample_/metrics_<split> files in OUT, as a run's evaluation writes."""
+    from trajbench.core.errors import ConfigError
+    from trajbench.eval.baseline_run import evaluate_baseline
+
+    if baseline is None or run is not None:
+        raise ConfigError("pass either --run RUN or --baseline NAME (with --shards and --out)")
+    if shards is None or out is None:
+        raise ConfigError("--baseline needs --shards DIR and --out DIR")
+    return evaluate_baseline(baseline, shards, split, out, k, device=device)
