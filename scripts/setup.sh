@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Create ./.venv (or $TRAJBENCH_VENV) and install trajbench with its dev and devkit extras.
+# Create ./.venv (or $TRAJBENCH_VENV) and install trajbench with its dev, devkit and av2 extras.
 # torch is pinned first to the CPU wheel: an unpinned torch would pull a multi-GB CUDA build.
 #
 # The packages that change what a run computes are held at exact versions by
@@ -20,13 +20,13 @@ fi
 . "$VENV/bin/activate"
 want="pyproject.toml sha256 $(sha256sum pyproject.toml | cut -d' ' -f1); constraints.txt sha256 $(sha256sum constraints.txt | cut -d' ' -f1); torch==$TORCH"
 have="$(cat "$STAMP" 2>/dev/null || true)"
-if [ "$want" != "$have" ] || ! python -c "import trajbench, nuscenes, pytest" >/dev/null 2>&1; then
+if [ "$want" != "$have" ] || ! python -c "import trajbench, nuscenes, av2, pytest" >/dev/null 2>&1; then
   if [ -n "$have" ] && [ "$want" != "$have" ]; then
     echo "setup: pyproject.toml, constraints.txt or the torch pin changed since the last install; reinstalling"
   fi
   rm -f "$STAMP"
   python -m pip install -q --upgrade pip
   python -m pip install -q "torch==$TORCH"
-  python -m pip install -q -c constraints.txt -e ".[dev,devkit]"
+  python -m pip install -q -c constraints.txt -e ".[dev,devkit,av2]"
   printf '%s\n' "$want" >"$STAMP.tmp" && mv "$STAMP.tmp" "$STAMP"
 fi

@@ -55,7 +55,9 @@ def _score(args: list[str], monkeypatch, capsys) -> tuple[int, str, str]:
 
 
 def _refused(path: Path, shards: Path, monkeypatch, capsys, *needles: str) -> str:
-    code, _, err = _score([str(path), "--shards", str(shards), "--split", SPLIT], monkeypatch, capsys)
+    code, _, err = _score(
+        [str(path), "--shards", str(shards), "--split", SPLIT], monkeypatch, capsys
+    )
     assert code == 2, err
     assert err.startswith("error:") and "Traceback" not in err and str(path) in err, err
     for needle in needles:
@@ -76,7 +78,9 @@ def test_a_good_nuscenes_file_scores_by_hand(tmp_path, shards, truth, monkeypatc
     miss; the top 3 include it too."""
     path = tmp_path / "good.json"
     write_nuscenes(path, _nuscenes(truth))
-    code, out, err = _score([str(path), "--shards", str(shards), "--split", SPLIT], monkeypatch, capsys)
+    code, out, err = _score(
+        [str(path), "--shards", str(shards), "--split", SPLIT], monkeypatch, capsys
+    )
     assert code == 0, err
     scores = json.loads(out)
     assert scores["metrics"]["minADE_1"] == pytest.approx(0.5, abs=1e-6)
@@ -142,7 +146,9 @@ def _rewrite(path: Path, edit) -> Path:
 def test_a_good_av2_file_scores_by_hand(tmp_path, shards, truth, monkeypatch, capsys) -> None:
     """Best world = mode 0 (0.5 m for every track): world minFDE 0.5, brier 0.5 + 0.5^2."""
     path = _av2(tmp_path, truth)
-    code, out, err = _score([str(path), "--shards", str(shards), "--split", SPLIT], monkeypatch, capsys)
+    code, out, err = _score(
+        [str(path), "--shards", str(shards), "--split", SPLIT], monkeypatch, capsys
+    )
     assert code == 0, err
     scores = json.loads(out)
     assert scores["task"] == "multi-agent" and scores["num_scenarios"] == 2
@@ -158,7 +164,6 @@ def _drop_track(frame):
 
 def _drop_scenario(frame):
     return frame[frame.scenario_id != "scene-0001"]
-
 
 
 def _extra_track(frame):
@@ -207,7 +212,9 @@ def _non_finite(frame):
         (_non_finite, ("row 2", "non-finite")),
     ],
 )
-def test_bad_av2_files_are_refused(edit, needles, tmp_path, shards, truth, monkeypatch, capsys) -> None:
+def test_bad_av2_files_are_refused(
+    edit, needles, tmp_path, shards, truth, monkeypatch, capsys
+) -> None:
     path = _rewrite(_av2(tmp_path, truth), edit)
     _refused(path, shards, monkeypatch, capsys, *needles)
 
@@ -224,7 +231,9 @@ def test_an_extra_scenario_is_refused(tmp_path, shards, truth, monkeypatch, caps
     _refused(path, shards, monkeypatch, capsys, "row 0", "scenario scene-9999", "not in")
 
 
-def test_tracks_must_share_world_probabilities(tmp_path, shards, truth, monkeypatch, capsys) -> None:
+def test_tracks_must_share_world_probabilities(
+    tmp_path, shards, truth, monkeypatch, capsys
+) -> None:
     def edit(frame):
         frame = frame.copy()
         rows = frame.index[frame.track_id == "mini_val-inst0002"]
@@ -232,4 +241,6 @@ def test_tracks_must_share_world_probabilities(tmp_path, shards, truth, monkeypa
         return frame
 
     path = _rewrite(_av2(tmp_path, truth), edit)
-    _refused(path, shards, monkeypatch, capsys, "track mini_val-inst0002", "a world has one probability")
+    _refused(
+        path, shards, monkeypatch, capsys, "track mini_val-inst0002", "a world has one probability"
+    )

@@ -118,7 +118,10 @@ def test_score_equals_av2_on_the_arrays_av2_read(round_trip) -> None:
     scores = score_av2(out, truth)
     assert scores["task"] == task
     got = scores["metrics"]
-    gt = {(s, t): truth.future[n] for n, (s, t) in enumerate(zip(truth.scenario, truth.track, strict=True))}
+    gt = {
+        (s, t): truth.future[n]
+        for n, (s, t) in enumerate(zip(truth.scenario, truth.track, strict=True))
+    }
     ade, fde, miss, brier = [], [], [], []
     world = {"ade": [], "fde": [], "brier": [], "missed": 0, "actors": 0}
     for s, (probs, tracks) in submission.predictions.items():
@@ -155,5 +158,7 @@ def test_export_refuses_another_grid(round_trip) -> None:
     _, truth, traj, out = round_trip
     short = GroundTruth.from_arrays("twelve/val", truth.sample_id, truth.future[:, :12])
     with pytest.raises(DataError, match="av2 submissions hold 60 future steps"):
-        export_arrays("av2", out.with_name("x.parquet"), short, traj[:, :, :12], np.ones((len(truth), 6)) / 6)
+        export_arrays(
+            "av2", out.with_name("x.parquet"), short, traj[:, :, :12], np.ones((len(truth), 6)) / 6
+        )
     assert not out.with_name("x.parquet").exists()

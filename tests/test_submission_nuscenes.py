@@ -54,7 +54,12 @@ def _quantise(root: Path) -> None:
         w, x, y, z = record["rotation"]
         yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
         quarter = round(yaw / (math.pi / 2)) % 4
-        record["rotation"] = [math.cos(quarter * math.pi / 4), 0.0, 0.0, math.sin(quarter * math.pi / 4)]
+        record["rotation"] = [
+            math.cos(quarter * math.pi / 4),
+            0.0,
+            0.0,
+            math.sin(quarter * math.pi / 4),
+        ]
     path.write_text(json.dumps(records))
 
 

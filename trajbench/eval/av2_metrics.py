@@ -84,9 +84,7 @@ def _check_single(
     return traj, probs, gt
 
 
-def _top_k(
-    traj: np.ndarray, probs: np.ndarray, k: int
-) -> tuple[np.ndarray, np.ndarray]:
+def _top_k(traj: np.ndarray, probs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
     """The k most probable modes in rank order: ([B, k, F, 2], [B, k])."""
     if not 1 <= int(k) <= traj.shape[1]:
         raise ValueError(f"k must be in [1, K={traj.shape[1]}], got {k}")

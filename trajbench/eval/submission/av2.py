@@ -108,7 +108,9 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
         raise DataError(f"{path}: not a readable Parquet file ({error})") from None
     missing = [c for c in AV2_COLUMNS if c not in table.column_names]
     if missing:
-        raise DataError(f"{path}: no column {missing[0]!r} (an AV2 submission has {list(AV2_COLUMNS)})")
+        raise DataError(
+            f"{path}: no column {missing[0]!r} (an AV2 submission has {list(AV2_COLUMNS)})"
+        )
     scenario = [str(v) for v in table.column("scenario_id").to_pylist()]
     track = [str(v) for v in table.column("track_id").to_pylist()]
     probability = np.asarray(table.column("probability").to_pylist(), dtype=np.float64)
@@ -141,8 +143,8 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
     traj: list[np.ndarray | None] = [None] * len(truth)
     probs: list[np.ndarray | None] = [None] * len(truth)
     first_track: dict[str, tuple[str, np.ndarray]] = {}
-    for (s, t), members in rows.items():
-        members = np.asarray(members)
+    for (s, t), row_list in rows.items():
+        members = np.asarray(row_list)
         order = members[np.argsort(-probability[members], kind="stable")]
         p = probability[order]
         if s in first_track:
@@ -156,9 +158,7 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
         else:
             first_track[s] = (t, p)
             if not np.isclose(1.0, p.sum()):
-                raise DataError(
-                    f"{path}: scenario {s}: probabilities sum to {p.sum()!r}, not 1"
-                )
+                raise DataError(f"{path}: scenario {s}: probabilities sum to {p.sum()!r}, not 1")
         traj[targets[(s, t)]], probs[targets[(s, t)]] = points[order], p
     for n, value in enumerate(traj):
         if value is None:
@@ -172,7 +172,9 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
     )
 
 
-def score_av2(path: Path | str, truth: GroundTruth, ks: Sequence[int] = (1, AV2_K)) -> dict[str, Any]:
+def score_av2(
+    path: Path | str, truth: GroundTruth, ks: Sequence[int] = (1, AV2_K)
+) -> dict[str, Any]:
     """Scores of an AV2 submission against ``truth``.
 
     ``metrics``: the single-agent ``av2_*_k`` (every target scored on its own; the
@@ -194,7 +196,9 @@ def score_av2(path: Path | str, truth: GroundTruth, ks: Sequence[int] = (1, AV2_
     smallest = int(predictions.mode_counts.min())
     used = tuple(sorted({min(k, smallest) for k in ks}))
     single, world_groups = [], []
-    names, scenario_index = np.unique(np.asarray(truth.scenario, dtype=object).astype(str), return_inverse=True)
+    names, scenario_index = np.unique(
+        np.asarray(truth.scenario, dtype=object).astype(str), return_inverse=True
+    )
     for rows, traj, prob in predictions.groups():
         values: dict[str, np.ndarray] = {}
         for k in used:
@@ -207,7 +211,13 @@ def score_av2(path: Path | str, truth: GroundTruth, ks: Sequence[int] = (1, AV2_
     per_target = scatter(single, len(truth))
     world = {
         name: np.concatenate([g[name] for g in world_groups])
-        for name in ("av2_world_minADE", "av2_world_minFDE", "av2_world_brier_minFDE", "misses", "actors")
+        for name in (
+            "av2_world_minADE",
+            "av2_world_minFDE",
+            "av2_world_brier_minFDE",
+            "misses",
+            "actors",
+        )
     }
     k_world = "_".join(str(k) for k in sorted(set(predictions.mode_counts.tolist())))
     metrics = {name: float(values.mean()) for name, values in per_target.items()}

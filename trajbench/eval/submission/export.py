@@ -69,7 +69,11 @@ def read_predictions(path: Path | str) -> tuple[list[str], np.ndarray, np.ndarra
 
 
 def align(
-    truth: GroundTruth, sample_ids: list[str], trajectories: np.ndarray, probabilities: np.ndarray, where: str
+    truth: GroundTruth,
+    sample_ids: list[str],
+    trajectories: np.ndarray,
+    probabilities: np.ndarray,
+    where: str,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Predictions in the truth's sample order; every target predicted, nothing else."""
     position = {s: n for n, s in enumerate(sample_ids)}
@@ -85,7 +89,11 @@ def align(
 
 
 def export_arrays(
-    fmt: str, out: Path | str, truth: GroundTruth, trajectories: np.ndarray, probabilities: np.ndarray
+    fmt: str,
+    out: Path | str,
+    truth: GroundTruth,
+    trajectories: np.ndarray,
+    probabilities: np.ndarray,
 ) -> dict[str, Any]:
     """Write global trajectories [N, K, F, 2] and probabilities [N, K], in the truth's
     order, as a ``fmt`` submission; returns a summary."""
@@ -101,11 +109,21 @@ def export_arrays(
     k = trajectories.shape[1]
     if fmt == "nuscenes":
         if k > NUSCENES_MAX_MODES:
-            raise DataError(f"{truth.where}: {k} modes, the nuScenes challenge allows {NUSCENES_MAX_MODES}")
-        write_nuscenes(out, nuscenes_records(truth.instance, truth.sample, trajectories, probabilities))
+            raise DataError(
+                f"{truth.where}: {k} modes, the nuScenes challenge allows {NUSCENES_MAX_MODES}"
+            )
+        write_nuscenes(
+            out, nuscenes_records(truth.instance, truth.sample, trajectories, probabilities)
+        )
     else:
         write_av2(out, truth.scenario, truth.track, trajectories, probabilities)
-    return {"format": fmt, "out": str(out), "targets": len(truth), "modes": k, "future_steps": steps}
+    return {
+        "format": fmt,
+        "out": str(out),
+        "targets": len(truth),
+        "modes": k,
+        "future_steps": steps,
+    }
 
 
 def run_shards(run_dir: Path, split: str) -> Path:

@@ -57,7 +57,11 @@ class GroundTruth:
     def __post_init__(self) -> None:
         n = len(self.sample_id)
         lengths = {len(v) for v in (self.instance, self.sample, self.scenario, self.track)}
-        if lengths != {n} or self.future.shape[:1] != (n,) or self.mask.shape != self.future.shape[:2]:
+        if (
+            lengths != {n}
+            or self.future.shape[:1] != (n,)
+            or self.mask.shape != self.future.shape[:2]
+        ):
             raise ValueError(f"{self.where}: ground-truth arrays of different lengths")
         if self.future.ndim != 3 or self.future.shape[-1] != 2:
             raise ValueError(f"{self.where}: future must be [N, F, 2], got {self.future.shape}")
@@ -112,7 +116,9 @@ class GroundTruth:
         steps = mask.shape[1]
         local = _fixed_lists(table.column("target_future"), where, "target_future", np.float64)
         if local.shape[1] != 2 * steps:
-            raise DataError(f"{where}: target_future has {local.shape[1]} values, expected {2 * steps}")
+            raise DataError(
+                f"{where}: target_future has {local.shape[1]} values, expected {2 * steps}"
+            )
         origin = np.stack(
             [table.column("origin_x").to_numpy(), table.column("origin_y").to_numpy()], axis=1
         )
