@@ -40,7 +40,8 @@ def register(app: typer.Typer) -> None:
         the ground truth's own off-road rate per location (the off-road floor).
 
         Shards that do not match the run's (frame, lane segment points, history / future
-        steps, schema version) are refused."""
+        steps, schema version) are refused. With --baseline NAME --shards DIR --out OUT:
+        the same three files for a registered baseline, in OUT."""
         if baseline is not None or run is None:
             result = _evaluate_baseline(baseline, run, shards, split, out, k, device)
         else:
