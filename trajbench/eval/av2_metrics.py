@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from trajbench.core.arrays import NDArrayAny
 from trajbench.eval.metrics import (
     AV2_METRIC_NAMES,
     AV2_WORLD_METRIC_NAMES,
@@ -59,7 +60,7 @@ AV2_SINGLE_AGENT_METRICS = AV2_METRIC_NAMES
 AV2_MULTI_AGENT_METRICS = AV2_WORLD_METRIC_NAMES
 
 
-def _float(value: Any, name: str) -> np.ndarray:
+def _float(value: Any, name: str) -> NDArrayAny:
     array = np.asarray(value, dtype=np.float64)
     if not np.all(np.isfinite(array)):
         raise ValueError(f"{name} contains non-finite values")
@@ -68,7 +69,7 @@ def _float(value: Any, name: str) -> np.ndarray:
 
 def _check_single(
     trajectories: Any, probabilities: Any, future: Any
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[NDArrayAny, NDArrayAny, NDArrayAny]:
     traj = _float(trajectories, "trajectories")
     if traj.ndim != 4 or traj.shape[-1] != 2 or 0 in traj.shape:
         raise ValueError(f"trajectories must be [B, K, F, 2] with K, F >= 1, got {traj.shape}")
@@ -84,7 +85,7 @@ def _check_single(
     return traj, probs, gt
 
 
-def _top_k(traj: np.ndarray, probs: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+def _top_k(traj: NDArrayAny, probs: NDArrayAny, k: int) -> tuple[NDArrayAny, NDArrayAny]:
     """The k most probable modes in rank order: ([B, k, F, 2], [B, k])."""
     if not 1 <= int(k) <= traj.shape[1]:
         raise ValueError(f"k must be in [1, K={traj.shape[1]}], got {k}")
@@ -99,7 +100,7 @@ def av2_single_agent_per_sample(
     future: Any,
     k: int = AV2_K,
     threshold: float = MISS_THRESHOLD_M,
-) -> dict[str, np.ndarray]:
+) -> dict[str, NDArrayAny]:
     """Per-sample [B] ``av2_minADE_k``, ``av2_minFDE_k``, ``av2_MR_k``,
     ``av2_brier_minFDE_k`` (see the module docstring).
 
@@ -141,7 +142,7 @@ def av2_world_per_scenario(
     future: Any,
     scenario_index: Any,
     threshold: float = MISS_THRESHOLD_M,
-) -> dict[str, np.ndarray]:
+) -> dict[str, NDArrayAny]:
     """Multi-world metrics per scenario, all scenarios at once.
 
     Inputs, one row per scored track of every scenario: trajectories [N, K, F, 2] (row

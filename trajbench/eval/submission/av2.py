@@ -24,6 +24,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from trajbench import schema
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.errors import DataError
 from trajbench.eval.av2_metrics import (
     AV2_FUTURE_STEPS,
@@ -43,7 +44,7 @@ AV2_COLUMNS = (
 )
 
 
-def world_probabilities(scenario: Sequence[str], probabilities: Any) -> np.ndarray:
+def world_probabilities(scenario: Sequence[str], probabilities: Any) -> NDArrayAny:
     """One probability per world and scenario, [N, K] again (row n gets its scenario's).
 
     The tracks of a scenario share their worlds' probabilities: where a predictor gave
@@ -56,7 +57,8 @@ def world_probabilities(scenario: Sequence[str], probabilities: Any) -> np.ndarr
     sums = total.sum(axis=1, keepdims=True)
     if np.any(sums <= 0):
         raise DataError(f"scenario {names[int(np.argmin(sums))]!r}: probabilities sum to 0")
-    return (total / sums)[index]
+    result: NDArrayAny = (total / sums)[index]
+    return result
 
 
 def write_av2(
@@ -140,9 +142,9 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
             raise DataError(f"{where}: duplicates row {seen[fingerprint]}")
         seen[fingerprint] = r
         rows.setdefault((scenario[r], track[r]), []).append(r)
-    traj: list[np.ndarray | None] = [None] * len(truth)
-    probs: list[np.ndarray | None] = [None] * len(truth)
-    first_track: dict[str, tuple[str, np.ndarray]] = {}
+    traj: list[NDArrayAny | None] = [None] * len(truth)
+    probs: list[NDArrayAny | None] = [None] * len(truth)
+    first_track: dict[str, tuple[str, NDArrayAny]] = {}
     for (s, t), row_list in rows.items():
         members = np.asarray(row_list)
         order = members[np.argsort(-probability[members], kind="stable")]
@@ -200,7 +202,7 @@ def score_av2(
         np.asarray(truth.scenario, dtype=object).astype(str), return_inverse=True
     )
     for rows, traj, prob in predictions.groups():
-        values: dict[str, np.ndarray] = {}
+        values: dict[str, NDArrayAny] = {}
         for k in used:
             values.update(av2_single_agent_per_sample(traj, prob, truth.future[rows], k))
         single.append((rows, values))

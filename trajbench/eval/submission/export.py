@@ -19,6 +19,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from trajbench import schema
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.eval.av2_metrics import AV2_FUTURE_STEPS
 from trajbench.eval.submission.av2 import write_av2
@@ -35,7 +36,7 @@ FUTURE_STEPS_OF_FORMAT = {"nuscenes": NUSCENES_FUTURE_STEPS, "av2": AV2_FUTURE_S
 PREDICTION_COLUMNS = ("sample_id", "mode", "probability", "trajectory_global")
 
 
-def read_predictions(path: Path | str) -> tuple[list[str], np.ndarray, np.ndarray]:
+def read_predictions(path: Path | str) -> tuple[list[str], NDArrayAny, NDArrayAny]:
     """``predictions_<split>.parquet`` -> (sample ids [N], global trajectories
     [N, K, F, 2], probabilities [N, K]), modes in the file's ``mode`` order."""
     path = Path(path)
@@ -71,10 +72,10 @@ def read_predictions(path: Path | str) -> tuple[list[str], np.ndarray, np.ndarra
 def align(
     truth: GroundTruth,
     sample_ids: list[str],
-    trajectories: np.ndarray,
-    probabilities: np.ndarray,
+    trajectories: NDArrayAny,
+    probabilities: NDArrayAny,
     where: str,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[NDArrayAny, NDArrayAny]:
     """Predictions in the truth's sample order; every target predicted, nothing else."""
     position = {s: n for n, s in enumerate(sample_ids)}
     known = set(truth.sample_id)
@@ -92,8 +93,8 @@ def export_arrays(
     fmt: str,
     out: Path | str,
     truth: GroundTruth,
-    trajectories: np.ndarray,
-    probabilities: np.ndarray,
+    trajectories: NDArrayAny,
+    probabilities: NDArrayAny,
 ) -> dict[str, Any]:
     """Write global trajectories [N, K, F, 2] and probabilities [N, K], in the truth's
     order, as a ``fmt`` submission; returns a summary."""

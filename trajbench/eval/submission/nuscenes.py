@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from trajbench import schema
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.errors import DataError
 from trajbench.eval.metrics import compute_per_sample_metrics
 from trajbench.eval.submission.records import AlignedPredictions, scatter
@@ -74,8 +75,8 @@ def read_nuscenes(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
         raise DataError(f"{path}: a nuScenes submission is a JSON list of records")
     index = {(i, s): n for n, (i, s) in enumerate(zip(truth.instance, truth.sample, strict=True))}
     steps = truth.future_steps
-    traj: list[np.ndarray | None] = [None] * len(truth)
-    probs: list[np.ndarray | None] = [None] * len(truth)
+    traj: list[NDArrayAny | None] = [None] * len(truth)
+    probs: list[NDArrayAny | None] = [None] * len(truth)
     seen: dict[tuple[str, str], int] = {}
     for number, record in enumerate(data):
         where = f"{path}: record {number}"
@@ -121,7 +122,7 @@ def read_nuscenes(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
     )
 
 
-def _numbers(value: Any, where: str, name: str) -> np.ndarray:
+def _numbers(value: Any, where: str, name: str) -> NDArrayAny:
     try:
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):

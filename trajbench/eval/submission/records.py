@@ -13,20 +13,22 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from trajbench.core.arrays import NDArrayAny
+
 
 @dataclass(frozen=True)
 class AlignedPredictions:
     """Per target of the truth, in its order: trajectories [K_i, F, 2] (global) and
     probabilities [K_i]."""
 
-    trajectories: list[np.ndarray] = field(repr=False)
-    probabilities: list[np.ndarray] = field(repr=False)
+    trajectories: list[NDArrayAny] = field(repr=False)
+    probabilities: list[NDArrayAny] = field(repr=False)
 
     @property
-    def mode_counts(self) -> np.ndarray:
+    def mode_counts(self) -> NDArrayAny:
         return np.array([len(p) for p in self.probabilities], dtype=np.int64)
 
-    def groups(self) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    def groups(self) -> list[tuple[NDArrayAny, NDArrayAny, NDArrayAny]]:
         """(target indices [B], trajectories [B, K, F, 2], probabilities [B, K]) per K."""
         counts = self.mode_counts
         out = []
@@ -43,10 +45,10 @@ class AlignedPredictions:
 
 
 def scatter(
-    groups: Sequence[tuple[np.ndarray, dict[str, np.ndarray]]], size: int
-) -> dict[str, np.ndarray]:
+    groups: Sequence[tuple[NDArrayAny, dict[str, NDArrayAny]]], size: int
+) -> dict[str, NDArrayAny]:
     """Per-group per-target values back into arrays [size] (every group has every name)."""
-    out: dict[str, np.ndarray] = {}
+    out: dict[str, NDArrayAny] = {}
     for rows, values in groups:
         for name, value in values.items():
             out.setdefault(name, np.full(size, np.nan))[rows] = value

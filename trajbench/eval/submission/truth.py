@@ -25,6 +25,7 @@ import numpy as np
 import pyarrow as pa
 
 from trajbench import schema
+from trajbench.core.arrays import NDArrayAny
 from trajbench.core.errors import DataError
 from trajbench.core.geometry import to_global_batch
 
@@ -51,8 +52,8 @@ class GroundTruth:
     sample: list[str]
     scenario: list[str]
     track: list[str]
-    future: np.ndarray = field(repr=False)
-    mask: np.ndarray = field(repr=False)
+    future: NDArrayAny = field(repr=False)
+    mask: NDArrayAny = field(repr=False)
 
     def __post_init__(self) -> None:
         n = len(self.sample_id)
@@ -138,11 +139,12 @@ class GroundTruth:
         )
 
 
-def _fixed_lists(column: pa.ChunkedArray, where: str, name: str, dtype: Any) -> np.ndarray:
+def _fixed_lists(column: pa.ChunkedArray, where: str, name: str, dtype: Any) -> NDArrayAny:
     """A list column whose rows all have the same length, as [N, length]."""
     array = column.combine_chunks()
     lengths = array.value_lengths().to_numpy(zero_copy_only=False)
     if len(set(lengths.tolist())) > 1:
         raise DataError(f"{where}: {name} lists differ in length across samples")
     values = array.flatten().to_numpy(zero_copy_only=False).astype(dtype)
-    return values.reshape(len(array), int(lengths[0]) if len(lengths) else 0)
+    result: NDArrayAny = values.reshape(len(array), int(lengths[0]) if len(lengths) else 0)
+    return result
