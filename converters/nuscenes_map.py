@@ -28,7 +28,6 @@ the union of all of them (holes kept).
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -40,6 +39,7 @@ import shapely
 
 from converters.common import COORDINATE_LIMIT, LaneInput, check_coordinates
 from trajbench.core.errors import DataError
+from trajbench.core.io import check_file_name, parse_json_text, printable, read_regular_bytes
 
 # piece curvature signs of each arcline shape (+1 left, -1 right, 0 straight)
 ARCLINE_SIGNS: dict[str, tuple[int, int, int]] = {
@@ -50,6 +50,9 @@ ARCLINE_SIGNS: dict[str, tuple[int, int, int]] = {
     "LRL": (1, -1, 1),
     "RLR": (-1, 1, -1),
 }
+# discretised poses of one location's lanes (about 130 bytes each while they are made):
+# the largest real map gives a few 10^5 at 1 m
+MAX_MAP_POINTS = 10_000_000
 STRAIGHT_CURVATURE = 1e-6  # below this |k| a piece is treated as a line (as the devkit does)
 MAP_LAYERS = (
     "node",
@@ -63,7 +66,9 @@ MAP_LAYERS = (
 
 
 def map_path(dataroot: Path, location: str) -> Path:
-    """Where the map expansion file of ``location`` lives under a dataroot."""
+    """Where the map expansion file of ``location`` lives under a dataroot; ``location``
+    (from ``log.json``) must be a plain file name."""
+    check_file_name(location, "location", str(Path(dataroot) / "maps" / "expansion"))
     return Path(dataroot) / "maps" / "expansion" / f"{location}.json"
 
 
@@ -100,6 +105,13 @@ def discretize_arclines(
     lengths = np.array([a["segment_length"] for a in arclines], dtype=np.float64).reshape(-1, 3)
     # summed left to right, as the devkit does, so the point counts agree exactly
     total = (lengths[:, 0] + lengths[:, 1]) + lengths[:, 2]
+    wanted = float(np.sum(np.ceil(total / resolution) + 1))
+    if wanted > MAX_MAP_POINTS:
+        raise DataError(
+            f"the arclines discretise to {wanted:.3g} poses at {resolution} m, more than the "
+            f"limit of {MAX_MAP_POINTS} per map (implausibly long segment_length, or "
+            "--lane-resolution too fine)"
+        )
     counts = np.maximum(np.ceil(total / resolution).astype(np.int64) + 1, 2)
     step = total / (counts - 1)
     signs = np.array([ARCLINE_SIGNS[a["shape"]] for a in arclines], dtype=np.float64)
@@ -212,13 +224,9 @@ def check_arclines(arclines: Sequence[tuple[str, int, Any]], path: Path) -> None
 
 def load_map_json(path: Path) -> dict[str, Any]:
     """Read a map expansion file and check it has the layers the converter uses."""
-    if not path.is_file():
-        raise DataError(f"{path}: map expansion file not found")
-    try:
-        with open(path, "rb") as handle:
-            data = json.load(handle)
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise DataError(f"{path}: invalid JSON ({error})") from None
+    data = parse_json_text(
+        read_regular_bytes(path, "map expansion file"), str(path), "map", short=True
+    )
     if not isinstance(data, dict):
         raise DataError(f"{path}: expected a JSON object with the map layers")
     missing = [layer for layer in MAP_LAYERS if layer not in data]
@@ -239,9 +247,47 @@ def _records(
         for key in fields:
             if key not in record:
                 raise DataError(
-                    f"{path}: {layer}[{i}] (token {record.get('token', '?')!r}) lacks field {key!r}"
+                    f"{path}: {layer}[{i}] (token {_shown(record.get('token', '?'))}) lacks field {key!r}"
+                )
+        token = record.get("token")
+        if not isinstance(token, str):
+            raise DataError(f"{path}: {layer}[{i}]: token must be a string, got {_shown(token)}")
+        for key in fields:
+            kind = _FIELD_KINDS.get(key)
+            if kind == "tokens" and not _tokens(record[key]):
+                raise DataError(
+                    f"{path}: {layer}[{i}] (token {_shown(token)}): {key} must be a list of "
+                    f"tokens (strings), got {_shown(record[key])}"
                 )
     return records
+
+
+# the field kinds _records checks (besides ``token``): lists of tokens
+_FIELD_KINDS = {"polygon_tokens": "tokens", "exterior_node_tokens": "tokens"}
+
+
+def _tokens(value: Any) -> bool:
+    return isinstance(value, list) and all(isinstance(t, str) for t in value)
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return printable(text if len(text) <= 80 else text[:80] + "...")
+
+
+def _holes(record: Mapping[str, Any], path: Path) -> list[list[str]]:
+    """A polygon's ``holes``: a list of ``{node_tokens: [token, ...]}``."""
+    holes = record.get("holes", [])
+    where = f"{path}: polygon {_shown(record['token'])}"
+    if not isinstance(holes, list):
+        raise DataError(f"{where}: holes must be a list of objects, got {_shown(holes)}")
+    rings = []
+    for j, hole in enumerate(holes):
+        tokens = hole.get("node_tokens", []) if isinstance(hole, dict) else None
+        if not _tokens(tokens):
+            raise DataError(f"{where}: holes[{j}] must be an object with a node_tokens list")
+        rings.append(tokens)
+    return rings
 
 
 def build_lanes(data: Mapping[str, Any], path: Path, resolution: float) -> list[LaneInput]:
@@ -259,16 +305,23 @@ def build_lanes(data: Mapping[str, Any], path: Path, resolution: float) -> list[
         )
     wanted: list[tuple[str, bool, int]] = []  # token, is connector, number of arclines
     arclines: list[tuple[str, int, Any]] = []
+    seen: set[str] = set()
     for layer, is_connector in (("lane", False), ("lane_connector", True)):
         for record in _records(data, layer, path, ("token",)):
             token = record["token"]
             paths = arclines_of.get(token, [])
+            if token in seen:
+                raise DataError(f"{path}: {layer} token {_shown(token)} appears twice")
+            seen.add(token)
             if not isinstance(paths, list):
                 raise DataError(f"{path}: arcline_path_3[{token!r}] must be a list of arclines")
             wanted.append((token, is_connector, len(paths)))
             arclines.extend((token, i, arcline) for i, arcline in enumerate(paths))
     check_arclines(arclines, path)
-    poses, counts = discretize_arclines([a for _, _, a in arclines], resolution)
+    try:
+        poses, counts = discretize_arclines([a for _, _, a in arclines], resolution)
+    except DataError as error:
+        raise DataError(f"{path}: {error}") from None
     ends = np.cumsum(counts)
     lanes: list[LaneInput] = []
     first_arcline = 0
@@ -280,7 +333,7 @@ def build_lanes(data: Mapping[str, Any], path: Path, resolution: float) -> list[
         first_arcline += count
         links = connectivity.get(token, {})
         incoming = links.get("incoming", []) if isinstance(links, dict) else None
-        if not isinstance(incoming, list):
+        if not _tokens(incoming):
             raise DataError(f"{path}: connectivity[{token!r}].incoming must be a list of tokens")
         lanes.append(
             LaneInput(
@@ -343,7 +396,7 @@ def build_drivable_area(data: Mapping[str, Any], path: Path) -> shapely.Geometry
                     f"{path}: drivable_area {area['token']!r} names polygon {polygon_token!r}, which does not exist"
                 )
             shell = ring(record["exterior_node_tokens"], polygon_token)
-            holes = [ring(h.get("node_tokens", []), polygon_token) for h in record.get("holes", [])]
+            holes = [ring(h, polygon_token) for h in _holes(record, path)]
             holes = [h for h in holes if len(h) >= 3]
             if len(shell) < 3:
                 raise DataError(

@@ -22,6 +22,10 @@ FRAMES = ("agent", "translate")
 # about 3 km, Waymo / ScenarioNet scenes are centred within tens of km), yet small enough
 # that float32 local coordinates keep centimetres. A value beyond it is a corrupt record.
 COORDINATE_LIMIT = 1e5
+# bounds on the sizes a conversion allocates from its settings (docs/reliability.md)
+MIN_LANE_RESOLUTION = 0.01  # metres; finer multiplies every lane's points
+MAX_LANE_SEGMENT_POINTS = 1000  # each row holds max_lane_segments x this many points
+MAX_ROW_ITEMS = 100_000  # max_neighbors, max_lane_segments
 
 
 def check_coordinates(points: np.ndarray, where: str) -> None:
@@ -65,9 +69,10 @@ class ConvertConfig:
     def __post_init__(self) -> None:
         if self.frame not in FRAMES:
             raise ConfigError(f"frame must be one of {FRAMES}, got {self.frame!r}")
-        if not math.isfinite(self.lane_resolution) or self.lane_resolution <= 0:
+        if not math.isfinite(self.lane_resolution) or self.lane_resolution < MIN_LANE_RESOLUTION:
             raise ConfigError(
-                f"lane resolution must be a finite number > 0 m, got {self.lane_resolution}"
+                f"lane resolution must be a finite number >= {MIN_LANE_RESOLUTION} m (the limit), "
+                f"got {self.lane_resolution}"
             )
         if not math.isfinite(self.neighbor_radius) or self.neighbor_radius < 0:
             raise ConfigError(
@@ -79,10 +84,16 @@ class ConvertConfig:
                 raise ConfigError(
                     f"{name.replace('_', ' ')} must be a finite number >= 0 m, got {value}"
                 )
-        if self.max_neighbors < 0 or self.max_lane_segments < 0:
-            raise ConfigError("max neighbours and max lane segments must be >= 0")
-        if self.lane_segment_points < 2:
-            raise ConfigError(f"lane segment points must be >= 2, got {self.lane_segment_points}")
+        if not (
+            0 <= self.max_neighbors <= MAX_ROW_ITEMS
+            and 0 <= self.max_lane_segments <= MAX_ROW_ITEMS
+        ):
+            raise ConfigError(f"max neighbours and max lane segments must be in 0..{MAX_ROW_ITEMS}")
+        if not 2 <= self.lane_segment_points <= MAX_LANE_SEGMENT_POINTS:
+            raise ConfigError(
+                f"lane segment points must be in 2..{MAX_LANE_SEGMENT_POINTS} (the limit), "
+                f"got {self.lane_segment_points}"
+            )
         unknown = set(self.neighbor_types) - set(schema.AGENT_TYPES)
         if unknown:
             raise ConfigError(

@@ -26,12 +26,14 @@ from converters.common.shards import (
     SHARD_SOURCE_KEY,
     ShardJob,
     config_text,
+    is_own_temporary,
     remove_stale_temporaries,
     shard_origin,
     write_drivable_area,
 )
 from trajbench import schema
-from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.errors import ConfigError, DataError, TrajbenchError
+from trajbench.core.io import LOCK_FILE, output_lock, printable
 from trajbench.schema.manifest import MANIFEST_FILE, Manifest, ShardEntry, SplitCount
 
 # The extractor runs in worker processes; it is set before the pool forks so large
@@ -47,6 +49,7 @@ def _write_job(job: ShardJob) -> tuple[ShardJob, int, str]:
     out: Path = _SHARD_CONTEXT["out"]
     rows = _EXTRACTOR(job)
     path = job.path(out)
+    _check_unique_ids(rows, f"{_SHARD_CONTEXT['source_label']} ({job.split}, {path.name})")
     count = schema.write_shard(
         rows,
         path,
@@ -68,16 +71,46 @@ def _earlier_entries(manifest: Manifest | None) -> dict[tuple[str, str], ShardEn
     return {(split, entry.file): entry for split, entries in shards.items() for entry in entries}
 
 
-def _cleanup_after_failure(out: Path, created: bool, pin_written: bool) -> None:
-    """After a failed first run nothing may stay: the pin, empty folders, ``out`` itself."""
+def _check_unique_ids(rows: Sequence[Mapping[str, Any]], where: str) -> None:
+    """No shard holds one ``sample_id`` twice (a duplicate would be scored twice)."""
+    seen: set[Any] = set()
+    for row in rows:
+        sample_id = row.get("sample_id")
+        if sample_id in seen:
+            raise DataError(
+                f"{where}: sample_id {printable(repr(sample_id))} occurs twice; each sample "
+                "must be unique (duplicate sample tokens or object ids in the input?)"
+            )
+        seen.add(sample_id)
+
+
+def _holds_conversion(out: Path) -> bool:
+    """Whether ``out`` is empty (but for trajbench's lock and temporaries) or holds a conversion."""
+    if (out / PIN_FILE).exists() or (out / MANIFEST_FILE).exists():
+        return True
+    return all(p.name == LOCK_FILE or is_own_temporary(p) for p in out.iterdir())
+
+
+def _cleanup_after_failure(
+    out: Path, created: bool, pin_written: bool, folders_before: set[Path], written: Sequence[Path]
+) -> None:
+    """After a failed run: the files this run wrote go when the failure is the input's
+    (``written``: shards and maps); after a failed first run also the pin, the folders
+    this run made and ``out`` itself. Nothing that was there before is touched."""
+    for path in written:
+        path.unlink(missing_ok=True)
     if any(out.glob("*/shard-*.parquet")) or (out / MANIFEST_FILE).exists():
         return
     if pin_written:
         (out / PIN_FILE).unlink(missing_ok=True)
-    for folder in sorted((p for p in out.iterdir() if p.is_dir()), reverse=True):
+    made = [
+        p for p in out.iterdir() if p.is_dir() and not p.is_symlink() and p not in folders_before
+    ]
+    for folder in sorted(made, reverse=True):
         with contextlib.suppress(OSError):
             folder.rmdir()  # only when empty
     if created:
+        (out / LOCK_FILE).unlink(missing_ok=True)
         with contextlib.suppress(OSError):
             out.rmdir()
 
@@ -157,12 +190,25 @@ def run_conversion(
 def run_request(request: ConversionRequest) -> dict[str, Any]:
     """:func:`run_conversion` of one :class:`ConversionRequest`: the checks of what ``out``
     already holds, then the shards, the maps and the manifest; returns the manifest."""
-    global _EXTRACTOR
     out = Path(request.out)
-    source, fingerprint, config = request.source, request.fingerprint, request.config
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: the output path exists and is not a folder")
     created = not out.exists()
+    try:
+        with output_lock(out, "convert"):
+            return _run_locked(request, out, created)
+    except BaseException:
+        if created and out.is_dir() and not any(p.name != LOCK_FILE for p in out.iterdir()):
+            (out / LOCK_FILE).unlink(missing_ok=True)
+            with contextlib.suppress(OSError):
+                out.rmdir()
+        raise
+
+
+def _run_locked(request: ConversionRequest, out: Path, created: bool) -> dict[str, Any]:
+    """:func:`run_request` while holding the lock on ``out`` (``created``: made by this run)."""
+    global _EXTRACTOR
+    source, fingerprint, config = request.source, request.fingerprint, request.config
     cfg_text = config_text(config)
     settings = {
         "source": source,
@@ -174,6 +220,12 @@ def run_request(request: ConversionRequest) -> dict[str, Any]:
     pin = out / PIN_FILE
     manifest_path = out / MANIFEST_FILE
     mixing = "use a new --out folder or delete this one, so that two datasets never mix"
+    if not _holds_conversion(out):
+        raise ConfigError(
+            f"--out {out} is not empty and holds no trajbench conversion (no {MANIFEST_FILE}, "
+            f"no {PIN_FILE}); choose an empty or new folder, so that nothing of yours is "
+            "overwritten or removed"
+        )
     if pin.exists():
         previous = schema.read_json(pin, "conversion pin file")
         if previous != settings:
@@ -195,26 +247,29 @@ def run_request(request: ConversionRequest) -> dict[str, Any]:
     earlier_entries = _earlier_entries(earlier)
     done: dict[Path, str | None] = {}  # complete planned shards -> sha256 when computed
     stale: list[Path] = []
-    if out.is_dir():
-        for path in sorted(out.glob("*/shard-*.parquet")):
-            state, why = shard_origin(path, source, fingerprint, cfg_text)
-            if state == "foreign":
-                raise ConfigError(f"{path} was not made by this conversion ({why}); {mixing}")
-            if path not in planned:
-                continue  # another split of this same conversion, converted earlier
-            if state == "unreadable":
+    for path in sorted(out.glob("*/shard-*.parquet")):
+        state, why = shard_origin(path, source, fingerprint, cfg_text)
+        if state == "foreign":
+            raise ConfigError(f"{path} was not made by this conversion ({why}); {mixing}")
+        if path not in planned:
+            continue  # another split of this same conversion, converted earlier
+        if state == "unreadable":
+            stale.append(path)
+            continue
+        entry = earlier_entries.get((path.parent.name, path.name))
+        digest = None
+        if entry is not None and entry.sha256 is not None:
+            digest = schema.file_sha256(path)
+            if digest != entry.sha256:
                 stale.append(path)
                 continue
-            entry = earlier_entries.get((path.parent.name, path.name))
-            digest = None
-            if entry is not None and entry.sha256 is not None:
-                digest = schema.file_sha256(path)
-                if digest != entry.sha256:
-                    stale.append(path)
-                    continue
-            done[path] = digest
+        done[path] = digest
 
-    out.mkdir(parents=True, exist_ok=True)
+    folders_before = {p for p in out.iterdir() if p.is_dir()}
+    existed = {
+        *out.glob("*/shard-*.parquet"),
+        *out.glob("maps/*.drivable.wkb"),
+    }
     pin_written = False
     try:
         remove_stale_temporaries(out)
@@ -224,8 +279,17 @@ def run_request(request: ConversionRequest) -> dict[str, Any]:
             schema.atomic_write_json(pin, settings, allow_nan=False)
             pin_written = True
         manifest = _convert_and_commit(request, out, cfg_text, earlier, done)
-    except BaseException:
-        _cleanup_after_failure(out, created, pin_written)
+    except BaseException as error:
+        # a fault in the input (not a kill) leaves nothing of this run; a kill keeps the
+        # finished shards for the resume
+        written: list[Path] = []
+        if isinstance(error, (TrajbenchError, ValueError)) and not (out / MANIFEST_FILE).exists():
+            written = [
+                p
+                for p in (*out.glob("*/shard-*.parquet"), *out.glob("maps/*.drivable.wkb"))
+                if p not in existed
+            ]
+        _cleanup_after_failure(out, created, pin_written, folders_before, written)
         raise
     finally:
         _EXTRACTOR = None

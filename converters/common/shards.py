@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,6 +22,7 @@ import shapely
 from converters.common.config import ConvertConfig
 from trajbench import schema
 from trajbench.core.errors import DataError
+from trajbench.core.io import check_file_name
 
 
 @dataclass(frozen=True)
@@ -90,23 +92,43 @@ def shard_origin(path: Path, source: str, fingerprint: str, config: str) -> tupl
     return "ok", ""
 
 
-def remove_stale_temporaries(out: Path) -> list[Path]:
-    """Delete the hidden ``.<name>.<random>.tmp`` files of atomic writes a killed run left.
+# the temporary names trajbench's atomic writers give the files of a conversion:
+# ``.<final name>.<8 random characters>.tmp`` (tempfile.mkstemp)
+_OWN_TEMPORARY = re.compile(
+    r"\.(manifest\.json|\.trajbench-convert\.json|shard-\d{5}\.parquet"
+    r"|[A-Za-z0-9_][A-Za-z0-9_.-]*\.drivable\.wkb)\.[a-z0-9_]{8}\.tmp"
+)
 
-    Looks in ``out`` and its direct sub-folders (splits, ``maps``); returns what it removed.
+
+def is_own_temporary(path: Path) -> bool:
+    """Whether ``path`` is named as the temporary file of a conversion's atomic write."""
+    return bool(_OWN_TEMPORARY.fullmatch(path.name))
+
+
+def remove_stale_temporaries(out: Path) -> list[Path]:
+    """Delete the temporaries of atomic writes a killed run left, and nothing else.
+
+    Only regular files named as a conversion's temporaries (:func:`is_own_temporary`:
+    ``.<manifest, pin, shard or drivable-area name>.<random>.tmp``) in ``out``, its split
+    folders and ``maps`` go; any other file is the user's and stays. Returns what it removed.
     """
     removed = []
-    folders = [out, *sorted(p for p in out.iterdir() if p.is_dir())]
+    folders = [out, *sorted(p for p in out.iterdir() if p.is_dir() and not p.is_symlink())]
     for folder in folders:
         for tmp in sorted(folder.glob(".*.tmp")):
-            if tmp.is_file():
+            if is_own_temporary(tmp) and tmp.is_file() and not tmp.is_symlink():
                 tmp.unlink(missing_ok=True)
                 removed.append(tmp)
     return removed
 
 
 def write_drivable_area(out: Path, location: str, geometry: shapely.Geometry) -> Path:
-    """Store a location's drivable area (global coordinates) for the off-road metric."""
+    """Store a location's drivable area (global coordinates) for the off-road metric.
+
+    ``location`` comes from the input, so it must be a plain file name
+    (:func:`trajbench.core.io.check_file_name`); the converters check it while reading.
+    """
+    check_file_name(location, "location", str(out))
     path = Path(out) / "maps" / f"{location}.drivable.wkb"
     schema.atomic_write_bytes(path, shapely.to_wkb(geometry))
     return path

@@ -51,6 +51,7 @@ from converters.nuscenes.tables import read_tables
 from converters.nuscenes_map import LocationMap, load_location_map, map_path
 from trajbench import schema
 from trajbench.core.errors import DataError
+from trajbench.core.io import is_file_name
 from trajbench.core.sources import SYNTHETIC_MARKER, nuscenes_manifest_label
 from trajbench.schema.manifest import Manifest
 
@@ -85,7 +86,11 @@ class MapPreload:
     def start(cls, dataroot: Path, version: str, resolution: float) -> MapPreload:
         try:
             logs = json.loads((Path(dataroot) / version / "log.json").read_text(encoding="utf-8"))
-            named = {r["location"] for r in logs if isinstance(r.get("location"), str)}
+            named = {
+                r["location"]
+                for r in logs
+                if isinstance(r.get("location"), str) and is_file_name(r["location"])
+            }  # the table reader reports a location that cannot name a file
             files = {loc: map_path(dataroot, loc) for loc in named}
             sizes = {loc: path.stat().st_size for loc, path in files.items() if path.is_file()}
         except (OSError, ValueError, TypeError, AttributeError):

@@ -18,7 +18,6 @@ sample of that scene, with an annotation there, of an agent category.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -28,6 +27,7 @@ import numpy as np
 from converters.nuscenes.tables import NuScenesTables
 from trajbench import schema
 from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.io import printable, read_json
 from trajbench.core.splits import nuscenes_scene_splits
 
 VERSIONS = ("v1.0-trainval", "v1.0-mini")
@@ -85,18 +85,14 @@ class SplitPlan:
 
 def read_prediction_file(dataroot: Path) -> dict[str, list[str]]:
     path = Path(dataroot) / PREDICTION_FILE
-    if not path.is_file():
-        raise DataError(f"{path}: prediction split file not found")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise DataError(f"{path}: invalid JSON ({error})") from None
+    data = read_json(path, "prediction split file")  # a duplicate scene key is refused
     if not isinstance(data, dict):
         raise DataError(f"{path}: expected an object {{scene_name: [entries]}}")
     for scene_name, entries in data.items():
         if not isinstance(entries, list) or not all(isinstance(e, str) for e in entries):
             raise DataError(
-                f"{path}: scene {scene_name!r}: expected a list of '<instance>_<sample>' strings"
+                f"{path}: scene {printable(repr(scene_name))}: expected a list of "
+                "'<instance>_<sample>' strings"
             )
     return data
 

@@ -21,7 +21,6 @@ coordinates of agents in the converted scenes are read, so only those must be fi
 
 from __future__ import annotations
 
-import json
 from array import array
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ import numpy as np
 from converters.geometry import yaw_from_quaternion
 from trajbench import schema
 from trajbench.core.errors import DataError
+from trajbench.core.io import check_file_name, parse_json_text, printable, read_regular_bytes
 
 TABLES = ("category", "log", "scene", "sample", "instance", "sample_annotation")
 
@@ -57,7 +57,11 @@ class _Columns:
     ``ref`` (a token of another table, resolved through ``refs[name]`` to an index; -2
     when it names nothing) or ``ptr`` (a token of this table or "", resolved later).
     The per-record work is a few appends; types are checked per column afterwards, and
-    a record that does not fit is diagnosed field by field for the error message.
+    a record that does not fit is diagnosed field by field for the error message. The
+    hook sees every JSON object, nested ones too: one that does not fit is returned as a
+    :class:`_Unfit` (its partial appends undone) and reported only where it is a
+    record of the table or the value of a field the table reads. Duplicate keys in an
+    object are refused.
     """
 
     def __init__(
@@ -105,33 +109,51 @@ class _Columns:
 
         return add
 
-    def hook(self, record: dict[str, Any]) -> None:
+    def hook(self, pairs: list[tuple[str, Any]]) -> _Unfit | None:
+        record = dict(pairs)
+        if len(record) != len(pairs):
+            key = next(k for i, (k, _) in enumerate(pairs) if k in dict(pairs[:i]))
+            raise DataError(
+                f"{self._where(record)}: the key {printable(repr(key))} appears twice in one object"
+            )
         try:
             for name, op in self._ops:
                 op(record[name])
         except (KeyError, TypeError, ValueError, OverflowError):
-            self._diagnose(record)
+            self._undo()
+            return _Unfit(record)
         self.count += 1
         return None
 
+    def _undo(self) -> None:
+        """Drop the appends of a record that did not fit: every column back to ``count``."""
+        for column in self.strings.values():
+            del column[self.count :]
+        for name, column in self.numbers.items():
+            del column[self.count * (3 if self.fields[name] == "vec3" else 4) :]
+        for column in self.ints.values():
+            del column[self.count :]
+
     def _where(self, record: Mapping[str, Any], index: int | None = None) -> str:
         token = record.get("token")
-        label = f" (token {token!r})" if isinstance(token, str) else ""
+        label = f" (token {printable(repr(token))})" if isinstance(token, str) else ""
         return f"{self.path}: record {self.count if index is None else index}{label}"
 
-    def _diagnose(self, record: Mapping[str, Any]) -> None:
-        """Name the first field of ``record`` that does not fit; always raises."""
-        where = self._where(record)
+    def diagnose(self, record: Mapping[str, Any], index: int) -> None:
+        """Name the first field of ``record`` (record ``index``) that does not fit; always raises."""
+        where = self._where(record, index)
         for name, kind in self.fields.items():
             if name not in record:
                 raise DataError(f"{where} lacks the field {name!r}")
             value = record[name]
+            if isinstance(value, dict):
+                raise DataError(f"{where}: field {name!r} holds a JSON object, expected a {kind}")
             if kind in ("str", "ptr", "ref") and not isinstance(value, str):
-                raise DataError(f"{where}: field {name!r} must be a string, got {value!r}")
+                raise DataError(f"{where}: field {name!r} must be a string, got {_shown(value)}")
             if kind == "int" and (
                 isinstance(value, bool) or not isinstance(value, int) or abs(value) >= 2**63
             ):
-                raise DataError(f"{where}: field {name!r} must be an integer, got {value!r}")
+                raise DataError(f"{where}: field {name!r} must be an integer, got {_shown(value)}")
             if kind in ("vec3", "vec4"):
                 size = 3 if kind == "vec3" else 4
                 if (
@@ -142,7 +164,7 @@ class _Columns:
                     )
                 ):
                     raise DataError(
-                        f"{where}: field {name!r} must be a list of {size} numbers, got {value!r}"
+                        f"{where}: field {name!r} must be a list of {size} numbers, got {_shown(value)}"
                     )
         raise DataError(f"{where}: malformed record")
 
@@ -152,8 +174,9 @@ class _Columns:
         for name, column in self.strings.items():
             if set(map(type, column)) - {str}:
                 i = next(i for i, v in enumerate(column) if not isinstance(v, str))
+                what = "a JSON object" if isinstance(column[i], dict) else _shown(column[i])
                 raise DataError(
-                    f"{self.path}: record {i}: field {name!r} must be a string, got {column[i]!r}"
+                    f"{self.path}: record {i}: field {name!r} must be a string, got {what}"
                 )
         for name, kind in self.fields.items():
             if kind != "ref":
@@ -172,25 +195,29 @@ class _Columns:
                 )
 
 
+class _Unfit(dict):  # type: ignore[type-arg]
+    """A JSON object that is not a record of the table (nested, or malformed)."""
+
+
+def _shown(value: Any) -> str:
+    text = repr(value)
+    return printable(text if len(text) <= 80 else text[:80] + "...")
+
+
 def _read_table(path: Path, columns: _Columns, targets: Mapping[str, str]) -> None:
-    if not path.is_file():
+    if not path.exists() and not path.is_symlink():
         raise DataError(f"{path}: table not found")
-    try:
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError as error:
-        raise DataError(f"{path}: not UTF-8 text ({error})") from None
-    if not text.lstrip().startswith("["):
+    raw = read_regular_bytes(path, "table")
+    if not raw.lstrip().startswith(b"["):
         raise DataError(f"{path}: malformed table, expected a JSON list of records")
-    try:
-        parsed = json.loads(text, object_hook=columns.hook)
-    except json.JSONDecodeError as error:
-        raise DataError(f"{path}: invalid JSON ({error})") from None
-    del text
-    if (
-        not isinstance(parsed, list)
-        or len(parsed) != columns.count
-        or any(v is not None for v in parsed)
-    ):
+    parsed = parse_json_text(raw, str(path), "table", hook=columns.hook, short=True)
+    del raw
+    if not isinstance(parsed, list):
+        raise DataError(f"{path}: malformed table, expected a JSON list of records (objects)")
+    for i, value in enumerate(parsed):
+        if isinstance(value, _Unfit):
+            columns.diagnose(value, i)
+    if len(parsed) != columns.count or any(v is not None for v in parsed):
         raise DataError(f"{path}: malformed table, expected a JSON list of records (objects)")
     columns.finish(targets)
 
@@ -325,6 +352,8 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     category_type = np.array([agent_type_of_category(n) for n in category_names], dtype=np.int8)
     instance_category_idx = np.frombuffer(instance.ints["category_token"], dtype=np.int64)
     log_location = log.strings["location"]
+    for i, location in enumerate(log_location):  # names maps/expansion/<location>.json
+        check_file_name(location, "location", f"{log.path}: record {i}")
     scene_log = np.frombuffer(scene.ints["log_token"], dtype=np.int64)
     translation = np.frombuffer(ann.numbers["translation"], dtype=np.float64).reshape(-1, 3)
     rotation = np.frombuffer(ann.numbers["rotation"], dtype=np.float64).reshape(-1, 4)

@@ -24,7 +24,7 @@ from converters.common import (
 )
 from converters.scenarionet.drivable import scenario_drivable_area
 from converters.scenarionet.lanes import _feature_type, build_lane_inputs, lane_records
-from converters.scenarionet.scenario import SOURCE, _text, parse_scenario
+from converters.scenarionet.scenario import SOURCE, _name, parse_scenario, unique_names
 from converters.scenarionet.selection import (
     DEFAULT_MIN_DISPLACEMENT,
     SelectionRules,
@@ -33,6 +33,7 @@ from converters.scenarionet.selection import (
 from converters.scenarionet.splits import SPLIT_MODES, SPLIT_NAME, assign_splits
 from converters.scenarionet.unpickler import load_pickle
 from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.io import check_file_name, printable
 from trajbench.core.sources import scenarionet_manifest_label
 
 SUMMARY_FILE = "dataset_summary.pkl"
@@ -61,8 +62,13 @@ def discover_scenarios(source_dir: Path) -> dict[str, Path]:
                 raise DataError(f"{source_dir / MAPPING_FILE}: expected a dict file name -> folder")
             mapping = loaded
         found = {}
-        for name in sorted(_text(k) for k in summary):
-            folder = _text(mapping.get(name, ""))
+        names = unique_names(summary, str(summary_path), "scenario file name")
+        folders = unique_names(mapping, str(source_dir / MAPPING_FILE), "scenario file name")
+        for name in sorted(names):
+            check_file_name(name, "scenario file name", str(summary_path))
+            folder = _relative_folder(
+                mapping[folders[name]] if name in folders else "", source_dir / MAPPING_FILE, name
+            )
             path = source_dir / folder / name
             if not path.is_file():
                 raise DataError(f"{summary_path}: lists scenario {name}, but {path} does not exist")
@@ -76,6 +82,20 @@ def discover_scenarios(source_dir: Path) -> dict[str, Path]:
     if not found:
         raise DataError(f"{source_dir}: no ScenarioNet scenario pickles (*.pkl) found")
     return found
+
+
+def _relative_folder(value: Any, where: Path, name: str) -> str:
+    """A ``dataset_mapping.pkl`` folder: text, relative, each part a plain name (no ``..``)."""
+    folder = _name(value, f"{where}: folder of {printable(name)}")
+    parts = [part for part in folder.split("/") if part not in ("", ".")]
+    if folder.startswith("/") or "\\" in folder:
+        raise DataError(
+            f"{where}: folder {printable(repr(folder))} of {printable(name)} must be relative "
+            "to the dataset folder"
+        )
+    for part in parts:
+        check_file_name(part, f"folder of {printable(name)}", str(where))
+    return "/".join(parts)
 
 
 @dataclass

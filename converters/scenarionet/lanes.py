@@ -12,13 +12,19 @@ import shapely
 
 from converters.common import LaneInput, check_coordinates
 from converters.geometry import resample_polyline, wrap_angle
-from converters.scenarionet.scenario import _array, _text
+from converters.scenarionet.scenario import _array, _name, _shown, _text
 from trajbench.core.errors import DataError
+from trajbench.core.geometry import polyline_length
+from trajbench.core.io import printable
 
 CONNECT_TOLERANCE = 0.5  # metres between a lane's end and the next lane's start
 CONNECT_MAX_HEADING = math.radians(45.0)
 CONNECTOR_LANE_TYPE = "LANE_SURFACE_UNSTRUCTURE"
 NON_VEHICLE_LANE_TYPES = frozenset({"LANE_BIKE_LANE", "LANE_TYPE_BIKE_LANE"})
+# resampled centreline points of one scenario's lanes (16 bytes each): a real scenario has
+# at most a few 10^5 at 1 m; 2 lanes of 200 km at 1 m would already be 4 * 10^5
+MAX_LANE_POINTS = 4_000_000
+MAX_LANE_WIDTH = 100.0  # metres
 
 
 @dataclass
@@ -41,16 +47,45 @@ def is_vehicle_lane_type(feature_type: str) -> bool:
     return upper.startswith("LANE_") and upper not in NON_VEHICLE_LANE_TYPES
 
 
+def _entry_lanes(value: Any, token: str, here: str) -> list[str] | None:
+    """``entry_lanes``: a list (or 1-D array) of lane ids, none of them the lane itself."""
+    if value is None:
+        return None
+    if isinstance(value, np.ndarray) and value.ndim == 1:
+        value = value.tolist()
+    if not isinstance(value, (list, tuple)):
+        raise DataError(f"{here}: entry_lanes must be a list of lane ids, got {_shown(value)}")
+    entries = [_name(t, f"{here}: entry_lanes[{i}]", allow_int=True) for i, t in enumerate(value)]
+    if token in entries:
+        raise DataError(f"{here}: entry_lanes names the lane itself (a loop)")
+    return entries
+
+
+def _half_width(value: Any, here: str) -> float | None:
+    if value is None:
+        return None
+    width = _array(value, f"{here}: width", 2, min_cols=1)
+    if not np.all(np.isfinite(width)) or np.any(np.abs(width) > MAX_LANE_WIDTH):
+        raise DataError(f"{here}: width must be finite and at most {MAX_LANE_WIDTH:.0f} m")
+    positive = width[width > 0]
+    return float(np.mean(positive)) if positive.size else None
+
+
 def lane_records(
     map_features: Mapping[str, Any], resolution: float, where: str
 ) -> list[LaneRecord]:
-    """Every vehicle lane of a scenario, sorted by token, centreline resampled."""
+    """Every vehicle lane of a scenario, sorted by token, centreline resampled.
+
+    The resampled points are counted before they are made: more than
+    :data:`MAX_LANE_POINTS` in one scenario is refused.
+    """
     raw_lanes = []
+    planned_points = 0
     for token in sorted(map_features):
         record = map_features[token]
         if not is_vehicle_lane_type(_feature_type(record)):
             continue
-        here = f"{where}: map feature {token}"
+        here = f"{where}: map feature {printable(token)}"
         if "polyline" not in record:
             raise DataError(f"{here}: lane without a polyline")
         polyline = _array(record["polyline"], f"{here}: polyline", 2, min_cols=2)[:, :2]
@@ -59,16 +94,20 @@ def lane_records(
         if not np.all(np.isfinite(polyline)):
             raise DataError(f"{here}: non-finite centreline point")
         check_coordinates(polyline, f"{here}: polyline")
+        planned_points += int(np.ceil(polyline_length(polyline) / resolution)) + 1
+        if planned_points > MAX_LANE_POINTS:
+            raise DataError(
+                f"{here}: the lanes resample to more than {MAX_LANE_POINTS} points at "
+                f"{resolution} m (the limit per scenario); the lanes are implausibly long "
+                "or --lane-resolution too fine"
+            )
         polygon = None
-        if record.get("polygon") is not None and len(record["polygon"]) >= 3:
+        if record.get("polygon") is not None:
             polygon = _array(record["polygon"], f"{here}: polygon", 2, min_cols=2)[:, :2]
             check_coordinates(polygon, f"{here}: polygon")
-        half_width = None
-        if record.get("width") is not None:
-            width = _array(record["width"], f"{here}: width", 2, min_cols=1)
-            positive = width[width > 0]
-            half_width = float(np.mean(positive)) if positive.size else None
-        entry = record.get("entry_lanes")
+            polygon = polygon if len(polygon) >= 3 else None
+        half_width = _half_width(record.get("width"), here)
+        entry = _entry_lanes(record.get("entry_lanes"), token, here)
         raw_lanes.append((token, record, polyline, polygon, entry, half_width))
     any_polygon = any(polygon is not None for _, _, _, polygon, _, _ in raw_lanes)
     lanes = []
@@ -84,7 +123,7 @@ def lane_records(
                 points=resample_polyline(polyline, resolution),
                 polygon=polygon,
                 is_connector=connector,
-                entry_lanes=[_text(t) for t in entry] if entry is not None else None,
+                entry_lanes=entry,
                 half_width=half_width,
             )
         )

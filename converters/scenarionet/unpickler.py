@@ -4,7 +4,9 @@ A pickle is code. :func:`load_pickle` resolves only the globals in :data:`ALLOWE
 (numpy array / dtype / scalar reconstruction in both the numpy 1 and numpy 2 spellings,
 ``collections.defaultdict`` and the builtin value types), refuses anything else with a
 :class:`DataError` naming the file and the refused global before any of it can run, and
-caps every allocation by :func:`allocation_limit` of the file's size.
+caps every allocation by :func:`allocation_limit` of the file's size. Only a regular
+file is read; after loading, :func:`check_expanded_size` bounds what the object stands
+for when every shared reference is expanded (what a converter would build from it).
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from typing import Any
 import numpy as np
 
 from trajbench.core.errors import DataError
+from trajbench.core.io import printable, read_regular_bytes
 
 _BUILTIN_VALUE_TYPES = (
     "list",
@@ -40,6 +43,10 @@ ALLOWED_GLOBALS: frozenset[tuple[str, str]] = frozenset(
             for module in ("numpy.core.multiarray", "numpy._core.multiarray")
             for name in ("_reconstruct", "scalar")
         ),
+        # protocol 5 pickles an array as _frombuffer(bytes, dtype, shape, order): a view of
+        # bytes already in the file, no code run (object dtypes are refused)
+        ("numpy.core.numeric", "_frombuffer"),
+        ("numpy._core.numeric", "_frombuffer"),
         ("numpy", "ndarray"),
         ("numpy", "dtype"),
         ("collections", "defaultdict"),
@@ -60,6 +67,8 @@ def _resolve_global(module: str, name: str) -> Any:
         except ImportError:  # pragma: no cover - numpy < 1.26
             from numpy.core import multiarray  # type: ignore[no-redef]
         return getattr(multiarray, name)
+    if name == "_frombuffer":
+        return _frombuffer
     if module == "numpy":
         return getattr(np, name)
     if module == "collections":
@@ -69,6 +78,16 @@ def _resolve_global(module: str, name: str) -> Any:
 
         return codecs.encode
     return getattr(builtins, name)
+
+
+def _frombuffer(buffer: Any, dtype: Any, shape: Any, order: str) -> np.ndarray:
+    """numpy's protocol-5 array constructor, limited to plain (non-object) dtypes."""
+    kind = np.dtype(dtype)
+    if kind.hasobject:
+        raise DataError(f"refused an array of dtype {kind} from a buffer (objects)")
+    if order not in ("C", "F"):
+        raise DataError(f"refused an array of memory order {order!r}")
+    return np.frombuffer(buffer, dtype=kind).reshape(shape, order=order)
 
 
 ALLOCATION_FACTOR = 16  # a pickle may build at most this many bytes per byte of file ...
@@ -182,28 +201,77 @@ def _latin1_encode(text: Any, encoding: str = "latin1", *args: Any) -> bytes:
     return text.encode("latin-1")
 
 
+MAX_DEPTH = 32  # nesting of containers; a scenario is about 5 deep
+EXPANDED_SLACK = 1 << 20  # values an expanded object may count beyond its file's size
+
+
+def check_expanded_size(value: Any, file_size: int, where: str) -> None:
+    """Refuse an object that nests deeper than :data:`MAX_DEPTH` or that, with every shared
+    reference expanded, holds more than ``1 Mi + file size`` values (array elements,
+    container items).
+
+    A pickle can refer to one list many times (``a = [0] * 1000; b = [a] * 1000; ...``):
+    9 kB that a converter turns into a billion-element array. Each value of a genuine
+    ScenarioNet file is stored in it (at least one byte each), so the bound holds for
+    every real file. The walk is iterative and stops at the bound.
+    """
+    limit = EXPANDED_SLACK + int(file_size)
+    count = 0
+    stack: list[tuple[Any, int]] = [(value, 0)]
+    while stack:
+        item, depth = stack.pop()
+        if depth > MAX_DEPTH:
+            raise DataError(
+                f"{where}: containers nested deeper than {MAX_DEPTH} levels; a ScenarioNet "
+                "scenario is a few levels deep, so this file is malformed or hostile"
+            )
+        if isinstance(item, np.ndarray):
+            count += int(item.size)
+            if item.dtype.hasobject:
+                stack.extend((v, depth + 1) for v in item.reshape(-1).tolist())
+        elif isinstance(item, dict):
+            count += len(item)
+            stack.extend((v, depth + 1) for v in item.values())
+            stack.extend((k, depth + 1) for k in item if not isinstance(k, (str, bytes, int)))
+        elif isinstance(item, (list, tuple, set, frozenset)):
+            count += len(item)
+            stack.extend((v, depth + 1) for v in item if not isinstance(v, (int, float, str)))
+        else:
+            count += 1
+        if count > limit:
+            raise DataError(
+                f"{where}: with its shared references expanded the object holds more than "
+                f"{limit} values (the limit: 1 Mi + one per byte of the file); a ScenarioNet "
+                "pickle stores each value, so this file is malformed or hostile"
+            )
+
+
 def load_pickle(path: Path) -> Any:
     """Load one pickle with :class:`RestrictedUnpickler`; errors name the file.
 
-    The file is read into memory first, so the unpickler reads from a buffer of known
-    size, and allocations are capped by :func:`allocation_limit` of that size.
+    Only a regular file is read (never a FIFO or a device); it is read into memory first,
+    so the unpickler reads from a buffer of known size, allocations are capped by
+    :func:`allocation_limit` of that size and the result by :func:`check_expanded_size`.
     """
     path = Path(path)
+    where = printable(path)
+    data = read_regular_bytes(path, "pickle")
     try:
-        data = path.read_bytes()
-        return RestrictedUnpickler(io.BytesIO(data), str(path), allocation_limit(len(data))).load()
+        loaded = RestrictedUnpickler(io.BytesIO(data), where, allocation_limit(len(data))).load()
+        check_expanded_size(loaded, len(data), where)
+        return loaded
     except DataError as error:
         message = str(error)
-        if not message.startswith(str(path)):
-            message = f"{path}: {message}"
+        if not message.startswith(where):
+            message = f"{where}: {message}"
         raise DataError(message) from None
-    except FileNotFoundError:
-        raise DataError(f"{path}: file not found") from None
     except MemoryError:
         raise DataError(
-            f"{path}: not a readable pickle (it asks for more memory than there is)"
+            f"{where}: not a readable pickle (it asks for more memory than there is)"
         ) from None
+    except RecursionError:
+        raise DataError(f"{where}: not a readable pickle (nested too deeply)") from None
     except Exception as error:  # truncated or not a pickle at all
         raise DataError(
-            f"{path}: not a readable pickle ({type(error).__name__}: {error})"
+            f"{where}: not a readable pickle ({type(error).__name__}: {printable(error)})"
         ) from None
