@@ -70,7 +70,7 @@ def discover_scenarios(source_dir: Path) -> dict[str, Path]:
                 mapping[folders[name]] if name in folders else "", source_dir / MAPPING_FILE, name
             )
             path = source_dir / folder / name
-            if not path.is_file():
+            if not path.exists() and not path.is_symlink():
                 raise DataError(f"{summary_path}: lists scenario {name}, but {path} does not exist")
             found[str(Path(folder) / name) if folder else name] = path
     else:
