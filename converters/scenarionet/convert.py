@@ -33,7 +33,7 @@ from converters.scenarionet.selection import (
 from converters.scenarionet.splits import SPLIT_MODES, SPLIT_NAME, assign_splits
 from converters.scenarionet.unpickler import load_pickle
 from trajbench.core.errors import ConfigError, DataError
-from trajbench.core.io import check_file_name, printable
+from trajbench.core.io import check_file_name, check_seed, printable
 from trajbench.core.sources import scenarionet_manifest_label
 
 SUMMARY_FILE = "dataset_summary.pkl"
@@ -158,6 +158,7 @@ def convert_scenarionet(
     """
     source_dir, out = Path(source_dir), Path(out)
     rules = SelectionRules(min_displacement=min_displacement, include_sdc=include_sdc)
+    check_seed(split_seed, "--split-seed")
     if split_mode not in SPLIT_MODES:
         raise ConfigError(f"split mode must be one of {SPLIT_MODES}, got {split_mode!r}")
     single_split = None

@@ -15,6 +15,7 @@ from rich.console import Console
 from rich.text import Text
 
 from trajbench.core.errors import TrajbenchError
+from trajbench.core.io import printable
 
 COMMAND_MODULES = (
     "synth",
@@ -48,10 +49,11 @@ def print_error(message: str) -> None:
     """``error: <message>`` on stderr; the message is plain text, never Rich markup.
 
     User text (paths such as ``x[/old]`` or ``[red]``, values such as ``[nan, 1.5]``)
-    must come out exactly as it is, so it is printed as a :class:`rich.text.Text`.
+    must come out exactly as it is, so it is printed as a :class:`rich.text.Text`; its
+    control characters (terminal escape sequences from the input) are escaped.
     """
     line = Text("error: ", style="bold red")
-    line.append(message)
+    line.append(printable(message))
     Console(stderr=True).print(line, highlight=False, soft_wrap=True)
 
 

@@ -13,6 +13,7 @@ A ground module (it imports only :mod:`trajbench.core.errors`):
 - :func:`check_file_name`: a name taken from input that becomes a file name is a plain
   name (no folder, no ``..``, at most :data:`MAX_FILE_NAME` characters), or a DataError;
 - :func:`output_lock`: an exclusive lock on an output folder for one writer;
+- :func:`check_seed`: a seed in the range numpy and torch accept;
 - :func:`printable`: a string with its control characters escaped, for messages;
 - :func:`file_sha256`: the hex sha256 of a file's bytes.
 
@@ -193,6 +194,18 @@ def read_json(path: Path, what: str = "JSON file") -> Any:
 def is_file_name(name: object) -> bool:
     """Whether ``name`` passes :func:`check_file_name`."""
     return isinstance(name, str) and len(name) <= MAX_FILE_NAME and bool(_SAFE_NAME.fullmatch(name))
+
+
+MAX_SEED = 2**32 - 1  # numpy's and torch's seeding take 0 .. 2^32 - 1
+
+
+def check_seed(value: int, name: str = "--seed") -> int:
+    """``value`` if it is an integer seed in 0 .. :data:`MAX_SEED`, else a ConfigError."""
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:
+        raise ConfigError(
+            f"{name} must be an integer in 0..{MAX_SEED}, got {printable(repr(value))}"
+        )
+    return value
 
 
 def check_file_name(name: str, what: str, where: str) -> str:

@@ -85,7 +85,7 @@ and ``allowed`` by metric), ``metrics`` (Traj-LLM: the mean over ``seeds``), ``p
 
 from __future__ import annotations
 
-import json
+import contextlib
 import math
 import platform
 import statistics
@@ -101,9 +101,11 @@ import torch
 import leaderboards
 from baselines import get_baseline
 from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.io import output_lock, read_json
 from trajbench.eval import provenance
 from trajbench.eval.run_record import RunRecord
 from trajbench.harness import experiment
+from trajbench.harness.baseline_check import check_baseline
 from trajbench.harness.options import NO_SELECTION, TrainingOptions, TrainingViews
 from trajbench.harness.sweep import evaluate_predictor, synthetic_shards
 from trajbench.schema import atomic_write_json
@@ -277,15 +279,17 @@ def spread_tolerance(
     }
 
 
-def make_data(config: RegressConfig, folder: Path) -> Path:
+def make_data(config: RegressConfig, folder: Path, reuse: bool = False) -> Path:
     """Synthesize the dataroot and convert the two splits; returns the shard folder
-    (:func:`trajbench.harness.sweep.synthetic_shards`)."""
+    (:func:`trajbench.harness.sweep.synthetic_shards`; ``reuse``: keep what a run with
+    the same data settings left in ``folder``)."""
     from converters.synthetic import SynthConfig
 
     return synthetic_shards(
         folder,
         SynthConfig(scenes=config.scenes, seed=config.synth_seed, version=config.synth_version),
         (config.train_split, config.val_split),
+        reuse=reuse,
     )
 
 
@@ -312,10 +316,19 @@ def measure(
     if config.threads is not None:
         torch.set_num_threads(config.threads)
     try:
-        with tempfile.TemporaryDirectory(prefix="trajbench-regress-") as temporary:
+        with contextlib.ExitStack() as stack:
+            temporary = stack.enter_context(
+                tempfile.TemporaryDirectory(prefix="trajbench-regress-")
+            )
             folder = Path(workdir) if workdir is not None else Path(temporary)
-            folder.mkdir(parents=True, exist_ok=True)
-            shards = make_data(config, folder)
+            if workdir is not None:  # one regress per --workdir; a second run reuses its data
+                stack.enter_context(output_lock(folder, "regress"))
+            try:
+                shards = make_data(config, folder, reuse=workdir is not None)
+            except ConfigError as error:
+                raise ConfigError(
+                    f"{error} (regress: use another --workdir or delete it)"
+                ) from None
             manifest = Manifest.read(shards)
             wanted = checked_metrics(config)
             prefix = f"trajllm_{config.variant}"
@@ -435,14 +448,16 @@ def load_baseline(path: Path) -> dict[str, Any]:
             f"regression baseline {path} not found; create it with "
             f"{UPDATE_COMMAND.format(path=path)}"
         )
-    try:
-        data: dict[str, Any] = json.loads(path.read_text())
-    except ValueError as error:
-        raise DataError(f"{path}: not valid JSON ({error})") from None
+    data = read_json(path, "regression baseline")
+    if not isinstance(data, dict):
+        raise DataError(f"{path}: not a trajbench regression baseline (a JSON object)")
     if data.get("format") != BASELINE_FORMAT or not isinstance(data.get("metrics"), dict):
         raise DataError(
             f"{path}: not a trajbench regression baseline (format {BASELINE_FORMAT} with 'metrics')"
         )
+    check_baseline(
+        data, path, RegressConfig().to_dict(), regress_training().to_dict(), RegressConfig.from_dict
+    )
     return data
 
 

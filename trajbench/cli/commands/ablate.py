@@ -143,6 +143,7 @@ def register(app: typer.Typer) -> None:
         same data and seeds (default 3), select each run's checkpoint on the selection
         split, evaluate them and the baselines on the report split, and write the paper's
         Tables V/VI (one per K) as Markdown, CSV, JSON and LaTeX under OUT/tables."""
+        from trajbench.core.io import output_lock
         from trajbench.harness.sweep import VARIANTS, AblationConfig, print_outcome, run_ablation
 
         settings = settings_from_options(
@@ -168,5 +169,6 @@ def register(app: typer.Typer) -> None:
             bootstrap_seed=bootstrap_seed,
         )
         console = Console()
-        outcome = run_ablation(config, console=console)
+        with output_lock(settings.out, "ablate"):  # one sweep per output folder
+            outcome = run_ablation(config, console=console)
         print_outcome(outcome, console, settings.out)

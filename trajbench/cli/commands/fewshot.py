@@ -47,6 +47,7 @@ def register(app: typer.Typer) -> None:
         budget unless --fewshot-budget proportional), evaluate on the same report split,
         and write Tables VII/VIII and the curves of minADE, minFDE and MR against the
         ratio (PNG and SVG) for each K."""
+        from trajbench.core.io import output_lock
         from trajbench.harness.sweep import FewshotConfig, parse_ratios, print_outcome, run_fewshot
 
         parsed = parse_ratios(ratios, step)
@@ -70,5 +71,6 @@ def register(app: typer.Typer) -> None:
             bootstrap_seed=bootstrap_seed,
         )
         console = Console()
-        outcome = run_fewshot(config, console=console)
+        with output_lock(settings.out, "fewshot"):  # one sweep per output folder
+            outcome = run_fewshot(config, console=console)
         print_outcome(outcome, console, settings.out)

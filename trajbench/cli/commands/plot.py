@@ -35,10 +35,12 @@ def register(app: typer.Typer) -> None:
         Evaluates the run on the split first if it has no predictions."""
         from trajbench import report
         from trajbench.core.errors import ConfigError
+        from trajbench.core.io import check_seed
 
         # checked before anything is evaluated or written
         if samples < 1:
             raise ConfigError(f"--samples must be >= 1, got {samples}")
+        check_seed(seed)
         if frame not in ("agent", "global"):
             raise ConfigError(f"--frame must be agent or global, got {frame!r}")
         record = report.run_record(run)

@@ -13,6 +13,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
 from converters.synthetic import DENSITIES, STATS_FILE, density_config, write_dataroot_summary
 from trajbench.core.errors import ConfigError
+from trajbench.core.io import check_seed
 
 FORMATS = ("nuscenes", "av2")
 
@@ -51,6 +52,7 @@ def register(app: typer.Typer) -> None:
         ),
     ) -> None:
         """Write a synthetic nuScenes dataroot (tables, map expansion, prediction split) that the devkit loads."""
+        check_seed(seed)
         if format_ not in FORMATS:
             raise ConfigError(f"--format must be one of {FORMATS}, got {format_!r}")
         if format_ == "av2":

@@ -49,6 +49,7 @@ from trajbench.harness.experiment.rundir import (
     _RunState,
     _selection_text,
     _write_done,
+    run_dir_lock,
 )
 from trajbench.harness.experiment.runtime import (
     _deterministic,
@@ -133,32 +134,26 @@ def train(
         )
     _check_subset_fits(Path(config.shards), splits.train, config, int(options.batch_size or 1))
     out = Path(config.out)
-    mode = _check_out_dir(out, resume)
-    if mode == "done":
-        if progress:
-            Console(stderr=True).print(
-                f"{out}: the run is already finished; nothing to do", markup=False
-            )
+    with run_dir_lock(out):
+        mode = _check_out_dir(out, resume)
+        device = _check_device(options.device)
+        if device.type == "cuda":  # deterministic cuBLAS; must be set before its first use
+            os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
+        dist = _dist_from_env(str(device))
+        if dist.active and device.type == "cuda":
+            device = torch.device("cuda", dist.local_rank)
+            torch.cuda.set_device(device)
+        threads = torch.get_num_threads()
+        if options.threads is not None:
+            torch.set_num_threads(options.threads)
+        try:
+            with _deterministic():
+                _train(config, splits, out, mode, device, dist, progress, stop_after_step, on_eval)
+        finally:
+            torch.set_num_threads(threads)
+            if dist.owns_group:
+                torch.distributed.destroy_process_group()
         return out
-
-    device = _check_device(options.device)
-    if device.type == "cuda":  # deterministic cuBLAS; must be set before its first use
-        os.environ.setdefault("CUBLAS_WORKSPACE_CONFIG", ":4096:8")
-    dist = _dist_from_env(str(device))
-    if dist.active and device.type == "cuda":
-        device = torch.device("cuda", dist.local_rank)
-        torch.cuda.set_device(device)
-    threads = torch.get_num_threads()
-    if options.threads is not None:
-        torch.set_num_threads(options.threads)
-    try:
-        with _deterministic():
-            _train(config, splits, out, mode, device, dist, progress, stop_after_step, on_eval)
-    finally:
-        torch.set_num_threads(threads)
-        if dist.owns_group:
-            torch.distributed.destroy_process_group()
-    return out
 
 
 @dataclass
@@ -297,6 +292,14 @@ def _train(
     state = _RunState()
     start_step = 0
     last_path = out / "checkpoints" / "last.pt"
+    if mode == "done":  # --resume of a finished run: only with its own settings
+        _check_resumable(out, record, finished=True)
+        if progress:
+            Console(stderr=True).print(
+                f"{out}: the run is already finished with these settings; nothing to do",
+                markup=False,
+            )
+        return
     if mode == "resume":
         _check_resumable(out, record)
         if last_path.is_file():

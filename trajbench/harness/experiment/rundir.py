@@ -4,16 +4,19 @@ the records written there (config.json as a :class:`~trajbench.eval.run_record.R
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
-from collections.abc import Mapping, Sequence
+import os
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import trajbench
 from trajbench.core.errors import ConfigError, DataError, TrajbenchError
+from trajbench.core.io import LOCK_FILE, output_lock
 from trajbench.eval import provenance
 from trajbench.eval.run_record import CONFIG_FILE, RunDone, RunRecord, is_finished
 from trajbench.harness import options as _training
@@ -52,6 +55,25 @@ def _resolve(config: RunConfig, built: BuiltModel, splits: Splits) -> RunConfig:
 _RESUME_FREE = ("out", "training.device", "training.threads", "training.compile")
 
 
+@contextlib.contextmanager
+def run_dir_lock(out: Path) -> Iterator[None]:
+    """Hold the exclusive lock on run directory ``out`` (:func:`trajbench.core.io.output_lock`):
+    a second ``train`` into it is refused, naming the holder. Under torchrun rank 0 holds
+    it for every rank. A failed run that created ``out`` and wrote nothing removes it."""
+    created = not out.exists()
+    main_rank = os.environ.get("RANK", "0") == "0"
+    try:
+        with output_lock(out, "train") if main_rank else contextlib.nullcontext():
+            yield
+    except BaseException:
+        if created and main_rank and out.is_dir():
+            if not any(p.name != LOCK_FILE for p in out.iterdir()):
+                (out / LOCK_FILE).unlink(missing_ok=True)
+                with contextlib.suppress(OSError):
+                    out.rmdir()
+        raise
+
+
 def _check_out_dir(out: Path, resume: bool) -> str:
     """``"new"``, ``"resume"`` or ``"done"``; raises for a run that must not be touched."""
     if not out.exists():
@@ -79,7 +101,10 @@ def _check_out_dir(out: Path, resume: bool) -> str:
             f"{out} holds an unfinished run ({state}); pass --resume to continue it or choose another --out"
         )
     # a run killed while writing its first file leaves only hidden temporaries behind
-    if any(not (p.name.startswith(".") and p.name.endswith(".tmp")) for p in out.iterdir()):
+    if any(
+        p.name != LOCK_FILE and not (p.name.startswith(".") and p.name.endswith(".tmp"))
+        for p in out.iterdir()
+    ):
         raise ConfigError(f"--out {out} exists, is not empty and is not a trajbench run directory")
     return "new"
 
@@ -208,7 +233,10 @@ def _flatten(values: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     return out
 
 
-def _check_resumable(out: Path, record: RunRecord) -> None:
+def _check_resumable(out: Path, record: RunRecord, finished: bool = False) -> None:
+    """Refuse to resume ``out`` with settings other than its own (``_RESUME_FREE`` aside),
+    naming each difference. A ``finished`` run is never extended (a longer run has
+    another learning-rate schedule): more ``--steps`` is refused like any other change."""
     stored_record = RunRecord.read(out)
     stored = _flatten(stored_record.run)
     differences = []
@@ -217,6 +245,11 @@ def _check_resumable(out: Path, record: RunRecord) -> None:
             differences.append(f"{key}: run has {stored.get(key)!r}, now {value!r}")
     if stored_record.model.get("config") != record.model["config"]:
         differences.append("model config differs (preset or model code changed)")
+    if differences and finished:
+        raise ConfigError(
+            f"{out} holds a finished run with other settings ({'; '.join(differences)}); "
+            "a finished run is not extended or retrained: use a new --out"
+        )
     if differences:
         raise ConfigError(
             f"cannot resume {out}: the configuration differs ({'; '.join(differences)})"

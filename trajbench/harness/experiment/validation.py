@@ -10,6 +10,7 @@ import torch
 
 from trajbench import schema
 from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.io import check_seed
 from trajbench.data import nested_subset
 from trajbench.harness.experiment.config import VARIANTS, RunConfig
 from trajbench.harness.experiment.models import _factory
@@ -26,6 +27,7 @@ def validate_config(config: RunConfig) -> None:
         raise ConfigError(
             f"--variant applies to the trajllm model only (model is {config.model!r})"
         )
+    check_seed(config.seed)
     if int(config.k) < 1:
         raise ConfigError(f"k (number of predicted modes) must be >= 1, got {config.k}")
     if not (math.isfinite(float(config.fraction)) and 0.0 < float(config.fraction) <= 1.0):

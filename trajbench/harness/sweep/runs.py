@@ -5,8 +5,9 @@ evaluations, parallel jobs, and the metrics the tables take from each evaluation
 from __future__ import annotations
 
 import functools
-import json
+import math
 import multiprocessing
+import numbers
 import os
 import traceback
 from collections.abc import Callable, Mapping, Sequence
@@ -20,6 +21,7 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from trajbench.core.errors import DataError, TrajbenchError
+from trajbench.core.io import read_json
 from trajbench.eval.run_record import DONE_FILE, RunRecord, is_finished
 from trajbench.harness import experiment
 from trajbench.harness.sweep.settings import (
@@ -75,7 +77,18 @@ class ExperimentRunner:
 def pick_metrics(values: Mapping[str, Any], k: int, where: str) -> dict[str, float]:
     """The tables' metrics out of an evaluation dict (top level or ``"metrics"``):
     ``{name}_{k}`` for every name of :data:`METRICS` and k in {1, K}, plus the off-road
-    rate and its ground-truth floor when present (top level)."""
+    rate and its ground-truth floor when present (top level). Each must be a finite
+    number: a NaN read from a metrics file is an error, never a table entry."""
+
+    def number(key: str, value: Any) -> float:
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, numbers.Real)
+            or not math.isfinite(value)
+        ):
+            raise DataError(f"{where}: metric {key!r} must be a finite number, got {value!r}")
+        return float(value)
+
     source: Mapping[str, Any] = values
     if f"minADE_{k}" not in values and isinstance(values.get("metrics"), Mapping):
         source = values["metrics"]
@@ -85,10 +98,10 @@ def pick_metrics(values: Mapping[str, Any], k: int, where: str) -> dict[str, flo
             key = f"{name}_{kk}"
             if key not in source:
                 raise DataError(f"{where}: metric {key!r} missing (have {sorted(source)})")
-            out[key] = float(source[key])
+            out[key] = number(key, source[key])
     for key in _OFFROAD_KEYS:
         if values.get(key) is not None:
-            out[key] = float(values[key])
+            out[key] = number(key, values[key])
     return out
 
 
@@ -160,7 +173,7 @@ def _run_job(job: _Job) -> RunResult:
     )
     if fresh:
         try:
-            metrics = pick_metrics(json.loads(cached.read_text()), job.spec.k, str(cached))
+            metrics = pick_metrics(read_json(cached, "metrics file"), job.spec.k, str(cached))
         except (ValueError, DataError):
             metrics = None  # an older or partial file: evaluate again
     if metrics is None:

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from trajbench.core.errors import ConfigError
+from trajbench.core.io import MAX_SEED
 from trajbench.eval.metrics import METRIC_NAMES
 from trajbench.harness.options import Splits, TrainingOptions, TrainingViews
 from trajbench.harness.options import resolve_splits as _resolve_run_splits
@@ -44,6 +45,9 @@ _OFFROAD_KEYS = ("offroad_rate", "offroad_floor")
 
 
 # ------------------------------------------------------------------------ parsing
+
+
+MAX_RATIOS = 1000  # few-shot ratios of one range (each is a training run per K and seed)
 
 
 def parse_ratios(text: str, step: float | None = None) -> tuple[float, ...]:
@@ -78,7 +82,13 @@ def parse_ratios(text: str, step: float | None = None) -> tuple[float, ...]:
             raise ConfigError(f"--step must be > 0, got {step}")
         if start > end:
             raise ConfigError(f"--ratios: empty range {text!r} (start {start} > end {end})")
-        count = math.floor((end - start) / step + 1e-9) + 1
+        span = (end - start) / step
+        if span + 1 > MAX_RATIOS:
+            raise ConfigError(
+                f"--ratios {text!r} with --step {step:g} gives {span + 1:.3g} ratios, more than "
+                f"the limit of {MAX_RATIOS}"
+            )
+        count = math.floor(span + 1e-9) + 1
         ratios = [round(start + i * step, 10) for i in range(count)]
     else:
         if step is not None:
@@ -101,8 +111,8 @@ def _check_positive_ints(name: str, values: Sequence[int], minimum: int = 1) -> 
     if not values:
         raise ConfigError(f"{name}: give at least one value")
     for v in values:
-        if int(v) != v or v < minimum:
-            raise ConfigError(f"{name}: {v} is not an integer >= {minimum}")
+        if int(v) != v or not minimum <= v <= MAX_SEED:
+            raise ConfigError(f"{name}: {v} is not an integer in {minimum}..{MAX_SEED}")
     if len(set(values)) != len(values):
         raise ConfigError(f"{name}: duplicate values {list(values)}")
     return tuple(int(v) for v in values)
