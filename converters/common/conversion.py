@@ -91,6 +91,14 @@ def _holds_conversion(out: Path) -> bool:
     return all(p.name == LOCK_FILE or is_own_temporary(p) for p in out.iterdir())
 
 
+def _refuse_foreign(out: Path) -> None:
+    raise ConfigError(
+        f"--out {printable(out)} is not empty and holds no trajbench conversion (no "
+        f"{MANIFEST_FILE}, no {PIN_FILE}); choose an empty or new folder, so that nothing of "
+        "yours is overwritten or removed"
+    )
+
+
 def _cleanup_after_failure(
     out: Path, created: bool, pin_written: bool, folders_before: set[Path], written: Sequence[Path]
 ) -> None:
@@ -194,6 +202,8 @@ def run_request(request: ConversionRequest) -> dict[str, Any]:
     if out.exists() and not out.is_dir():
         raise ConfigError(f"{out}: the output path exists and is not a folder")
     created = not out.exists()
+    if not created and not _holds_conversion(out):
+        _refuse_foreign(out)  # before the lock file is made in a folder of someone else's
     try:
         with output_lock(out, "convert"):
             return _run_locked(request, out, created)
@@ -221,11 +231,7 @@ def _run_locked(request: ConversionRequest, out: Path, created: bool) -> dict[st
     manifest_path = out / MANIFEST_FILE
     mixing = "use a new --out folder or delete this one, so that two datasets never mix"
     if not _holds_conversion(out):
-        raise ConfigError(
-            f"--out {out} is not empty and holds no trajbench conversion (no {MANIFEST_FILE}, "
-            f"no {PIN_FILE}); choose an empty or new folder, so that nothing of yours is "
-            "overwritten or removed"
-        )
+        _refuse_foreign(out)
     if pin.exists():
         previous = schema.read_json(pin, "conversion pin file")
         if previous != settings:

@@ -231,12 +231,15 @@ def output_lock(folder: Path, command: str) -> Iterator[Path]:
     The lock is ``folder/.trajbench.lock`` under ``flock``; it goes away with the process
     (a killed writer holds nothing). A second writer is refused with a ConfigError that
     names the holder (its command, process id and start time) instead of waiting.
-    Yields the lock file's path.
+    Yields the lock file's path. When the body fails in a folder this call created and
+    nothing but the lock is in it, the folder goes again.
     """
     folder = Path(folder)
+    created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_FILE
     fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), default_file_mode())
+    finished = False
     try:
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -253,7 +256,14 @@ def output_lock(folder: Path, command: str) -> Iterator[Path]:
             fd, f"trajbench {command}, pid {os.getpid()}, since {started} ({argv})".encode(), 0
         )
         yield path
+        finished = True
     finally:
+        if created and not finished:
+            # a writer that failed in a folder it made, before writing: leave nothing
+            with contextlib.suppress(OSError):
+                if [p.name for p in folder.iterdir()] == [LOCK_FILE]:
+                    path.unlink()
+                    folder.rmdir()
         os.close(fd)  # releases the flock
 
 
