@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-
 from attack_fixtures import VERSION, Sandbox, make_dataroot, nuscenes_args, refused, run_cli
+
 from converters.nuscenes import read_tables
 
 

@@ -10,9 +10,9 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from attack_fixtures import Sandbox, make_dataroot, nuscenes_args, refused, run_cli
 from split_fixtures import write_split_folder
 
-from attack_fixtures import Sandbox, make_dataroot, nuscenes_args, refused, run_cli
 from converters.common import ConvertConfig, ShardJob, run_conversion
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.core.io import output_lock

@@ -75,11 +75,7 @@ def test_deep_and_duplicate_json_baselines(tmp_path: Path) -> None:
 
 
 def test_a_nan_metric_never_reaches_a_table() -> None:
-    good = {
-        f"{name}_{k}": 1.0
-        for name in ("minADE", "minFDE", "MR_endpoint", "brier_minFDE", "MR")
-        for k in (1, 5)
-    }
+    good = {f"{name}_{k}": 1.0 for name in METRICS for k in (1, 5)}
     assert pick_metrics(good, 5, "metrics_val.json")["minADE_5"] == 1.0
     for bad in (math.nan, math.inf, "1.0", None, True):
         with pytest.raises(

@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-
 from attack_fixtures import (
     FIRST_SCENE,
     Sandbox,
@@ -31,6 +30,7 @@ from attack_fixtures import (
     refused,
     run_cli,
 )
+
 from converters.scenarionet.unpickler import load_pickle
 
 
