@@ -281,10 +281,10 @@ def _holes(record: Mapping[str, Any], path: Path) -> list[list[str]]:
     where = f"{path}: polygon {_shown(record['token'])}"
     if not isinstance(holes, list):
         raise DataError(f"{where}: holes must be a list of objects, got {_shown(holes)}")
-    rings = []
+    rings: list[list[str]] = []
     for j, hole in enumerate(holes):
         tokens = hole.get("node_tokens", []) if isinstance(hole, dict) else None
-        if not _tokens(tokens):
+        if tokens is None or not _tokens(tokens):
             raise DataError(f"{where}: holes[{j}] must be an object with a node_tokens list")
         rings.append(tokens)
     return rings
@@ -333,7 +333,7 @@ def build_lanes(data: Mapping[str, Any], path: Path, resolution: float) -> list[
         first_arcline += count
         links = connectivity.get(token, {})
         incoming = links.get("incoming", []) if isinstance(links, dict) else None
-        if not _tokens(incoming):
+        if incoming is None or not _tokens(incoming):
             raise DataError(f"{path}: connectivity[{token!r}].incoming must be a list of tokens")
         lanes.append(
             LaneInput(

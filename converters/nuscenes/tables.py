@@ -127,12 +127,12 @@ class _Columns:
 
     def _undo(self) -> None:
         """Drop the appends of a record that did not fit: every column back to ``count``."""
-        for column in self.strings.values():
-            del column[self.count :]
-        for name, column in self.numbers.items():
-            del column[self.count * (3 if self.fields[name] == "vec3" else 4) :]
-        for column in self.ints.values():
-            del column[self.count :]
+        for strings in self.strings.values():
+            del strings[self.count :]
+        for name, numbers in self.numbers.items():
+            del numbers[self.count * (3 if self.fields[name] == "vec3" else 4) :]
+        for ints in self.ints.values():
+            del ints[self.count :]
 
     def _where(self, record: Mapping[str, Any], index: int | None = None) -> str:
         token = record.get("token")

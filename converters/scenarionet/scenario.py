@@ -190,7 +190,7 @@ def _keyframe_lists(
                 "each keyframe is its own sample"
             )
     stamps = found["nuscenes_sample_timestamps"]
-    times = None
+    times: list[int] | None = None
     if stamps is not None:
         times = []
         for i, t in enumerate(stamps):

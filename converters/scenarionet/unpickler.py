@@ -87,7 +87,7 @@ def _frombuffer(buffer: Any, dtype: Any, shape: Any, order: str) -> np.ndarray:
         raise DataError(f"refused an array of dtype {kind} from a buffer (objects)")
     if order not in ("C", "F"):
         raise DataError(f"refused an array of memory order {order!r}")
-    return np.frombuffer(buffer, dtype=kind).reshape(shape, order=order)
+    return np.frombuffer(buffer, dtype=kind).reshape(shape, order="C" if order == "C" else "F")
 
 
 ALLOCATION_FACTOR = 16  # a pickle may build at most this many bytes per byte of file ...
