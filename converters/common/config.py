@@ -71,7 +71,8 @@ class ConvertConfig:
             raise ConfigError(f"frame must be one of {FRAMES}, got {self.frame!r}")
         if not math.isfinite(self.lane_resolution) or self.lane_resolution < MIN_LANE_RESOLUTION:
             raise ConfigError(
-                f"lane resolution must be a finite number >= {MIN_LANE_RESOLUTION} m (the limit), "
+                f"lane resolution must be a finite number > 0 m, at least {MIN_LANE_RESOLUTION} m "
+                "(the limit), "
                 f"got {self.lane_resolution}"
             )
         if not math.isfinite(self.neighbor_radius) or self.neighbor_radius < 0:

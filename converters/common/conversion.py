@@ -88,6 +88,8 @@ def _holds_conversion(out: Path) -> bool:
     """Whether ``out`` is empty (but for trajbench's lock and temporaries) or holds a conversion."""
     if (out / PIN_FILE).exists() or (out / MANIFEST_FILE).exists():
         return True
+    if any(out.glob("*/shard-*.parquet")):
+        return True  # shards without a pin: each is checked for its origin
     return all(p.name == LOCK_FILE or is_own_temporary(p) for p in out.iterdir())
 
 

@@ -93,10 +93,10 @@ def shard_origin(path: Path, source: str, fingerprint: str, config: str) -> tupl
 
 
 # the temporary names trajbench's atomic writers give the files of a conversion:
-# ``.<final name>.<8 random characters>.tmp`` (tempfile.mkstemp)
+# ``.<final name>.<random characters>.tmp`` (tempfile.mkstemp)
 _OWN_TEMPORARY = re.compile(
     r"\.(manifest\.json|\.trajbench-convert\.json|shard-\d{5}\.parquet"
-    r"|[A-Za-z0-9_][A-Za-z0-9_.-]*\.drivable\.wkb)\.[a-z0-9_]{8}\.tmp"
+    r"|[A-Za-z0-9_][A-Za-z0-9_.-]*\.drivable\.wkb)\.[a-z0-9_]+\.tmp"
 )
 
 

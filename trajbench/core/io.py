@@ -231,13 +231,14 @@ def output_lock(folder: Path, command: str) -> Iterator[Path]:
     The lock is ``folder/.trajbench.lock`` under ``flock``; it goes away with the process
     (a killed writer holds nothing). A second writer is refused with a ConfigError that
     names the holder (its command, process id and start time) instead of waiting.
-    Yields the lock file's path. When the body fails in a folder this call created and
-    nothing but the lock is in it, the folder goes again.
+    Yields the lock file's path. When the body fails, a lock file this call created goes
+    again, and so does the folder when this call created it and it is empty.
     """
     folder = Path(folder)
     created = not folder.exists()
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / LOCK_FILE
+    lock_created = not path.exists()
     fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_CLOEXEC", 0), default_file_mode())
     finished = False
     try:
@@ -258,11 +259,12 @@ def output_lock(folder: Path, command: str) -> Iterator[Path]:
         yield path
         finished = True
     finally:
-        if created and not finished:
-            # a writer that failed in a folder it made, before writing: leave nothing
+        if lock_created and not finished:
+            # a writer that failed (a refusal, say) leaves no lock file it made, nor the
+            # folder when it made that and nothing else is in it
             with contextlib.suppress(OSError):
-                if [p.name for p in folder.iterdir()] == [LOCK_FILE]:
-                    path.unlink()
+                path.unlink()
+                if created:
                     folder.rmdir()
         os.close(fd)  # releases the flock
 
