@@ -206,7 +206,7 @@ def _non_finite(frame):
         (_drop_track, ("missing track", "track mini_val-inst0003")),
         (_drop_scenario, ("missing scenario", "scenario scene-0001")),
         (_extra_track, ("row 48", "track stranger", "not a target")),
-        (_duplicate_row, ("row 48", "duplicates row 4")),
+        (_duplicate_row, ("track mini_val-inst0001", "4 rows", "a world has one probability")),
         (_short_trajectory, ("row 7", "[11, 12] x / y values, expected 12 each")),
         (_unnormalised, ("scenario scene-0000", "not 1")),
         (_non_finite, ("row 2", "non-finite")),

@@ -100,9 +100,14 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
 
     Refused with one :class:`DataError` naming the first offending row, track or
     scenario: a missing column; a trajectory not of the truth's F steps; non-finite
-    values; a row repeated exactly; an extra scenario or track; tracks of one scenario
-    with different mode counts or probabilities; probabilities not summing to 1 per
-    scenario; a missing scenario or track."""
+    values; an extra scenario or track; tracks of one scenario with different mode
+    counts or probabilities; probabilities not summing to 1 per scenario; a missing
+    scenario or track.
+
+    Rows equal in every column are modes like any other: a predictor that has one path
+    and is asked for K modes (``constant_velocity`` at K = 6) gives K equal rows, and
+    av2's reader takes them as K worlds. A row written twice by mistake shows as a track
+    with more rows than its scenario's others, or as probabilities that do not sum to 1."""
     path = Path(path)
     try:
         table = pq.read_table(path)
@@ -122,7 +127,6 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
     targets = {(s, t): n for n, (s, t) in enumerate(zip(truth.scenario, truth.track, strict=True))}
     scenarios = set(truth.scenario)
     rows: dict[tuple[str, str], list[int]] = {}
-    seen: dict[tuple[Any, ...], int] = {}
     points = np.zeros((table.num_rows, steps, 2))
     for r in range(table.num_rows):
         where = f"{path}: row {r} (scenario {scenario[r]}, track {track[r]})"
@@ -137,10 +141,6 @@ def read_av2(path: Path | str, truth: GroundTruth) -> AlignedPredictions:
         points[r] = np.stack([np.asarray(x, np.float64), np.asarray(y, np.float64)], axis=-1)
         if not np.all(np.isfinite(points[r])) or not np.isfinite(probability[r]):
             raise DataError(f"{where}: non-finite coordinates or probability")
-        fingerprint = (scenario[r], track[r], probability[r], points[r].tobytes())
-        if fingerprint in seen:
-            raise DataError(f"{where}: duplicates row {seen[fingerprint]}")
-        seen[fingerprint] = r
         rows.setdefault((scenario[r], track[r]), []).append(r)
     traj: list[NDArrayAny | None] = [None] * len(truth)
     probs: list[NDArrayAny | None] = [None] * len(truth)
