@@ -50,18 +50,18 @@ from trajbench.core.errors import ConfigError, DataError, TrajbenchError
 from trajbench.core.geometry import to_global_batch
 from trajbench.data import ShardDataset
 from trajbench.eval import provenance
-from trajbench.eval.metrics import compute_per_sample_metrics, offroad_rate
+from trajbench.eval.metrics import offroad_rate
+from trajbench.eval.split_metrics import PER_SAMPLE_METRICS as PER_SAMPLE_METRICS
+from trajbench.eval.split_metrics import has_ground_truth, split_metrics
 from trajbench.schema.manifest import Manifest, as_manifest
-
-PER_SAMPLE_METRICS = ("minADE", "minFDE", "MR_nuscenes", "MR_endpoint", "brier_minFDE")
 
 
 @dataclass
 class EvalResult:
     """What one evaluation gives.
 
-    ``metrics``: ``{name}_{k}`` for every name of :data:`PER_SAMPLE_METRICS` and k in
-    ``ks`` (dataset means). ``per_sample``: one row per sample (index ``sample_id``),
+    ``metrics``: dataset means of :func:`~trajbench.eval.split_metrics.split_metrics`
+    (``{name}_{k}``, k in ``ks``). ``per_sample``: one row per sample (``sample_id``),
     the same columns plus ``location`` and, when maps exist, ``offroad`` / ``gt_offroad``.
     ``offroad``: the summary of :func:`offroad_summary`. ``trajectories`` [N, K, F, 2]
     (batch frame) and ``probabilities`` [N, K] as predicted (not re-ranked).
@@ -224,13 +224,11 @@ def evaluate_dataset(
     traj, prob = predict_dataset(predictor, dataset, int(k), batch_size, device)
     future, mask = targets(dataset)
     ks = tuple(sorted({1, int(k)}))
-    per_sample = compute_per_sample_metrics(traj, prob, future, mask, ks=ks)
+    per_sample, note = split_metrics(traj, prob, future, mask, ks, dataset.grid)
     # the dataset value is the plain mean of the per-sample one (= compute_metrics)
     metrics = {n: float(np.mean(v)) for n, v in per_sample.items()}
     columns: dict[str, Any] = {"location": [str(s["location"]) for s in dataset.samples]}
-    for kk in ks:
-        for name in PER_SAMPLE_METRICS:
-            columns[f"{name}_{kk}"] = per_sample[f"{name}_{kk}"]
+    columns.update(per_sample)
     summary: dict[str, Any] = {}
     if offroad:
         summary, predicted, floor = offroad_summary(
@@ -238,7 +236,11 @@ def evaluate_dataset(
         )
         if predicted is not None and floor is not None:
             columns["offroad"] = predicted
-            columns["gt_offroad"] = floor
+            columns.update({"gt_offroad": floor} if has_ground_truth(mask) else {})
+    if note:  # a split without ground truth has no off-road floor either
+        keep = has_ground_truth(mask)
+        summary = {n: v for n, v in summary.items() if keep or "floor" not in n}
+        summary["metrics_note"] = note
     index = pd.Index([str(s["sample_id"]) for s in dataset.samples], name="sample_id")
     if index.has_duplicates:
         dup = index[index.duplicated()][0]

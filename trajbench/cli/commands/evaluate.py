@@ -66,6 +66,7 @@ def register(app: typer.Typer) -> None:
             "offroad_floor",
             "offroad_floor_per_location",
             "offroad_note",
+            "metrics_note",
         )
         summary = {key: result[key] for key in keys if key in result}
         typer.echo(json.dumps(summary, indent=2, sort_keys=True))

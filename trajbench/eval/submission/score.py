@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from trajbench.core.errors import ConfigError
+from trajbench.core.errors import ConfigError, DataError
 from trajbench.eval.metrics import METRIC_CONVENTIONS
 from trajbench.eval.submission.av2 import score_av2
 from trajbench.eval.submission.nuscenes import score_nuscenes
@@ -40,6 +40,11 @@ def score_file(
     :func:`score_av2`), with each metric's convention and where the truth came from."""
     chosen = submission_format(path, fmt)
     truth = GroundTruth.from_shards(shards, split)
+    if not truth.mask.any():
+        raise DataError(
+            f"{truth.where}: the split has no ground truth (every target's future is masked, "
+            "as in AV2's test split); nothing to score against"
+        )
     scores = score_nuscenes(path, truth) if chosen == "nuscenes" else score_av2(path, truth)
     scores["file"] = str(path)
     scores["shards"] = str(Path(shards).resolve())
