@@ -188,8 +188,19 @@ def test_trained_run_submission_scores_as_av2(work: Path) -> None:
 def test_test_split_exports_and_score_refuses_it(work: Path) -> None:
     shards, run = work / "shards-focal", work / "cv-test"
     out = json.loads(
-        ok("evaluate", "--baseline", "constant_velocity", "--shards", str(shards),
-           "--split", "test", "--out", str(run), "--k", str(K))  # fmt: skip
+        ok(
+            "evaluate",
+            "--baseline",
+            "constant_velocity",
+            "--shards",
+            str(shards),
+            "--split",
+            "test",
+            "--out",
+            str(run),
+            "--k",
+            str(K),
+        )  # fmt: skip
     )
     assert out["metrics"] == {} and "no ground-truth future" in out["metrics_note"]
     submission = work / "test.parquet"

@@ -183,3 +183,43 @@ def test_distinct_modes_score_as_the_devkit(evaluated, devkit, tmp_path: Path) -
         assert abs(ours[f"minFDE_{k}"] - theirs["MinFDEK"][position]) < TOL
         assert abs(ours[f"MR_nuscenes_{k}"] - theirs["MissRateTopK_2"][position]) < TOL
     assert ours["minADE_10"] < ours["minADE_1"]
+
+
+def test_a_trained_run_exports_and_scores_as_the_devkit(dataroot, devkit, tmp_path) -> None:
+    """A Traj-LLM ``tiny`` run trained two steps through the CLI: distinct modes with
+    distinct probabilities; its export scores as the devkit, ``score`` and ``evaluate``.
+    (The dataroot has one split: the run trains on it; the point is the file, not a score.)"""
+    shards, run, submission = tmp_path / "shards", tmp_path / "tiny", tmp_path / "tiny.json"
+    mp = pytest.MonkeyPatch()
+    try:
+        for args in (
+            ["convert", str(dataroot), "--out", str(shards), "--split", SPLIT, "--no-progress"],
+            ["train", "--shards", str(shards), "--out", str(run), "--k", str(K),
+             "--steps", "2", "--batch-size", "4", "--threads", "1", "--max-agents", "8",
+             "--max-lanes", "16", "--select-split", "none", "--eval-every", "2",
+             "--train-split", SPLIT, "--report-split", SPLIT, "--quiet"],
+            ["evaluate", "--run", str(run), "--split", SPLIT],
+            ["export", "--run", str(run), "--split", SPLIT, "--format", "nuscenes",
+             "--out", str(submission)],
+        ):  # fmt: skip
+            mp.setattr(sys, "argv", ["trajbench", *args])
+            try:
+                app()
+            except SystemExit as done:
+                assert done.code in (0, None), args
+    finally:
+        mp.undo()
+    records = json.loads(submission.read_text())
+    assert all(len(set(r["probabilities"])) == K for r in records)
+    theirs = devkit(records)
+    ours = score_file(submission, shards, SPLIT)["metrics"]
+    evaluated_metrics = json.loads((run / f"metrics_{SPLIT}.json").read_text())["metrics"]
+    for position, k in enumerate((1, 5)):
+        for devkit_name, name in (
+            ("MinADEK", "minADE"),
+            ("MinFDEK", "minFDE"),
+            ("MissRateTopK_2", "MR_nuscenes"),
+        ):
+            assert abs(ours[f"{name}_{k}"] - theirs[devkit_name][position]) < TOL, (name, k)
+            assert abs(evaluated_metrics[f"{name}_{k}"] - theirs[devkit_name][position]) < TOL
+    assert ours["minADE_5"] < ours["minADE_1"]

@@ -127,12 +127,19 @@ def export_arrays(
     }
 
 
+def run_files(run_dir: Path, split: str) -> tuple[Path, Path]:
+    """(predictions, metrics) files of ``split`` in an evaluated run: the one place that
+    knows evaluate's output names."""
+    return run_dir / f"predictions_{split}.parquet", run_dir / f"metrics_{split}.json"
+
+
 def run_shards(run_dir: Path, split: str) -> Path:
     """The shard folder a run's ``metrics_<split>.json`` was evaluated on."""
-    metrics = schema.read_json(run_dir / f"metrics_{split}.json", "run metrics")
+    _, path = run_files(run_dir, split)
+    metrics = schema.read_json(path, "run metrics")
     shards = metrics.get("provenance", {}).get("shards") if isinstance(metrics, dict) else None
     if not shards:
-        raise DataError(f"{run_dir / f'metrics_{split}.json'}: no provenance.shards; pass --shards")
+        raise DataError(f"{path}: no provenance.shards; pass --shards")
     return Path(shards)
 
 
@@ -143,7 +150,7 @@ def export_run(
     run_dir = Path(run_dir)
     if fmt not in FORMATS:
         raise ConfigError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}")
-    path = run_dir / f"predictions_{split}.parquet"
+    path, _ = run_files(run_dir, split)
     sample_ids, traj, probs = read_predictions(path)
     root = Path(shards) if shards is not None else run_shards(run_dir, split)
     truth = GroundTruth.from_shards(root, split)
