@@ -126,3 +126,76 @@ def test_cli_refuses_a_bootstrap_count_below_100_before_training(
     assert exit_info.value.code == 2
     assert "bootstrap count must be >= 100" in capsys.readouterr().err
     assert not (out / "runs").exists()
+
+
+# --------------------------------------------------------------------------- scene level
+
+
+def test_scene_level_hand_computed_unequal_scenes() -> None:
+    # scene "a": one sample of 0; scene "b": three samples of 4, constant inside each
+    # scene, so only the scene draw matters. Two scenes drawn with replacement:
+    # aa -> 0, ab / ba -> (0 + 3 * 4) / 4 = 3 (the mean over samples, not over scenes,
+    # which would give 2), bb -> 4; probabilities 1/4, 1/2, 1/4. Estimate 12 / 4 = 3.
+    values = np.array([0.0, 4.0, 4.0, 4.0])
+    scenes = ["a", "b", "b", "b"]
+    means = resample_means(values, 4000, seed=3, scenes=scenes)
+    assert set(np.round(means, 12)) == {0.0, 3.0, 4.0}
+    share = {v: float(np.mean(np.isclose(means, v))) for v in (0.0, 3.0, 4.0)}
+    assert share[0.0] == pytest.approx(0.25, abs=0.03)
+    assert share[3.0] == pytest.approx(0.50, abs=0.03)
+    assert share[4.0] == pytest.approx(0.25, abs=0.03)
+    interval = bootstrap_mean(values, 4000, seed=3, scenes=scenes)
+    assert (interval.estimate, interval.low, interval.high) == (3.0, 0.0, 4.0)
+    assert interval.scenes == 2 and interval.samples == 4
+    assert interval.to_dict()["scenes"] == 2
+
+
+def test_scene_level_within_one_scene_is_the_sample_bootstrap() -> None:
+    # one scene of two samples [0, 2]: the scene draw is always that scene, the two
+    # draws inside it give means 0, 1, 2 with probabilities 1/4, 1/2, 1/4
+    means = resample_means([0.0, 2.0], 4000, seed=1, scenes=["x", "x"])
+    assert set(np.round(means, 12)) == {0.0, 1.0, 2.0}
+    assert float(np.mean(means == 1.0)) == pytest.approx(0.5, abs=0.03)
+
+
+def test_all_spread_between_scenes() -> None:
+    # 4 scenes of 50 samples, every sample of scene c equal to c: no spread inside a
+    # scene. The sample-level interval sees 200 "independent" samples and is narrow;
+    # the scene-level one is the bootstrap of 4 scene means and is wide.
+    scene_values = np.array([0.0, 1.0, 2.0, 3.0])
+    values = np.repeat(scene_values, 50)
+    scenes = np.repeat(["s0", "s1", "s2", "s3"], 50)
+    by_sample = bootstrap_mean(values, 2000, seed=0)
+    by_scene = bootstrap_mean(values, 2000, seed=0, scenes=scenes)
+    assert by_sample.estimate == by_scene.estimate == 1.5
+    assert by_sample.scenes is None and by_scene.scenes == 4
+    # sample level: std of the mean ~ sqrt(1.25 / 200) = 0.079, 95 % half width ~0.16
+    assert by_sample.high - by_sample.low < 0.4
+    # scene level: every resampled mean is a mean of 4 scene values (a multiple of 1/4)
+    means = resample_means(values, 2000, seed=0, scenes=scenes)
+    assert np.allclose(means * 4, np.round(means * 4))
+    # std of the mean of 4 draws ~ sqrt(1.25 / 4) = 0.56: the interval spans >= 1.5 m
+    assert by_scene.high - by_scene.low >= 1.5
+    assert by_scene.low <= 0.75 and by_scene.high >= 2.25
+
+
+def test_paired_scene_level_uses_one_draw_for_both() -> None:
+    # the variant is the reference plus 1 in scene "a" and plus 3 in scene "b" (equal
+    # sizes): the difference lives between scenes only, d in {1 (aa), 2 (ab), 3 (bb)}
+    rng = np.random.default_rng(5)
+    reference = rng.normal(size=(2, 6))
+    shift = np.array([1.0, 1.0, 1.0, 3.0, 3.0, 3.0])
+    scenes = ["a", "a", "a", "b", "b", "b"]
+    interval = paired_bootstrap(reference + shift, reference, 1000, seed=2, scenes=scenes)
+    means = resample_means(shift[None, :], 1000, seed=2, scenes=scenes)
+    assert set(np.round(means, 12)) == {1.0, 2.0, 3.0}
+    assert interval.estimate == pytest.approx(2.0)
+    assert (interval.low, interval.high) == pytest.approx((1.0, 3.0))
+    assert interval.excludes_zero and interval.scenes == 2 and interval.seeds == 2
+
+
+def test_scene_labels_must_match_the_samples() -> None:
+    with pytest.raises(ValueError, match="one label per sample"):
+        bootstrap_mean([1.0, 2.0, 3.0], 100, scenes=["a", "b"])
+    with pytest.raises(ValueError, match="missing label"):
+        bootstrap_mean([1.0, 2.0], 100, scenes=["a", None])
