@@ -16,7 +16,8 @@ Per-sample columns (pandas, index ``sample_id``, in split order), for each k in 
 - ``MR_endpoint_k``: 1.0 iff the minFDE mode's final error > 2 m;
 - ``brier_minFDE_k``: minFDE_k + (1 - p~_best)^2;
 
-plus ``location`` and, when every location has ``maps/<location>.drivable.wkb``,
+plus ``location``, ``scene_name`` (the scene the sample was cut from: the unit of the
+scene-level bootstrap) and, when every location has ``maps/<location>.drivable.wkb``,
 ``offroad`` (the fraction of the K modes not entirely inside the drivable area) and
 ``gt_offroad`` (1.0 iff the ground-truth future itself leaves it: the off-road
 *floor*, which an incomplete map makes non-zero).
@@ -62,7 +63,8 @@ class EvalResult:
 
     ``metrics``: dataset means of :func:`~trajbench.eval.split_metrics.split_metrics`
     (``{name}_{k}``, k in ``ks``). ``per_sample``: one row per sample (``sample_id``),
-    the same columns plus ``location`` and, when maps exist, ``offroad`` / ``gt_offroad``.
+    the same columns plus ``location``, ``scene_name`` and, when maps exist, ``offroad`` /
+    ``gt_offroad``.
     ``offroad``: the summary of :func:`offroad_summary`. ``trajectories`` [N, K, F, 2]
     (batch frame) and ``probabilities`` [N, K] as predicted (not re-ranked).
     """
@@ -227,7 +229,10 @@ def evaluate_dataset(
     per_sample, note = split_metrics(traj, prob, future, mask, ks, dataset.grid)
     # the dataset value is the plain mean of the per-sample one (= compute_metrics)
     metrics = {n: float(np.mean(v)) for n, v in per_sample.items()}
-    columns: dict[str, Any] = {"location": [str(s["location"]) for s in dataset.samples]}
+    columns: dict[str, Any] = {
+        "location": [str(s["location"]) for s in dataset.samples],
+        "scene_name": [str(s["scene_name"]) for s in dataset.samples],
+    }
     columns.update(per_sample)
     summary: dict[str, Any] = {}
     if offroad:

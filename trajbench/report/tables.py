@@ -14,6 +14,11 @@ Intervals (:mod:`trajbench.eval.bootstrap`):
   per-sample errors against the full model's, seed s paired with seed s and sample i
   with sample i;
 - a few-shot point: :func:`~trajbench.eval.bootstrap.bootstrap_mean` of its per-sample errors.
+
+Both resample scenes, the samples within each and the seeds (``level="scenes"``) when
+the reference's per-sample frame records each sample's ``scene_name``, else samples and
+seeds; ``level="samples"`` asks for the two-level interval on purpose (the secondary,
+sample-level column). :func:`interval_scope` says which one a table's intervals are.
 """
 
 from __future__ import annotations
@@ -66,9 +71,28 @@ def metric_columns(k: int) -> list[Column]:
     return columns
 
 
-def delta_columns(k: int) -> list[Column]:
-    """``Δ minADE_K`` / ``Δ minFDE_K`` against the full model, with 95 % intervals."""
+def delta_columns(k: int, sample_level: bool = False) -> list[Column]:
+    """``Δ minADE_K`` / ``Δ minFDE_K`` against the full model, with 95 % intervals
+    (scene-level where scenes are recorded); ``sample_level`` adds the secondary
+    sample-level interval of Δ minADE_K (key ``delta_minADE_K_samples``)."""
+    secondary = [
+        Column(
+            f"delta_minADE_{k}_samples",
+            f"Δ minADE_{k} [95% CI, samples only]",
+            rf"$\Delta$minADE$_{{{k}}}$ [95\% CI, samples]",
+            kind="interval",
+        )
+    ]
+    top_mode = [
+        Column(
+            "delta_minADE_1",
+            "Δ minADE_1 vs Traj-LLM [95% CI]",
+            r"$\Delta$minADE$_{1}$ [95\% CI]",
+            kind="interval",
+        )
+    ]
     return [
+        *(top_mode if int(k) != 1 else []),
         Column(
             f"delta_minADE_{k}",
             f"Δ minADE_{k} vs Traj-LLM [95% CI]",
@@ -81,6 +105,21 @@ def delta_columns(k: int) -> list[Column]:
             rf"$\Delta$minFDE$_{{{k}}}$ [95\% CI]",
             kind="interval",
         ),
+        *(secondary if sample_level else []),
+    ]
+
+
+def mean_interval_columns(k: int) -> list[Column]:
+    """``minADE_1 [95% CI]`` and ``minADE_K [95% CI]`` (keys ``ci_minADE_1``,
+    ``ci_minADE_K``): the row's mean with its bootstrap interval."""
+    return [
+        Column(
+            f"ci_minADE_{kk}",
+            f"minADE_{kk} [95% CI]",
+            rf"minADE$_{{{kk}}}$ [95\% CI]",
+            rank=False,
+        )
+        for kk in sorted({1, int(k)})
     ]
 
 
@@ -117,12 +156,26 @@ def _frames(results: Sequence[Any]) -> tuple[list[int | None], list[pd.DataFrame
     return [_seed(r) for r in ordered], [_frame(r.per_sample) for r in ordered]
 
 
+SCENE_COLUMN = "scene_name"
+LEVELS = ("scenes", "samples")
+
+
+def _scenes_of(frame: pd.DataFrame, order: pd.Index, level: str) -> Any:
+    """Scene labels of ``order``'s samples for the scene level (None: sample level)."""
+    if level not in LEVELS:
+        raise ValueError(f"level must be one of {LEVELS}, got {level!r}")
+    if level == "samples" or SCENE_COLUMN not in frame.columns:
+        return None
+    return frame[SCENE_COLUMN].reindex(order).astype(str).to_numpy()
+
+
 def delta_interval(
     candidate: Sequence[Any],
     reference: Sequence[Any],
     column: str,
     resamples: int = DEFAULT_RESAMPLES,
     seed: int = 0,
+    level: str = "scenes",
 ) -> Interval | None:
     """Paired-bootstrap interval of mean(candidate - reference) for one per-sample column.
 
@@ -144,20 +197,40 @@ def delta_interval(
     order = ref_frames[0].index
     e_ref = per_sample_matrix(ref_frames, column, where, order)
     e_cand = per_sample_matrix(cand_frames, column, where, order)
-    return paired_bootstrap(e_cand, e_ref, resamples, seed)
+    scenes = _scenes_of(ref_frames[0], order, level)
+    return paired_bootstrap(e_cand, e_ref, resamples, seed, scenes=scenes)
 
 
 def mean_interval(
-    results: Sequence[Any], column: str, resamples: int = DEFAULT_RESAMPLES, seed: int = 0
+    results: Sequence[Any],
+    column: str,
+    resamples: int = DEFAULT_RESAMPLES,
+    seed: int = 0,
+    level: str = "scenes",
 ) -> Interval | None:
-    """Two-level bootstrap interval of the mean of one per-sample column over the
-    results' seeds and samples; None when per-sample metrics are missing."""
+    """Bootstrap interval of the mean of one per-sample column over the results' seeds
+    and samples (and scenes, at ``level="scenes"`` when recorded); None when per-sample
+    metrics are missing."""
     found = _frames(results)
     if found is None:
         return None
-    return bootstrap_mean(
-        per_sample_matrix(found[1], column, f"per-sample {column}"), resamples, seed
-    )
+    frames = found[1]
+    values = per_sample_matrix(frames, column, f"per-sample {column}")
+    scenes = _scenes_of(frames[0], frames[0].index, level)
+    return bootstrap_mean(values, resamples, seed, scenes=scenes)
+
+
+def interval_scope(intervals: Iterable[Any], resamples: int, seed: int) -> str:
+    """What a table's intervals resample, for its notes: ``1000 resamples of the 8
+    scenes, the samples within each and the seeds`` (the scene count from the
+    intervals; samples and seeds where none records scenes)."""
+    scenes = sorted({i.scenes for i in intervals if isinstance(i, Interval) and i.scenes})
+    if not scenes:
+        what = "samples and seeds (no scene recorded per sample: samples taken as independent)"
+    else:
+        count = " or ".join(str(n) for n in scenes)
+        what = f"the {count} scenes, the samples within each drawn scene and the seeds"
+    return f"{resamples} resamples of {what}, generator seed {seed}"
 
 
 def offroad_floor(results: Iterable[Any]) -> dict[str, float] | None:
@@ -291,8 +364,10 @@ __all__ = [
     "delta_columns",
     "delta_interval",
     "frames_of",
+    "interval_scope",
     "mean_interval",
     "metric_columns",
+    "mean_interval_columns",
     "metric_keys",
     "offroad_floor",
     "offroad_note",

@@ -136,6 +136,8 @@ def register(app: typer.Typer) -> None:
         ),
         bootstrap: o.Bootstrap = 1000,
         bootstrap_seed: o.BootstrapSeed = 0,
+        folds: o.Folds = None,
+        fold_seed: o.FoldSeed = 0,
         report_checkpoint: o.ReportCheckpoint = "selected",
         no_progress: o.NoProgress = False,
     ) -> None:
@@ -145,6 +147,7 @@ def register(app: typer.Typer) -> None:
         Tables V/VI (one per K) as Markdown, CSV, JSON and LaTeX under OUT/tables."""
         from trajbench.core.io import output_lock
         from trajbench.harness.sweep import VARIANTS, AblationConfig, print_outcome, run_ablation
+        from trajbench.harness.sweep.folds import FoldSettings
 
         settings = settings_from_options(
             training,
@@ -167,6 +170,7 @@ def register(app: typer.Typer) -> None:
             learned_baselines=(() if no_lstm else ("lstm",)) + (("lstm_cv",) if lstm_cv else ()),
             bootstrap=bootstrap,
             bootstrap_seed=bootstrap_seed,
+            folds=FoldSettings(folds, fold_seed),
         )
         console = Console()
         with output_lock(settings.out, "ablate"):  # one sweep per output folder

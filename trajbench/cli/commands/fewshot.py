@@ -40,6 +40,8 @@ def register(app: typer.Typer) -> None:
         no_full: bool = typer.Option(False, "--no-full", help="Skip the 100 % reference run."),
         bootstrap: o.Bootstrap = 1000,
         bootstrap_seed: o.BootstrapSeed = 0,
+        folds: o.Folds = None,
+        fold_seed: o.FoldSeed = 0,
         report_checkpoint: o.ReportCheckpoint = "selected",
         no_progress: o.NoProgress = False,
     ) -> None:
@@ -49,6 +51,7 @@ def register(app: typer.Typer) -> None:
         ratio (PNG and SVG) for each K."""
         from trajbench.core.io import output_lock
         from trajbench.harness.sweep import FewshotConfig, parse_ratios, print_outcome, run_fewshot
+        from trajbench.harness.sweep.folds import FoldSettings
 
         parsed = parse_ratios(ratios, step)
         settings = settings_from_options(
@@ -69,6 +72,7 @@ def register(app: typer.Typer) -> None:
             budget=budget,
             bootstrap=bootstrap,
             bootstrap_seed=bootstrap_seed,
+            folds=FoldSettings(folds, fold_seed),
         )
         console = Console()
         with output_lock(settings.out, "fewshot"):  # one sweep per output folder

@@ -59,6 +59,19 @@ BootstrapSeed = Annotated[
     int, typer.Option("--bootstrap-seed", help="Seed of the bootstrap's random generator.")
 ]
 NoProgress = Annotated[bool, typer.Option("--no-progress", help="No progress bars.")]
+Folds = Annotated[
+    int | None,
+    typer.Option(
+        "--folds",
+        help="Scene-fold cross-validation: split the scenes of the train, selection and "
+        "report splits into N seeded folds; each fold trains on the other scenes (one of "
+        "them held apart for checkpoint selection, none with --select-split none) and is "
+        "reported on its own; the tables pool the folds and resample the scenes.",
+    ),
+]
+FoldSeed = Annotated[
+    int, typer.Option("--fold-seed", help="Seed of the scene permutation that makes the folds.")
+]
 ReportCheckpoint = Annotated[
     str,
     typer.Option(

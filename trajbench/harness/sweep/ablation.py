@@ -4,7 +4,7 @@ evaluated, the other baselines on the same split, and Tables V / VI."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +13,8 @@ from rich.console import Console
 from trajbench import report
 from trajbench.core.errors import ConfigError
 from trajbench.eval import provenance as prov
-from trajbench.eval.bootstrap import check_resamples
+from trajbench.eval.bootstrap import Interval, check_resamples
+from trajbench.harness.sweep import folds
 from trajbench.harness.sweep.baseline_eval import (
     BaselineResult,
     _check_baselines,
@@ -21,6 +22,7 @@ from trajbench.harness.sweep.baseline_eval import (
     evaluate_baselines,
 )
 from trajbench.harness.sweep.describe import make_provenance, trainable_parameters
+from trajbench.harness.sweep.folds import FoldSettings
 from trajbench.harness.sweep.runs import Runner, execute_runs
 from trajbench.harness.sweep.settings import (
     DEFAULT_LEARNED_BASELINES,
@@ -53,6 +55,7 @@ class AblationConfig:
     learned_baselines: tuple[str, ...] = DEFAULT_LEARNED_BASELINES
     bootstrap: int = 1000  # resamples of every interval (>= 100)
     bootstrap_seed: int = 0
+    folds: FoldSettings = field(default_factory=FoldSettings)  # --folds / --fold-seed
 
 
 def ablation_table(
@@ -63,15 +66,19 @@ def ablation_table(
     provenance: prov.Provenance,
     variants: Sequence[str] = VARIANTS,
     bootstrap: BootstrapSettings | None = None,
+    extra_notes: Sequence[str] = (),
 ) -> Table:
     """Table V (K=5) / VI (K=10): variants, the learned baselines, then the others.
 
     Measured columns: minADE / minFDE / MR_k (nuScenes) / MR_k (endpoint) at k = 1 and
-    K (mean ± std over seeds), the convergence flag, and for every row but Traj-LLM
-    ``Δ vs Traj-LLM [95% CI]`` of minADE_K and minFDE_K: the paired two-level bootstrap
-    of :func:`trajbench.eval.bootstrap.paired_bootstrap` (seeds paired by value, samples by
+    K (mean ± std over seeds), the convergence flag, minADE_1 and minADE_K with their
+    95 % bootstrap intervals, and for every row but Traj-LLM ``Δ vs Traj-LLM [95% CI]``
+    of minADE_1, minADE_K and minFDE_K: the paired bootstrap of
+    :func:`trajbench.eval.bootstrap.paired_bootstrap` (scenes, samples within them and
+    seeds where the per-sample metrics record scenes; seeds paired by value, samples by
     id; a baseline's one deterministic row is broadcast over the seeds), marked with a
-    dagger where the interval excludes zero. Off-road (with its ground-truth floor in
+    dagger where the interval excludes zero; beside scene-level ones, the sample-level
+    interval of Δ minADE_K as a labelled secondary column. Off-road (with its ground-truth floor in
     the notes) when the data has maps. Then the paper's published numbers."""
     boot = bootstrap or BootstrapSettings()
     published = report.published_ablation(k)
@@ -81,14 +88,22 @@ def ablation_table(
     ]
 
     def deltas(chosen: Sequence[Any]) -> dict[str, Any]:
-        if not full_runs or chosen is full_runs:
-            return {}
-        return {
-            f"delta_{m}_{k}": tables.delta_interval(
-                chosen, full_runs, f"{m}_{k}", boot.resamples, boot.seed
+        cells: dict[str, Any] = {
+            f"ci_minADE_{kk}": tables.mean_interval(
+                chosen, f"minADE_{kk}", boot.resamples, boot.seed
             )
-            for m in ("minADE", "minFDE")
+            for kk in sorted({1, k})
         }
+        if not full_runs or chosen is full_runs:
+            return cells
+        for key in sorted({"minADE_1", f"minADE_{k}", f"minFDE_{k}"}):
+            cells[f"delta_{key}"] = tables.delta_interval(
+                chosen, full_runs, key, boot.resamples, boot.seed
+            )
+        cells[f"delta_minADE_{k}_samples"] = tables.delta_interval(
+            chosen, full_runs, f"minADE_{k}", boot.resamples, boot.seed, level="samples"
+        )
+        return cells
 
     keys = [*tables.metric_keys(k), "offroad_rate"]
     rows: list[Row] = []
@@ -150,6 +165,14 @@ def ablation_table(
         cells.update({m: base.metrics.get(m) for m in keys})
         cells.update(deltas([base]))
         rows.append(Row(cells, rank=not base.oracle))
+    main_intervals = [
+        v
+        for r in rows
+        for key, v in r.cells.items()
+        if isinstance(v, Interval) and not key.endswith("_samples")
+    ]
+    scene_level = any(v.scenes for v in main_intervals)
+    scope = tables.interval_scope(main_intervals, boot.resamples, boot.seed)
     columns = [
         Column("model", "Model", kind="text", group=""),
         Column("llm", "LLM", kind="check", group=""),
@@ -159,8 +182,10 @@ def ablation_table(
         Column("seeds", "Seeds", kind="int", group=""),
         Column("converged", "Converged", kind="text", group=""),
         *tables.metric_columns(k),
+        *tables.mean_interval_columns(k),
         *_offroad_columns(rows),
-        *(tables.delta_columns(k) if full_runs else []),  # no full model: no differences
+        # no full model: no differences; the sample-level column beside scene-level ones
+        *(tables.delta_columns(k, sample_level=scene_level) if full_runs else []),
         *_published_columns(k),
         Column("paper_params", "paper params", "Params", kind="params", group="published"),
     ]
@@ -171,11 +196,20 @@ def ablation_table(
         tables.MR_NOTE,
         "Measured: mean ± sample std over seeds (no spread with one seed). "
         "LLM / LoRA / Lane: the components each variant keeps in this code.",
+        f"minADE [95% CI]: the row's mean over seeds and samples with its 95 % bootstrap "
+        f"interval ({scope}).",
         (
             f"Δ vs Traj-LLM: the row's mean minus the full model's on the same samples, with the "
-            f"95 % paired-bootstrap interval ({boot.resamples} resamples of seeds and samples, "
-            f"generator seed {boot.seed}); a baseline's single deterministic row is paired with "
-            "every seed. '-': no per-sample metrics to resample."
+            f"95 % paired-bootstrap interval ({scope}; the same draws for both rows); a "
+            "baseline's single deterministic row is paired with every seed. '-': no per-sample "
+            "metrics to resample."
+            + (
+                f" Δ minADE_{k} [95% CI, samples only]: the same difference with the samples "
+                "resampled as if independent (no scene level), for comparison: narrower, and "
+                "not a statement about new scenes."
+                if scene_level
+                else ""
+            )
             if full_runs
             else "No Δ columns: the full model is not among the variants."
         ),
@@ -184,6 +218,7 @@ def ablation_table(
         "not comparable to measurements on other data. The paper prints no Lane mark for "
         "w/o LoRA, though its text keeps the lane module in that variant.",
         "An oracle sees the future and is shown for scale only.",
+        *extra_notes,
     ]
     floor = tables.offroad_floor([*full_runs, *runs, *[b for b in baselines if b.k == k]])
     return study_table(
@@ -198,23 +233,20 @@ def ablation_table(
     )
 
 
-def run_ablation(
-    config: AblationConfig, runner: Runner | None = None, console: Console | None = None
-) -> SweepOutcome:
-    """Train/evaluate every variant x K x seed (+ learned baselines), evaluate the other
-    baselines on the same val split, and write Tables V/VI for each K."""
-    console = console or Console()
-    boot = BootstrapSettings(check_resamples(config.bootstrap), int(config.bootstrap_seed))
-    settings, train_split, val_split = _prepare(config.settings)
+def _check_ablation(config: AblationConfig) -> tuple[str, ...]:
+    """Variants, learned baselines and baselines checked; returns the baselines' names."""
     unknown = sorted(set(config.variants) - set(VARIANTS))
     if unknown or not config.variants:
         raise ConfigError(f"variants must be among {VARIANTS}, got {list(config.variants)}")
-    learned = tuple(config.learned_baselines)
-    unknown = sorted(set(learned) - set(LEARNED_BASELINES))
+    unknown = sorted(set(config.learned_baselines) - set(LEARNED_BASELINES))
     if unknown:
         raise ConfigError(f"unknown learned baselines {unknown}; known: {LEARNED_BASELINES}")
     baseline_names = default_baselines() if config.baselines is None else tuple(config.baselines)
     _check_baselines(baseline_names)
+    return baseline_names
+
+
+def _ablation_specs(config: AblationConfig, settings: SweepSettings) -> list[RunSpec]:
     specs = [
         RunSpec("trajllm", v, k, 1.0, s)
         for v in VARIANTS
@@ -222,31 +254,97 @@ def run_ablation(
         for k in settings.ks
         for s in settings.seeds
     ]
-    specs += [
-        RunSpec(m, "full", k, 1.0, s) for m in learned for k in settings.ks for s in settings.seeds
+    return specs + [
+        RunSpec(m, "full", k, 1.0, s)
+        for m in config.learned_baselines
+        for k in settings.ks
+        for s in settings.seeds
     ]
-    runs = execute_runs(specs, settings, runner, console)
+
+
+def run_ablation(
+    config: AblationConfig, runner: Runner | None = None, console: Console | None = None
+) -> SweepOutcome:
+    """Train/evaluate every variant x K x seed (+ learned baselines), evaluate the other
+    baselines on the same val split, and write Tables V/VI for each K. With
+    ``config.folds.count``: the same in every scene fold
+    (:mod:`~trajbench.harness.sweep.folds`), the tables pooled over the folds."""
+    console = console or Console()
+    boot = BootstrapSettings(check_resamples(config.bootstrap), int(config.bootstrap_seed))
+    if config.folds.count is not None:
+        return _run_ablation_folds(config, boot, runner, console)
+    settings, train_split, val_split = _prepare(config.settings)
+    baseline_names = _check_ablation(config)
+    runs = execute_runs(_ablation_specs(config, settings), settings, runner, console)
     baselines = evaluate_baselines(baseline_names, settings, console, split=val_split)
     provenance = make_provenance(settings, train_split, val_split, runs=runs)
-    outcome = SweepOutcome(runs=runs)
-    tables_dir = Path(settings.out) / "tables"
+    return _write_ablation(config, settings, runs, runs, baselines, provenance, boot, ())
+
+
+def _run_ablation_folds(
+    config: AblationConfig, boot: BootstrapSettings, runner: Runner | None, console: Console
+) -> SweepOutcome:
+    """Every fold's ablation, then Tables V/VI over the pooled folds."""
+    plan, fold_settings = folds.prepare_folds(config.settings, config.folds)
+    baseline_names = _check_ablation(config)
+    source, train_split, val_split = _prepare(config.settings)
+    prepared = [_prepare(s)[0] for s in fold_settings]  # every fold checked before any run
+    runs_by_fold: list[list[RunResult]] = []
+    baselines_by_fold: list[list[BaselineResult]] = []
+    for fold, settings in zip(plan.folds, prepared, strict=True):
+        console.print(fold.describe(), markup=False, highlight=False)
+        runs = execute_runs(_ablation_specs(config, settings), settings, runner, console)
+        runs_by_fold.append(folds.tag_runs(runs, fold))
+        split = str(settings.val_split)
+        baselines_by_fold.append(evaluate_baselines(baseline_names, settings, console, split=split))
+    out = Path(config.settings.out)
+    pooled = folds.pool_runs(runs_by_fold, out, plan)
+    every_run = [r for runs in runs_by_fold for r in runs]
+    provenance = make_provenance(source, train_split, val_split, plan.provenance(), runs=every_run)
+    pooled_baselines = folds.pool_baselines(baselines_by_fold, out, plan)
+    return _write_ablation(
+        config, prepared[0], pooled, every_run, pooled_baselines, provenance, boot, plan.notes()
+    )
+
+
+def _write_ablation(
+    config: AblationConfig,
+    settings: SweepSettings,
+    runs: Sequence[RunResult],
+    recorded: Sequence[RunResult],
+    baselines: Sequence[BaselineResult],
+    provenance: prov.Provenance,
+    boot: BootstrapSettings,
+    notes: Sequence[str],
+) -> SweepOutcome:
+    """Tables V/VI of ``runs`` under ``config.settings.out`` and the runs file of
+    ``recorded`` (the same runs, or every fold's)."""
+    outcome = SweepOutcome(runs=list(recorded))
+    tables_dir = Path(config.settings.out) / "tables"
     for k in settings.ks:
         parameters: dict[str, int | None] = {}
         for variant in config.variants:
-            recorded = [
+            found = [
                 r.trainable_parameters
                 for r in runs
                 if r.spec.model == "trajllm" and r.spec.variant == variant and r.spec.k == k
             ]
             parameters[variant] = (
-                recorded[0]
-                if recorded and recorded[0] is not None
+                found[0]
+                if found and found[0] is not None
                 else trainable_parameters(RunSpec("trajllm", variant, k, 1.0, 0), settings)
             )
         table = ablation_table(
-            k, runs, baselines, parameters, provenance, variants=config.variants, bootstrap=boot
+            k,
+            runs,
+            baselines,
+            parameters,
+            provenance,
+            variants=config.variants,
+            bootstrap=boot,
+            extra_notes=notes,
         )
         outcome.tables[table.name] = report.write_table(table, tables_dir)
-    outcome.runs_file = Path(settings.out) / "ablation_runs.json"
-    write_runs(outcome.runs_file, runs, baselines)
+    outcome.runs_file = Path(config.settings.out) / "ablation_runs.json"
+    write_runs(outcome.runs_file, recorded, baselines)
     return outcome

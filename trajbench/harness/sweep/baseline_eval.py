@@ -17,7 +17,7 @@ from trajbench import report
 from trajbench.core.errors import ConfigError
 from trajbench.eval import evaluation
 from trajbench.harness.options import MAX_AGENTS, MAX_LANES
-from trajbench.harness.sweep.runs import pick_metrics
+from trajbench.harness.sweep.runs import has_scenes, pick_metrics
 from trajbench.harness.sweep.settings import LEARNED_BASELINES, METRICS, SweepSettings
 from trajbench.schema import atomic_write_json
 
@@ -122,7 +122,7 @@ def evaluate_baselines(
             )
             per_sample = path.with_suffix(".per_sample.parquet")
             cached = json.loads(path.read_text()) if path.is_file() else None
-            if cached and cached.get("data") == data_key and per_sample.is_file():
+            if cached and cached.get("data") == data_key and has_scenes(per_sample):
                 metrics = {m: float(v) for m, v in cached["metrics"].items()}
             else:
                 if console and settings.progress:

@@ -4,7 +4,7 @@ the full reported split, Tables VII / VIII and the few-shot curves."""
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -17,8 +17,10 @@ from trajbench.data import nested_subset
 from trajbench.eval import provenance as prov
 from trajbench.eval.bootstrap import check_resamples
 from trajbench.harness.options import fewshot_steps
+from trajbench.harness.sweep import folds
 from trajbench.harness.sweep.baseline_eval import BaselineResult, evaluate_baselines
 from trajbench.harness.sweep.describe import make_provenance
+from trajbench.harness.sweep.folds import FoldSettings
 from trajbench.harness.sweep.runs import Runner, execute_runs
 from trajbench.harness.sweep.settings import (
     VARIANT_LABELS,
@@ -52,6 +54,7 @@ class FewshotConfig:
     bootstrap: int = 1000  # resamples of every band (>= 100)
     bootstrap_seed: int = 0
     reference_baseline: str | None = "constant_velocity"  # drawn as a horizontal line
+    folds: FoldSettings = field(default_factory=FoldSettings)  # --folds / --fold-seed
 
 
 def _ratio_label(ratio: float) -> str:
@@ -62,9 +65,10 @@ def fewshot_table(
     k: int,
     runs: Sequence[RunResult],
     ratios: Sequence[float],
-    train_samples: Mapping[float, int],
+    train_samples: Mapping[float, int | str],
     provenance: prov.Provenance,
     bootstrap: BootstrapSettings | None = None,
+    extra_notes: Sequence[str] = (),
 ) -> Table:
     """Table VII (K=5) / VIII (K=10): one row per ratio, plus the 100 % reference.
 
@@ -100,7 +104,12 @@ def fewshot_table(
         rows.append(Row(cells, rank=not (ratio == 1.0 and extra_full)))
     columns = [
         Column("ratio", "Few-shot ratio", kind="text", group=""),
-        Column("train_samples", "Train samples", kind="int", group=""),
+        Column(
+            "train_samples",
+            "Train samples",
+            kind="text" if any(isinstance(n, str) for n in train_samples.values()) else "int",
+            group="",
+        ),
         Column("seeds", "Seeds", kind="int", group=""),
         Column("converged", "Converged", kind="text", group=""),
         *tables.metric_columns(k),
@@ -110,6 +119,7 @@ def fewshot_table(
         *_offroad_columns(rows),
         *_published_columns(k),
     ]
+    intervals = [r.cells.get(f"ci_minADE_{k}") for r in rows]
     number = {5: "VII", 10: "VIII"}.get(k)
     title = f"Few-shot study of Traj-LLM, K={k}" + (
         f" (the paper's Table {number})" if number else ""
@@ -120,11 +130,12 @@ def fewshot_table(
         "Each ratio trains on a nested seeded subset of the training split (for one seed the "
         "smaller subset lies inside the larger) and is evaluated on the same full split.",
         "Measured: mean ± sample std over seeds. The full-data row is a reference, not ranked.",
-        f"minADE_{k} [95% CI]: the mean over seeds and samples with its two-level bootstrap "
-        f"interval ({boot.resamples} resamples of seeds and samples, generator seed {boot.seed}); "
-        "the curves draw it as a band.",
+        f"minADE_{k} [95% CI]: the mean over seeds and samples with its bootstrap interval "
+        f"({tables.interval_scope(intervals, boot.resamples, boot.seed)}); the curves draw it "
+        "as a band.",
         tables.CONVERGED_NOTE,
         "Published columns: the paper's numbers (nuScenes, 50 epochs; 100 %: its Table I/II).",
+        *extra_notes,
     ]
     return study_table(
         f"fewshot_k{k}",
@@ -144,13 +155,34 @@ def _fewshot_run_steps(settings: SweepSettings, fraction: float, budget: str) ->
     return None if steps == settings.steps else steps
 
 
+def _fewshot_specs(
+    config: FewshotConfig, settings: SweepSettings, fractions: Sequence[float]
+) -> list[RunSpec]:
+    return [
+        RunSpec("trajllm", config.variant, k, f, s, _fewshot_run_steps(settings, f, config.budget))
+        for f in fractions
+        for k in settings.ks
+        for s in settings.seeds
+    ]
+
+
+def _train_samples(settings: SweepSettings, fractions: Sequence[float]) -> dict[float, int]:
+    n_train = split_size(Path(settings.shards), str(settings.train_split))
+    return {f: len(nested_subset(n_train, f, settings.seeds[0])) for f in fractions}
+
+
 def run_fewshot(
     config: FewshotConfig, runner: Runner | None = None, console: Console | None = None
 ) -> SweepOutcome:
     """Train on nested seeded fractions of the training split, evaluate on the full val
-    split, and write Tables VII/VIII and the curves for each K."""
+    split, and write Tables VII/VIII and the curves for each K. With
+    ``config.folds.count``: the same in every scene fold
+    (:mod:`~trajbench.harness.sweep.folds`), the tables pooled over the folds."""
     console = console or Console()
     boot = BootstrapSettings(check_resamples(config.bootstrap), int(config.bootstrap_seed))
+    plan = None
+    if config.folds.count is not None:
+        plan, fold_settings = folds.prepare_folds(config.settings, config.folds)
     settings, train_split, val_split = _prepare(config.settings)
     if config.variant not in VARIANTS:
         raise ConfigError(f"variant must be one of {VARIANTS}, got {config.variant!r}")
@@ -161,27 +193,52 @@ def run_fewshot(
         if not 0.0 < ratio <= 1.0:
             raise ConfigError(f"few-shot ratio {ratio:g} is outside (0, 1]")
     fractions = list(ratios) + ([1.0] if config.include_full and 1.0 not in ratios else [])
-    check_batches_fit(settings, fractions)  # before any run
-    n_train = split_size(Path(settings.shards), train_split)
-    train_samples = {f: len(nested_subset(n_train, f, settings.seeds[0])) for f in fractions}
-    specs = [
-        RunSpec("trajllm", config.variant, k, f, s, _fewshot_run_steps(settings, f, config.budget))
-        for f in fractions
-        for k in settings.ks
-        for s in settings.seeds
-    ]
-    runs = execute_runs(specs, settings, runner, console)
-    extra = {
-        "variant": VARIANT_LABELS[config.variant],
-        "subsets": f"nested, seeded by the run seed, of {n_train} {train_split} samples",
-    }
-    provenance = make_provenance(settings, train_split, val_split, extra, runs=runs)
-    reference = _fewshot_reference(config, settings, console, val_split)
-    outcome = SweepOutcome(runs=runs)
+    extra = {"variant": VARIANT_LABELS[config.variant]}
+    if plan is None:
+        check_batches_fit(settings, fractions)  # before any run
+        train_samples: Mapping[float, int | str] = _train_samples(settings, fractions)
+        runs = execute_runs(_fewshot_specs(config, settings, fractions), settings, runner, console)
+        n_train = split_size(Path(settings.shards), train_split)
+        extra["subsets"] = f"nested, seeded by the run seed, of {n_train} {train_split} samples"
+        provenance = make_provenance(settings, train_split, val_split, extra, runs=runs)
+        reference = _fewshot_reference(config, settings, console, val_split)
+        recorded = runs
+        notes: list[str] = []
+    else:
+        prepared = [_prepare(s)[0] for s in fold_settings]
+        for fold_setting in prepared:  # every fold checked before any run
+            check_batches_fit(fold_setting, fractions)
+        per_fold = [_train_samples(s, fractions) for s in prepared]
+        train_samples = {
+            f: "-".join(str(n) for n in sorted({c[f] for c in per_fold})) + " (per fold)"
+            for f in fractions
+        }
+        runs_by_fold: list[list[RunResult]] = []
+        references: list[list[BaselineResult]] = []
+        for fold, fold_setting in zip(plan.folds, prepared, strict=True):
+            console.print(fold.describe(), markup=False, highlight=False)
+            specs = _fewshot_specs(config, fold_setting, fractions)
+            runs_by_fold.append(
+                folds.tag_runs(execute_runs(specs, fold_setting, runner, console), fold)
+            )
+            references.append(
+                _fewshot_reference(config, fold_setting, console, str(fold_setting.val_split))
+            )
+        out = Path(config.settings.out)
+        runs = folds.pool_runs(runs_by_fold, out, plan)
+        recorded = [r for fold_runs in runs_by_fold for r in fold_runs]
+        extra["subsets"] = "nested, seeded by the run seed, of each fold's train split"
+        extra.update(plan.provenance())
+        provenance = make_provenance(settings, train_split, val_split, extra, runs=recorded)
+        reference = folds.pool_baselines(references, out, plan) if all(references) else []
+        notes = plan.notes()
+    outcome = SweepOutcome(runs=list(recorded))
     tables_dir = Path(settings.out) / "tables"
     figures_dir = Path(settings.out) / "figures"
     for k in settings.ks:
-        table = fewshot_table(k, runs, ratios, train_samples, provenance, bootstrap=boot)
+        table = fewshot_table(
+            k, runs, ratios, train_samples, provenance, bootstrap=boot, extra_notes=notes
+        )
         outcome.tables[table.name] = report.write_table(table, tables_dir)
         points = [
             _curve_point([x for x in runs if x.spec.k == k and x.spec.fraction == r], r, k, boot)
@@ -206,7 +263,7 @@ def run_fewshot(
             reference_label=f"{base.label} (baseline)" if base is not None else "",
         )
     outcome.runs_file = Path(settings.out) / "fewshot_runs.json"
-    write_runs(outcome.runs_file, runs)
+    write_runs(outcome.runs_file, recorded)
     return outcome
 
 

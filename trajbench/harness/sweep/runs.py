@@ -16,6 +16,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
+import pyarrow as pa
+import pyarrow.parquet as pq
 import torch
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -151,6 +153,17 @@ def _recorded_parameters(run_dir: Path) -> int | None:
         return None
 
 
+def has_scenes(per_sample: Path) -> bool:
+    """Whether a per-sample file exists and records each sample's scene (the scene-level
+    intervals need it; an older file is evaluated again)."""
+    if not per_sample.is_file():
+        return False
+    try:
+        return tables.SCENE_COLUMN in pq.read_schema(per_sample).names
+    except (OSError, ValueError, pa.ArrowException):
+        return False
+
+
 def _run_job(job: _Job) -> RunResult:
     """Train (unless ``DONE``) and evaluate one run; runs in a worker process too."""
     torch.set_num_threads(job.threads)
@@ -168,7 +181,7 @@ def _run_job(job: _Job) -> RunResult:
     fresh = (
         reused
         and cached.is_file()
-        and (eval_dir / f"per_sample_{val_split}.parquet").is_file()
+        and has_scenes(eval_dir / f"per_sample_{val_split}.parquet")
         and cached.stat().st_mtime >= (run_dir / DONE_FILE).stat().st_mtime
     )
     if fresh:

@@ -231,6 +231,10 @@ class RunResult:
     selection_split: str | None = None
     report_split: str | None = None
     checkpoint: str = "selected"  # SweepSettings.report_checkpoint of the evaluation
+    # scene-fold cross-validation (trajbench.harness.sweep.folds): the fold's index and
+    # its scenes ("report a b; select c; train d e f"); None outside a fold sweep
+    fold: int | None = None
+    fold_scenes: str | None = None
 
 
 def run_name(spec: RunSpec, settings: SweepSettings) -> str:

@@ -110,7 +110,9 @@ def write_runs(
     path: Path, runs: Sequence[RunResult], baselines: Sequence[BaselineResult] = ()
 ) -> None:
     """Every run's metrics per seed (k = 1 and K), with its convergence flag,
-    checkpoint-selection split and reported checkpoint (selected | last), as JSON and CSV (``path`` with .json and .csv)."""
+    checkpoint-selection split and reported checkpoint (selected | last), and in a
+    scene-fold sweep its fold and the fold's scenes, as JSON and CSV (``path`` with .json
+    and .csv)."""
     records = [
         {
             **asdict(r.spec),
@@ -120,10 +122,12 @@ def write_runs(
             "selection_split": r.selection_split,
             "report_split": r.report_split,
             "checkpoint": r.checkpoint,
+            **({"fold": r.fold, "fold_scenes": r.fold_scenes} if r.fold is not None else {}),
             **r.metrics,
         }
         for r in runs
     ]
+    folds = any(r.fold is not None for r in runs)
     records += [
         {
             "model": b.name,
@@ -147,6 +151,7 @@ def write_runs(
         "k",
         "fraction",
         "seed",
+        *(["fold", "fold_scenes"] if folds else []),
         "converged",
         "selection_split",
         "report_split",
