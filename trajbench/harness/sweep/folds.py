@@ -1,7 +1,8 @@
 """Scene-fold cross-validation for the ablation and the few-shot study (``--folds N``).
 
 Plan (:func:`plan_folds`). The scenes of the sweep's train, selection and report splits
-(``scene_name`` of every sample; a sample in two of them is refused) are sorted by name
+(``scene_name`` of every sample; a sample in two of them is refused; the shards' own
+selection split counts even with ``--select-split none``) are sorted by name
 and permuted with ``numpy.random.default_rng(fold_seed).permutation``; the permuted list
 is cut into N folds with ``numpy.array_split`` (sizes differ by at most one). Fold f
 reports on its own scenes and trains on every other scene; with selection (unless
@@ -148,6 +149,11 @@ class FoldPlan:
 
 
 def _source_splits(settings: SweepSettings, selection: bool) -> tuple[str, ...]:
+    """The train, selection and report splits whose scenes the folds share; without
+    selection in the folds the shards' selection split (``train_val`` where listed)
+    still gives its scenes."""
+    if not selection:
+        settings = replace(settings, training=replace(settings.training, select_split=None))
     splits = resolve_splits(settings)
     names = [splits.train, *([splits.select] if splits.select else []), splits.report]
     return tuple(dict.fromkeys(names))
