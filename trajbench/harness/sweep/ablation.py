@@ -23,7 +23,7 @@ from trajbench.harness.sweep.baseline_eval import (
 )
 from trajbench.harness.sweep.describe import make_provenance, trainable_parameters
 from trajbench.harness.sweep.folds import FoldSettings
-from trajbench.harness.sweep.runs import Runner, execute_runs
+from trajbench.harness.sweep.runs import Runner, execute_groups, execute_runs
 from trajbench.harness.sweep.settings import (
     DEFAULT_LEARNED_BASELINES,
     LEARNED_BASELINE_LABELS,
@@ -289,14 +289,17 @@ def _run_ablation_folds(
     baseline_names = _check_ablation(config)
     source, train_split, val_split = _prepare(config.settings)
     prepared = [_prepare(s)[0] for s in fold_settings]  # every fold checked before any run
-    runs_by_fold: list[list[RunResult]] = []
-    baselines_by_fold: list[list[BaselineResult]] = []
-    for fold, settings in zip(plan.folds, prepared, strict=True):
+    for fold in plan.folds:
         console.print(fold.describe(), markup=False, highlight=False)
-        runs = execute_runs(_ablation_specs(config, settings), settings, runner, console)
-        runs_by_fold.append(folds.tag_runs(runs, fold))
-        split = str(settings.val_split)
-        baselines_by_fold.append(evaluate_baselines(baseline_names, settings, console, split=split))
+    groups = [(_ablation_specs(config, settings), settings) for settings in prepared]
+    runs_by_fold = [
+        folds.tag_runs(runs, fold)
+        for runs, fold in zip(execute_groups(groups, runner, console), plan.folds, strict=True)
+    ]
+    baselines_by_fold = [
+        evaluate_baselines(baseline_names, settings, console, split=str(settings.val_split))
+        for settings in prepared
+    ]
     out = Path(config.settings.out)
     pooled = folds.pool_runs(runs_by_fold, out, plan)
     every_run = [r for runs in runs_by_fold for r in runs]

@@ -21,7 +21,7 @@ from trajbench.harness.sweep import folds
 from trajbench.harness.sweep.baseline_eval import BaselineResult, evaluate_baselines
 from trajbench.harness.sweep.describe import make_provenance
 from trajbench.harness.sweep.folds import FoldSettings
-from trajbench.harness.sweep.runs import Runner, execute_runs
+from trajbench.harness.sweep.runs import Runner, execute_groups, execute_runs
 from trajbench.harness.sweep.settings import (
     VARIANT_LABELS,
     VARIANTS,
@@ -213,17 +213,14 @@ def run_fewshot(
             f: "-".join(str(n) for n in sorted({c[f] for c in per_fold})) + " (per fold)"
             for f in fractions
         }
-        runs_by_fold: list[list[RunResult]] = []
-        references: list[list[BaselineResult]] = []
-        for fold, fold_setting in zip(plan.folds, prepared, strict=True):
+        for fold in plan.folds:
             console.print(fold.describe(), markup=False, highlight=False)
-            specs = _fewshot_specs(config, fold_setting, fractions)
-            runs_by_fold.append(
-                folds.tag_runs(execute_runs(specs, fold_setting, runner, console), fold)
-            )
-            references.append(
-                _fewshot_reference(config, fold_setting, console, str(fold_setting.val_split))
-            )
+        groups = [(_fewshot_specs(config, s, fractions), s) for s in prepared]
+        runs_by_fold = [
+            folds.tag_runs(runs, fold)
+            for runs, fold in zip(execute_groups(groups, runner, console), plan.folds, strict=True)
+        ]
+        references = [_fewshot_reference(config, s, console, str(s.val_split)) for s in prepared]
         out = Path(config.settings.out)
         runs = folds.pool_runs(runs_by_fold, out, plan)
         recorded = [r for fold_runs in runs_by_fold for r in fold_runs]

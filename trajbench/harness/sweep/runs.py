@@ -229,13 +229,27 @@ def execute_runs(
     A failed run does not stop the others; after all have ended the failures are
     raised together as one :class:`TrajbenchError` (finished runs stay reusable).
     """
+    return execute_groups([(specs, settings)], runner, console)[0]
+
+
+def execute_groups(
+    groups: Sequence[tuple[Sequence[RunSpec], SweepSettings]],
+    runner: Runner | None = None,
+    console: Console | None = None,
+) -> list[list[RunResult]]:
+    """:func:`execute_runs` for several groups of specs, each with its own settings (the
+    scene folds: one group per fold), in one pool of the first group's ``jobs``
+    processes, so the runs of different folds train side by side. Results per group,
+    in the order of its specs."""
     runner = runner or ExperimentRunner()
-    runs_dir = settings.runs_dir()
-    threads = max(1, (os.cpu_count() or 1) // settings.jobs)
+    first = groups[0][1]
+    threads = max(1, (os.cpu_count() or 1) // first.jobs)
     jobs = [
-        _Job(spec, settings, runs_dir / run_name(spec, settings), runner, threads) for spec in specs
+        _Job(spec, settings, settings.runs_dir() / run_name(spec, settings), runner, threads)
+        for specs, settings in groups
+        for spec in specs
     ]
-    results: dict[RunSpec, RunResult] = {}
+    results: dict[tuple[str, RunSpec], RunResult] = {}
     failures: list[str] = []
     columns = [
         TextColumn("[bold]{task.description}"),
@@ -244,12 +258,12 @@ def execute_runs(
         TextColumn("runs"),
         TimeElapsedColumn(),
     ]
-    with Progress(*columns, console=console, disable=not settings.progress) as bar:
+    with Progress(*columns, console=console, disable=not first.progress) as bar:
         task = bar.add_task("train+evaluate", total=len(jobs))
 
         def finished(job: _Job, outcome: Callable[[], RunResult]) -> None:
             try:
-                results[job.spec] = outcome()
+                results[(str(job.run_dir), job.spec)] = outcome()
             except TrajbenchError as error:
                 failures.append(f"{job.spec.name}: {error}")
             except Exception as error:  # noqa: BLE001 - reported with its traceback below
@@ -258,14 +272,14 @@ def execute_runs(
                 )
             bar.advance(task)
 
-        if settings.jobs == 1 or len(jobs) <= 1:
+        if first.jobs == 1 or len(jobs) <= 1:
             for job in jobs:
                 bar.update(task, description=job.spec.name)
                 finished(job, functools.partial(_run_job, job))
         else:
             context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=settings.jobs, mp_context=context) as pool:
-                budget = settings.steps or 0
+            with ProcessPoolExecutor(max_workers=first.jobs, mp_context=context) as pool:
+                budget = first.steps or 0
                 longest_first = sorted(
                     jobs, key=lambda job: -relative_cost(job.spec, budget)
                 )  # stable: equal costs keep the order of specs
@@ -279,4 +293,7 @@ def execute_runs(
             f"{len(failures)} of {len(jobs)} runs failed (finished runs are kept and "
             "will be reused):\n" + "\n".join(failures)
         )
-    return [results[spec] for spec in specs]
+    return [
+        [results[(str(settings.runs_dir() / run_name(spec, settings)), spec)] for spec in specs]
+        for specs, settings in groups
+    ]
