@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 
@@ -98,18 +99,17 @@ def main() -> None:
     report.write_table(table, HERE / "tables")
     write_runs(HERE / "ablation_runs_interim.json", every_run, pooled_baselines)
     anchored = [r for r in pooled if r.spec.model == "lstm_cv"]
-    rows = {r.spec.model: [r] for r in pooled if r.spec.model != "lstm_cv"}
+    rows: dict[str, list[Any]] = {r.spec.model: [r] for r in pooled if r.spec.model != "lstm_cv"}
     rows.update({b.name: [b] for b in pooled_baselines})
-    deltas = {
-        name: {
-            f"{key} [{level}]": tables.delta_interval(
-                chosen, anchored, key, boot.resamples, boot.seed, level=level
-            ).to_dict()
-            for key in ("minADE_1", "minADE_5", "minFDE_5")
-            for level in ("scenes", "samples")
-        }
-        for name, chosen in rows.items()
-    }
+    deltas: dict[str, dict[str, Any]] = {}
+    for name, chosen in rows.items():
+        deltas[name] = {}
+        for key in ("minADE_1", "minADE_5", "minFDE_5"):
+            for level in ("scenes", "samples"):
+                interval = tables.delta_interval(
+                    chosen, anchored, key, boot.resamples, boot.seed, level=level
+                )
+                deltas[name][f"{key} [{level}]"] = interval and interval.to_dict()
     (HERE / "deltas_vs_lstm_cv.json").write_text(json.dumps(deltas, indent=1) + "\n")
 
 
