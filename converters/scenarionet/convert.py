@@ -23,6 +23,7 @@ from converters.common import (
     run_conversion,
 )
 from converters.scenarionet.drivable import scenario_drivable_area
+from converters.scenarionet.grids import TIME_GRIDS, sample_grid
 from converters.scenarionet.lanes import _feature_type, build_lane_inputs, lane_records
 from converters.scenarionet.scenario import SOURCE, _name, parse_scenario, unique_names
 from converters.scenarionet.selection import (
@@ -148,17 +149,22 @@ def convert_scenarionet(
     progress: bool = True,
     include_sdc: bool = False,
     splits: Sequence[str] = ("all",),
+    time_grid: str = "nuscenes",
 ) -> dict[str, Any]:
     """Convert a ScenarioNet folder to trajbench shards under ``out``; returns the manifest.
 
     One shard job per group of ``config.scenes_per_shard`` scenario files of a split;
     resumable and atomic through :func:`run_conversion`. See the module docstring for
     the selection, map and split rules. ``splits`` limits which of the resulting splits
-    are written (``all``: every one). Prints the scenes per split when ``progress``.
+    are written (``all``: every one). ``time_grid``: ``nuscenes`` (2 Hz keyframes, 5 +
+    12) or ``native`` (the source's 10 Hz and lengths, by dataset:
+    :mod:`converters.scenarionet.grids`). Prints the scenes per split when ``progress``.
     """
     source_dir, out = Path(source_dir), Path(out)
     rules = SelectionRules(min_displacement=min_displacement, include_sdc=include_sdc)
     check_seed(split_seed, "--split-seed")
+    if time_grid not in TIME_GRIDS:
+        raise ConfigError(f"--time-grid must be one of {TIME_GRIDS}, got {time_grid!r}")
     if split_mode not in SPLIT_MODES:
         raise ConfigError(f"split mode must be one of {SPLIT_MODES}, got {split_mode!r}")
     single_split = None
@@ -195,6 +201,7 @@ def convert_scenarionet(
             "one file (ScenarioNet's prediction-mode exports, one file per sample, are not supported)"
         )
 
+    sampling = sample_grid(time_grid, [(str(files[i.key]), i.dataset) for i in infos])
     versions = sorted({info.version for info in infos})
     datasets = sorted({info.dataset for info in infos})
     split_of_scene, split_info = assign_splits(
@@ -242,14 +249,22 @@ def convert_scenarionet(
         for key in job.scenes:
             path = files[key]
             scenario = parse_scenario(load_pickle(path), key, str(path))
-            rows.extend(scenario_samples(scenario, job.split, config, rules, str(path)))
+            rows.extend(
+                scenario_samples(scenario, job.split, config, rules, str(path), sampling)
+            )
         return rows
 
     extra_files = [
         source_dir / name for name in (SUMMARY_FILE, MAPPING_FILE) if (source_dir / name).is_file()
     ]
     content = fingerprint_files([*files.values(), *extra_files], source_dir)
-    options = {"selection": rules.to_json(), "split": {**split_info, "scenes": split_of_scene}}
+    selection = rules.to_json()
+    options = {"selection": selection, "split": {**split_info, "scenes": split_of_scene}}
+    if sampling.name != "nuscenes":  # the nuScenes grid keeps its fingerprint and manifest
+        selection = {**selection, **sampling.to_json()}
+        for key in ("keyframe_every_steps", "past_keyframes", "future_keyframes_required"):
+            selection.pop(key)
+        options["selection"] = selection
     fingerprint = options_fingerprint(content, options)
 
     dropped: Counter[str] = Counter()
@@ -295,12 +310,13 @@ def convert_scenarionet(
                 "lane_predecessors": connectivity,
                 "drivable_area_methods": drivable_methods,
             },
-            "selection": rules.to_json(),
+            "selection": selection,
             "split": {**split_info, "scenes": dict(sorted(split_of_scene.items()))},
             "locations": locations,
         },
         progress=progress,
         drivable_areas=drivable,
+        time_grid=sampling.grid,
     )
     samples = {split: entry["samples"] for split, entry in manifest["splits"].items()}
     console.print(f"scenarionet: wrote {samples} samples to {out}", markup=False)
@@ -325,7 +341,7 @@ class ScenarioNetConverter:
     name = "scenarionet"
     option_names: tuple[str, ...] = (
         "split_mode", "val_fraction", "split_seed", "select_fraction", "min_displacement",
-        "include_sdc",
+        "include_sdc", "time_grid",
     )  # fmt: skip
 
     def convert(

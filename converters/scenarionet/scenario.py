@@ -68,6 +68,7 @@ class Scenario:
     keyframe_timestamps: list[int] | None
     synthetic: bool  # metadata.synthetic: made by a generator, not recorded
     map_features: dict[str, Any] = field(repr=False)
+    current_time_index: int | None = None  # metadata.current_time_index (Waymo's 10)
 
 
 def _text(value: Any) -> str:
@@ -268,6 +269,13 @@ def parse_scenario(raw: Any, file: str, where: str) -> Scenario:
     if not isinstance(raw["map_features"], dict):
         raise DataError(f"{where}: map_features must be a dict keyed by feature id")
     features = unique_names(raw["map_features"], where, "map feature id")
+    current = meta.get("current_time_index")
+    if current is not None and (
+        isinstance(current, bool) or not isinstance(current, (int, np.integer))
+    ):
+        raise DataError(
+            f"{where}: metadata.current_time_index must be an integer step, got {current!r}"
+        )
     return Scenario(
         file=file,
         scenario_id=scenario_id,
@@ -283,6 +291,7 @@ def parse_scenario(raw: Any, file: str, where: str) -> Scenario:
         keyframe_timestamps=stamps,
         synthetic=bool(synthetic),
         map_features={name: raw["map_features"][key] for name, key in features.items()},
+        current_time_index=int(current) if current is not None else None,
     )
 
 

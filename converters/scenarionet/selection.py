@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 
 from converters.common import ConvertConfig, LaneMap, NeighborTrack, build_sample
+from converters.scenarionet.grids import NUSCENES_SAMPLING, SampleGrid
 from converters.scenarionet.lanes import build_lane_inputs, lane_records
 from converters.scenarionet.scenario import SOURCE, STEPS_PER_KEYFRAME, Scenario, Track
 from trajbench import schema
@@ -46,12 +47,13 @@ class SelectionRules:
 
 
 def history_steps(step: int) -> np.ndarray:
-    """10 Hz steps of the history grid of keyframe ``step``, oldest first (may be < 0)."""
-    return step - STEPS_PER_KEYFRAME * np.arange(PAST_KEYFRAMES, -1, -1)
+    """10 Hz steps of the nuScenes-grid history of keyframe ``step``, oldest first (may be < 0)."""
+    return NUSCENES_SAMPLING.history_steps(step)
 
 
 def future_steps(step: int) -> np.ndarray:
-    return step + STEPS_PER_KEYFRAME * np.arange(1, FUTURE_KEYFRAMES + 1)
+    """10 Hz steps of the nuScenes-grid future of keyframe ``step``."""
+    return NUSCENES_SAMPLING.future_steps(step)
 
 
 def _on_grid(track: Track, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -62,11 +64,14 @@ def _on_grid(track: Track, steps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return points, mask
 
 
-def select_targets(scenario: Scenario, rules: SelectionRules) -> list[tuple[int, Track]]:
-    """(keyframe step, track) of every sample, ordered by step then object id."""
+def select_targets(
+    scenario: Scenario, rules: SelectionRules, sampling: SampleGrid = NUSCENES_SAMPLING
+) -> list[tuple[int, Track]]:
+    """(current step, track) of every sample on ``sampling``'s grid, ordered by step then
+    object id: valid at every future point of the grid, moved ``min_displacement``."""
     picked = []
-    for step in range(0, scenario.length, STEPS_PER_KEYFRAME):
-        future = future_steps(step)
+    for step in sampling.current_steps(scenario):
+        future = sampling.future_steps(step)
         if future[-1] >= scenario.length:
             break
         for object_id in sorted(scenario.tracks):
@@ -77,7 +82,7 @@ def select_targets(scenario: Scenario, rules: SelectionRules) -> list[tuple[int,
                 continue
             if not np.all(track.valid[future]):
                 continue
-            hist, hist_mask = _on_grid(track, history_steps(step))
+            hist, hist_mask = _on_grid(track, sampling.history_steps(step))
             moved = polyline_length(np.concatenate([hist[hist_mask], track.position[future]]))
             if moved < rules.min_displacement:
                 continue
@@ -98,10 +103,16 @@ def sample_timestamp(scenario: Scenario, step: int) -> int:
 
 
 def scenario_samples(
-    scenario: Scenario, split: str, config: ConvertConfig, rules: SelectionRules, where: str
+    scenario: Scenario,
+    split: str,
+    config: ConvertConfig,
+    rules: SelectionRules,
+    where: str,
+    sampling: SampleGrid = NUSCENES_SAMPLING,
 ) -> list[dict[str, Any]]:
-    """Every sample of one scenario as schema rows (through :func:`build_sample`)."""
-    targets = select_targets(scenario, rules)
+    """Every sample of one scenario on ``sampling``'s grid as schema rows (through
+    :func:`build_sample`)."""
+    targets = select_targets(scenario, rules, sampling)
     if not targets:
         return []
     lanes = lane_records(scenario.map_features, config.lane_resolution, where)
@@ -112,7 +123,7 @@ def scenario_samples(
     rows = []
     for step, track in targets:
         if step not in neighbours_at:
-            grid = history_steps(step)
+            grid = sampling.history_steps(step)
             found = []
             for object_id in sorted(scenario.tracks):
                 other = scenario.tracks[object_id]
@@ -123,8 +134,8 @@ def scenario_samples(
                 points, mask = _on_grid(other, grid)
                 found.append(NeighborTrack(object_id, codes[other.agent_type], points, mask))
             neighbours_at[step] = found
-        history, history_mask = _on_grid(track, history_steps(step))
-        future, future_mask = _on_grid(track, future_steps(step))
+        history, history_mask = _on_grid(track, sampling.history_steps(step))
+        future, future_mask = _on_grid(track, sampling.future_steps(step))
         token = sample_token(scenario, step)
         rows.append(
             build_sample(

@@ -11,6 +11,11 @@ written, with a message naming the file and the record (exit code 2).
 puts every scenario of a ScenarioNet folder (one is enough) in the one split ``test``,
 for ``trajbench evaluate --run RUN --shards DIR --split test``.
 
+    trajbench convert --source scenarionet DIR --time-grid native --out DIR
+
+keeps the scenarios' own 10 Hz clock and lengths (nuScenes 21 + 60 points, Waymo
+11 + 80) instead of the 2 Hz nuScenes keyframes.
+
     trajbench convert --source av2 ROOT --out DIR [--targets scored]
 
 reads Argoverse 2 motion forecasting as it ships (``ROOT/{train,val,test}/<id>/``) on
@@ -131,6 +136,12 @@ def register(app: typer.Typer) -> None:
         include_sdc: bool = typer.Option(
             False, "--include-sdc", help="ScenarioNet: the ego as target and neighbour."
         ),
+        time_grid: str = typer.Option(
+            "nuscenes",
+            "--time-grid",
+            help="ScenarioNet: nuscenes (2 Hz keyframes, 5 + 12 points) | native (the source's 10 Hz and "
+            "lengths by dataset: nuscenes 21 + 60, waymo 11 + 80, av2 50 + 60).",
+        ),
         targets: str = typer.Option(
             "focal",
             "--targets",
@@ -153,6 +164,7 @@ def register(app: typer.Typer) -> None:
             "select_fraction": select_fraction,
             "min_displacement": min_displacement,
             "include_sdc": include_sdc,
+            "time_grid": time_grid,
             "targets": targets,
         }
         manifest = convert_source(
