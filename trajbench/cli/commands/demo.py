@@ -25,30 +25,45 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(
             Path("results/demo"), "--out", help="Folder for data, runs and results."
         ),
-        scenes: int = typer.Option(6, "--scenes", help="Synthetic scenes to generate."),
+        source: str = typer.Option(
+            "nuscenes",
+            "--source",
+            help="nuscenes (a synthetic nuScenes-format dataroot) | av2 (a synthetic AV2-layout "
+            "dataset, converted on AV2's grid and studied at K = 6).",
+        ),
+        scenes: int | None = typer.Option(
+            None,
+            "--scenes",
+            help="Synthetic scenes (nuscenes, default 6) or train scenarios (av2, default 48).",
+        ),
         k: list[str] | None = typer.Option(
-            None, "--k", help="Numbers of modes K, e.g. --k 5 10 (default 5: under 5 minutes)."
+            None,
+            "--k",
+            help="Numbers of modes K, e.g. --k 5 10 (default 5 on nuscenes, 6 on av2).",
         ),
         jobs: int | None = typer.Option(
             None, "--jobs", help="Parallel runs (default: min(4, CPU count))."
         ),
         no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
     ) -> None:
-        """Synthesize a small nuScenes-format dataroot, convert it, run a short ablation and
-        few-shot sweep (tiny preset, offline pretrained MiniLM, K = 5, 200 steps of batch 8, 16
-        agents / 48 lanes: the demo's own defaults, each overridable by the training
-        flags), and write the tables, curves and a few qualitative figures. A rerun reuses
-        what is finished."""
+        """Synthesize a small nuScenes-format dataroot (or, with --source av2, an AV2-layout
+        dataset), convert it, run a short ablation and few-shot sweep (tiny preset, offline
+        pretrained MiniLM, K = 5 (AV2: 6), 200 (AV2: 100) steps of batch 8, 16 agents / 48
+        lanes: the demo's own defaults, each overridable by the training flags), and write
+        the tables, curves and a few qualitative figures. A rerun reuses what is finished."""
         from trajbench.harness.sweep import DemoConfig, demo_training, run_demo
+        from trajbench.harness.sweep.demo import DEMO_KS, DEMO_SCENES, check_demo_source
 
+        check_demo_source(source)
         console = Console()
         start = time.perf_counter()
         config = DemoConfig(
             out=out,
-            scenes=scenes,
-            ks=int_list(k, "--k", DemoConfig.ks),
+            source=source,
+            scenes=DEMO_SCENES[source] if scenes is None else scenes,
+            ks=int_list(k, "--k", DEMO_KS[source]),
             jobs=jobs,
-            training=o.options_from_cli(demo_training(), **training_given),
+            training=o.options_from_cli(demo_training(source), **training_given),
             progress=not no_progress,
         )
         outcome = run_demo(config, console=console)

@@ -1,5 +1,6 @@
-"""`trajbench demo`: a synthetic dataroot, its shards, the ablation and the few-shot study
-with the ``tiny`` preset, qualitative figures and a README of what was written."""
+"""`trajbench demo`: a synthetic dataset (nuScenes-format or AV2-layout), its shards, the
+ablation and the few-shot study with the ``tiny`` preset, qualitative figures and a
+README of what was written."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from rich.console import Console
 from rich.markup import escape
 
 from trajbench import report
+from trajbench.core.errors import ConfigError
 from trajbench.harness.options import TrainingOptions
 from trajbench.harness.sweep.ablation import AblationConfig, run_ablation
 from trajbench.harness.sweep.fewshot import FewshotConfig, run_fewshot
@@ -18,7 +20,7 @@ from trajbench.harness.sweep.model_options import describe as describe_model_opt
 from trajbench.harness.sweep.runs import Runner
 from trajbench.harness.sweep.settings import SweepSettings, resolve_splits
 from trajbench.harness.sweep.study import SweepOutcome
-from trajbench.harness.sweep.synthetic import synthetic_shards
+from trajbench.harness.sweep.synthetic import synthetic_av2_shards, synthetic_shards
 from trajbench.schema import atomic_write_bytes
 from trajllm.presets import get_preset
 
@@ -36,9 +38,15 @@ class DemoConfig:
     (runs per K x len(ks) x steps x batch) / (samples/s per process x jobs). With K = 5
     only (7 runs) and 200 steps of batch 8 it finishes in under 5 minutes on 2 cores;
     ``ks=(5, 10)`` doubles the training time (``trajbench demo --k 5 10``).
+
+    ``source="av2"``: a synthetic AV2-layout dataset (``scenes`` train scenarios, a third
+    as many in val, none in test) through the AV2 converter (the focal tracks, 0.1 s,
+    50 + 60), studied at the K of :data:`DEMO_KS` (AV2's K = 6) with the ``av2`` study
+    budget of the preset (:func:`demo_training`).
     """
 
     out: Path
+    source: str = "nuscenes"
     scenes: int = 6
     seed: int = 0
     ks: tuple[int, ...] = (5,)
@@ -49,10 +57,31 @@ class DemoConfig:
     progress: bool = True
 
 
-def demo_training() -> TrainingOptions:
+DEMO_SOURCES = ("nuscenes", "av2")
+DEMO_KS: dict[str, tuple[int, ...]] = {"nuscenes": (5,), "av2": (6,)}
+DEMO_SCENES: dict[str, int] = {"nuscenes": 6, "av2": 48}
+"""The demo's defaults per source: K (nuScenes' 5, AV2's 6) and the synthetic scenes
+(nuScenes scenes of 20 s with many samples each; AV2 scenarios of one focal sample)."""
+
+
+AV2_DEMO_STEPS = 100
+
+
+def check_demo_source(source: str) -> str:
+    """``source`` when it is one of :data:`DEMO_SOURCES`; ConfigError otherwise."""
+    if source not in DEMO_SOURCES:
+        raise ConfigError(f"--source must be one of {DEMO_SOURCES} for the demo, got {source!r}")
+    return source
+
+
+def demo_training(source: str = "nuscenes") -> TrainingOptions:
     """The demo's budget: the ``tiny`` preset's ``demo`` study (MiniLM, batch 8, 200
-    steps, 16 agents / 48 lane segments; :mod:`trajllm.presets`)."""
-    return TrainingOptions(preset="tiny", **get_preset("tiny").study("demo"))
+    steps, 16 agents / 48 lane segments; :mod:`trajllm.presets`); on AV2 the same with
+    :data:`AV2_DEMO_STEPS` steps (its samples are four times as long: 50 + 60 points)."""
+    study = dict(get_preset("tiny").study("demo"))
+    if check_demo_source(source) == "av2":
+        study["steps"] = AV2_DEMO_STEPS
+    return TrainingOptions(preset="tiny", **study)
 
 
 @dataclass
@@ -65,16 +94,32 @@ class DemoOutcome:
 
 
 def demo_data(config: DemoConfig, console: Console) -> Path:
-    """The demo's synthetic dataroot and shards (kept, and reused when rerun)."""
+    """The demo's synthetic dataset and shards (kept, and reused when rerun)."""
     from converters.synthetic import SynthConfig
+
+    kind = "AV2 scenarios" if check_demo_source(config.source) == "av2" else "scenes"
 
     def announce(step: str, path: Path) -> None:
         if step == "synthesize":
             console.print(
-                f"[bold]1/4[/] synthesizing {config.scenes} scenes (seed {config.seed}) -> {escape(str(path))}"
+                f"[bold]1/4[/] synthesizing {config.scenes} {kind} (seed {config.seed}) -> {escape(str(path))}"
             )
         else:
             console.print(f"[bold]2/4[/] converting train and val -> {escape(str(path))}")
+
+    if config.source == "av2":
+        from converters.av2.synthetic import Av2SynthConfig
+
+        return synthetic_av2_shards(
+            Path(config.out) / "data",
+            Av2SynthConfig(
+                train=config.scenes, val=max(1, config.scenes // 3), test=0, seed=config.seed
+            ),
+            ("train", "val"),
+            progress=config.progress,
+            reuse=True,
+            announce=announce,
+        )
 
     return synthetic_shards(
         Path(config.out) / "data",
@@ -124,7 +169,9 @@ def run_demo(
     lines = [
         "# trajbench demo results",
         "",
-        f"Synthetic data ({config.scenes} scenes, seed {config.seed}), preset "
+        f"Synthetic {'AV2-layout' if config.source == 'av2' else 'nuScenes-format'} data "
+        f"({config.scenes} {'train scenarios' if config.source == 'av2' else 'scenes'}, "
+        f"seed {config.seed}), preset "
         f"{config.training.preset}, backbone {config.training.backbone}, {settings.steps} "
         f"optimizer steps, K = {list(config.ks)}"
         + (
@@ -135,7 +182,8 @@ def run_demo(
         + ". These numbers "
         "show the pipeline working; they are not the paper's (see the published columns).",
         "",
-        f"Reproduce: `trajbench demo --out {out}` (finished runs are reused).",
+        f"Reproduce: `trajbench demo --source {config.source} --out {out}` "
+        "(finished runs are reused).",
         "",
         "## Files",
         "",

@@ -1,6 +1,7 @@
-"""The synthetic data recipe of ``trajbench demo`` and ``trajbench regress``: a seeded
-synthetic nuScenes-format dataroot converted by the nuScenes converter (default
-options) into a shard folder."""
+"""The synthetic data recipes of ``trajbench demo`` and ``trajbench regress``: a seeded
+synthetic nuScenes-format dataroot converted by the nuScenes converter, or a seeded
+synthetic AV2 dataset converted by the AV2 converter (default options), into a shard
+folder."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ from typing import TYPE_CHECKING
 from trajbench.core.errors import ConfigError
 
 if TYPE_CHECKING:
+    from converters.av2.synthetic import Av2SynthConfig
     from converters.synthetic import SynthConfig
 
 
@@ -63,4 +65,47 @@ def synthetic_shards(
             config=ConvertConfig(),
             progress=progress,
         )
+    return shards
+
+
+def synthetic_av2_shards(
+    folder: Path,
+    synth: Av2SynthConfig,
+    splits: Sequence[str],
+    progress: bool = False,
+    reuse: bool = False,
+    announce: Callable[[str, Path], None] | None = None,
+) -> Path:
+    """Write ``folder/av2`` (:func:`converters.av2.synthetic.write_av2_dataset` with
+    ``synth``: AV2's layout, the ``trajbench synth --format av2`` files) and convert its
+    ``splits`` into ``folder/shards`` (:func:`converters.av2.convert_av2`, the focal
+    tracks, default :class:`~converters.common.ConvertConfig`, on the AV2 grid); returns
+    the shard folder. ``reuse`` and ``announce`` as in :func:`synthetic_shards` (the
+    marker records the seed and the scenarios per split)."""
+    from converters.av2 import convert_av2
+    from converters.av2.synthetic import write_av2_dataset
+    from converters.common import ConvertConfig
+    from trajbench.core.sources import SYNTHETIC_MARKER
+
+    root = Path(folder) / "av2"
+    shards = Path(folder) / "shards"
+    marker = root / SYNTHETIC_MARKER
+    wanted = {"train": synth.train, "val": synth.val, "test": synth.test}
+    if reuse and marker.is_file():
+        written = json.loads(marker.read_text())
+        if (written.get("seed"), written.get("scenarios")) != (synth.seed, wanted):
+            raise ConfigError(
+                f"{root} holds a synthetic AV2 dataset with other settings ({marker}); "
+                "use another --out or delete it"
+            )
+    else:
+        if root.exists() and any(root.iterdir()):
+            raise ConfigError(f"{root} is not empty; use another --out or delete it")
+        if announce is not None:
+            announce("synthesize", root)
+        write_av2_dataset(root, synth)
+    if not (reuse and (shards / "manifest.json").is_file()):
+        if announce is not None:
+            announce("convert", shards)
+        convert_av2(root, shards, splits=tuple(splits), config=ConvertConfig(), progress=progress)
     return shards
