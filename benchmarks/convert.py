@@ -46,6 +46,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -87,13 +88,19 @@ def tree_pss_mb(pid: int) -> float:
     return total_kb / 1024
 
 
-def run_measured(command: list[str]) -> dict[str, Any]:
-    """Run ``command``; wall time, CPU time, its output, the peak summed PSS of its process tree."""
+def run_measured(command: list[str], env: Mapping[str, str] | None = None) -> dict[str, Any]:
+    """Run ``command`` (in ``env``, default this one's); wall time, CPU time, its output,
+    the peak summed PSS of its process tree."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
     process = subprocess.Popen(
-        command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=REPO,
+        env=None if env is None else dict(env),
     )
     peak = [0.0]
 
@@ -230,9 +237,37 @@ def main() -> None:
         help="default: results/convert-<density>-<scenes>.json",
     )
     parser.add_argument("--_reference", type=Path, default=None, help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--case",
+        default="nuscenes",
+        choices=("nuscenes", "av2", "versions"),
+        help="nuscenes: against the devkit path | av2: against av2's bare load "
+        "(benchmarks/convert_av2.py) | versions: --before checkout against this one "
+        "(benchmarks/convert_versions.py)",
+    )
+    parser.add_argument("--av2-scenarios", type=int, default=300)
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--before", type=Path, default=None, help="versions: the old checkout")
     args = parser.parse_args()
     if args._reference is not None:
         reference_main(args._reference, args.reference_samples)
+        return
+    if args.case == "av2":
+        from convert_av2 import av2_case
+
+        default = RESULTS.with_name("convert-av2.json")
+        av2_case(args.work, args.av2_scenarios, args.repeats, args.seed, args.results or default)
+        return
+    if args.case == "versions":
+        from convert_versions import versions_case
+
+        if args.before is None:
+            raise SystemExit("--case versions needs --before CHECKOUT")
+        default = RESULTS.with_name(f"convert-{args.density}-{args.scenes}-schema2.json")
+        versions_case(
+            args.work, args.before, args.scenes, args.seed, args.density, args.workers,
+            args.repeats, args.results or default,
+        )  # fmt: skip
         return
 
     if args.results is None:

@@ -8,6 +8,7 @@ flag). Drivable area: the union of the archive's ``drivable_areas`` polygons (x,
 
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +25,14 @@ from trajbench.core.errors import DataError
 CENTERLINE_POINTS = 10
 
 
+@functools.lru_cache(maxsize=8)
+def _targets(count: int) -> np.ndarray:
+    """``np.linspace(0, 1, count)``, read-only (shared between calls)."""
+    targets = np.linspace(0, 1, count)
+    targets.flags.writeable = False
+    return targets
+
+
 def interp_arc(count: int, points: np.ndarray) -> np.ndarray:
     """``count`` points equally spaced in chordal arc length along ``points`` [n, d].
 
@@ -34,14 +43,17 @@ def interp_arc(count: int, points: np.ndarray) -> np.ndarray:
     ``interp_arc``, in the same operations.
     """
     n = len(points)
-    targets = np.linspace(0, 1, count)
-    chord = np.linalg.norm(np.diff(points, axis=0), axis=1)
+    targets = _targets(count)
+    step = np.diff(points, axis=0)
+    # np.linalg.norm(step, axis=1) and np.digitize(targets, cumulative) (increasing bins),
+    # in the operations they run, without their per-call checks
+    chord = np.sqrt(np.add.reduce(step * step, axis=1))
     chord = chord / np.sum(chord)
     cumulative = np.zeros(len(chord) + 1)
     cumulative[1:] = np.cumsum(chord)
-    bins = np.digitize(targets, bins=cumulative).astype(int)
-    bins[np.where((bins <= 0) | (targets <= 0))] = 1
-    bins[np.where((bins >= n) | (targets >= 1))] = n - 1
+    bins = np.searchsorted(cumulative, targets, side="right").astype(int)
+    bins[(bins <= 0) | (targets <= 0)] = 1
+    bins[(bins >= n) | (targets >= 1)] = n - 1
     fraction = np.divide(targets - cumulative[bins - 1], chord[bins - 1])
     anchors = points[bins - 1, :]
     return anchors + (points[bins, :] - points[bins - 1, :]) * fraction.reshape(-1, 1)
