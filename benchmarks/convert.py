@@ -88,9 +88,12 @@ def tree_pss_mb(pid: int) -> float:
     return total_kb / 1024
 
 
-def run_measured(command: list[str], env: Mapping[str, str] | None = None) -> dict[str, Any]:
-    """Run ``command`` (in ``env``, default this one's); wall time, CPU time, its output,
-    the peak summed PSS of its process tree."""
+def run_measured(
+    command: list[str], env: Mapping[str, str] | None = None, cwd: Path = REPO
+) -> dict[str, Any]:
+    """Run ``command`` in ``cwd`` (``python -m`` imports from there first) and ``env``
+    (default this one's); wall time, CPU time, its output, the peak summed PSS of its
+    process tree."""
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     load_before = os.getloadavg()[0]
     start = time.perf_counter()
@@ -99,7 +102,7 @@ def run_measured(command: list[str], env: Mapping[str, str] | None = None) -> di
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
-        cwd=REPO,
+        cwd=cwd,
         env=None if env is None else dict(env),
     )
     peak = [0.0]

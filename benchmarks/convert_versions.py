@@ -42,7 +42,18 @@ def _convert(checkout: Path, dataroot: Path, out: Path, workers: int) -> dict[st
         shutil.rmtree(out)
     command = [sys.executable, "-m", "trajbench", "convert", str(dataroot), "--version"]
     command += ["v1.0-trainval", "--split", "all", "--out", str(out), "--workers", str(workers)]
-    run = run_measured([*command, "--no-progress"], env={**os.environ, "PYTHONPATH": str(checkout)})
+    environment = {**os.environ, "PYTHONPATH": str(checkout)}
+    run = run_measured([*command, "--no-progress"], env=environment, cwd=checkout)
+    run["trajbench_imported_from"] = subprocess.run(
+        [sys.executable, "-c", "import trajbench; print(trajbench.__file__)"],
+        env=environment,
+        cwd=checkout,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.strip()
+    if not run["trajbench_imported_from"].startswith(str(checkout)):
+        raise SystemExit(f"{checkout}: trajbench imports from {run['trajbench_imported_from']}")
     splits = json.loads(run.pop("stdout"))["splits"]
     run["samples"] = sum(v["samples"] for v in splits.values())
     return run
