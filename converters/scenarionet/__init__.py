@@ -21,7 +21,12 @@ Step ``s`` is at ``0.1 s``; every 5th step from 0 is a 2 Hz keyframe (for nuScen
 are exactly the annotated keyframes; ScenarioNet interpolated the steps in between).
 A sample at keyframe step ``s`` has history steps ``s - 20, s - 15, ..., s`` (4 past
 points + the current one, masked where invalid or before the scenario starts) and
-future steps ``s + 5, ..., s + 60`` (12 points, 0.5 s .. 6 s).
+future steps ``s + 5, ..., s + 60`` (12 points, 0.5 s .. 6 s). That is
+``time_grid="nuscenes"`` (``--time-grid nuscenes``, the default); ``time_grid="native"``
+keeps every 10 Hz step with the lengths of the source benchmark, chosen by
+``metadata.dataset`` (nuScenes 21 + 60 at the keyframes, Waymo 11 + 80 and AV2 50 + 60
+at ``metadata.current_time_index``): :mod:`~converters.scenarionet.grids`. The
+selection rules below read "keyframes" as the grid's points.
 
 Which agents become samples (the nuScenes prediction rules, as far as the format allows)
 -----------------------------------------------------------------------------------------
@@ -98,6 +103,7 @@ Modules
 -------
 - :mod:`~converters.scenarionet.unpickler`: :func:`load_pickle`, the restricted unpickler;
 - :mod:`~converters.scenarionet.scenario`: a pickle's dict -> :class:`Scenario`;
+- :mod:`~converters.scenarionet.grids`: :class:`SampleGrid`, the nuScenes and native grids;
 - :mod:`~converters.scenarionet.lanes`: lane records and predecessors;
 - :mod:`~converters.scenarionet.drivable`: the drivable area;
 - :mod:`~converters.scenarionet.selection`: targets, neighbours, schema rows;
@@ -126,6 +132,13 @@ from converters.scenarionet.drivable import (
     OUTLINE_PREFIX,
     fill_rings_even_odd,
     scenario_drivable_area,
+)
+from converters.scenarionet.grids import (
+    NATIVE_RULES,
+    NUSCENES_SAMPLING,
+    TIME_GRIDS,
+    SampleGrid,
+    sample_grid,
 )
 from converters.scenarionet.lanes import (
     CONNECT_MAX_HEADING,
@@ -185,6 +198,8 @@ __all__ = [
     "FUTURE_KEYFRAMES",
     "LaneRecord",
     "MAPPING_FILE",
+    "NATIVE_RULES",
+    "NUSCENES_SAMPLING",
     "NON_VEHICLE_LANE_TYPES",
     "OUTLINE_PREFIX",
     "PAST_KEYFRAMES",
@@ -194,6 +209,8 @@ __all__ = [
     "SPLIT_NAME",
     "STEPS_PER_KEYFRAME",
     "STEP_SECONDS",
+    "SampleGrid",
+    "TIME_GRIDS",
     "SUMMARY_FILE",
     "Scenario",
     "SelectionRules",
@@ -213,6 +230,7 @@ __all__ = [
     "load_pickle",
     "options_fingerprint",
     "parse_scenario",
+    "sample_grid",
     "sample_timestamp",
     "sample_token",
     "scenario_drivable_area",

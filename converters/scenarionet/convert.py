@@ -249,9 +249,7 @@ def convert_scenarionet(
         for key in job.scenes:
             path = files[key]
             scenario = parse_scenario(load_pickle(path), key, str(path))
-            rows.extend(
-                scenario_samples(scenario, job.split, config, rules, str(path), sampling)
-            )
+            rows.extend(scenario_samples(scenario, job.split, config, rules, str(path), sampling))
         return rows
 
     extra_files = [
