@@ -16,8 +16,11 @@ the ``av2`` package's bare load of the same scenarios, and its memory at two siz
      (without the interpreter start and the imports: the comparison most generous to av2).
    Rates are scenarios per wall second and per CPU second; the best repeat of each side
    (the least disturbed by the other agents on the machine) and every repeat are kept.
-3. The peak summed PSS of the conversion's process tree on both datasets: streaming
-   (one shard of scenarios at a time) keeps it flat in the number of scenarios.
+3. The conversion of the small dataset too: the peak summed PSS of the process tree on
+   both sizes (streaming, one shard of scenarios at a time, keeps it flat in the number
+   of scenarios), and the marginal CPU cost per scenario,
+   ``(cpu_large - cpu_small) / (n_large - n_small)`` (the interpreter start and the
+   imports cancel), beside the bare load loop's ``loop_cpu_s / n``.
 
 Writes ``benchmarks/results/convert-av2.json`` with the load average at the start and the
 end of every run.
@@ -126,7 +129,9 @@ def av2_case(work: Path, scenarios: int, repeats: int, seed: int, results: Path)
             f"({r['loop_cpu_s']:.1f} CPU-s); load average {o['load_average'][0]:.1f}",
             flush=True,
         )
-    small_run = _ours(small, work / "av2-shards-small")
+    small_n = max(1, scenarios // 4)
+    small_runs = [_ours(small, work / "av2-shards-small") for _ in range(repeats)]
+    small_run = min(small_runs, key=lambda run: run["cpu_s"])
     n = scenarios
     best_ours = min(ours_runs, key=lambda run: run["wall_s"])
     best_ref = min(reference_runs, key=lambda run: run["wall_s"])
@@ -166,6 +171,15 @@ def av2_case(work: Path, scenarios: int, repeats: int, seed: int, results: Path)
         "ratio_wall_vs_av2_loop_only": best_ref["loop_s"] / best_ours["wall_s"],
         "ratio_cpu_vs_av2_whole_process": best_ref["cpu_s"] / best_ours["cpu_s"],
         "ratio_cpu_vs_av2_loop_only": best_ref["loop_cpu_s"] / best_ours["cpu_s"],
+        "marginal_cpu_ms_per_scenario": {
+            "trajbench": 1000
+            * (min(r["cpu_s"] for r in ours_runs) - small_run["cpu_s"])
+            / (n - small_n),
+            "av2_bare_load_loop": 1000 * min(r["loop_cpu_s"] for r in reference_runs) / n,
+            "rule": "trajbench: (least cpu_s at n - least cpu_s at n/4) / (3n/4); av2: least "
+            "loop_cpu_s / n",
+        },
+        "trajbench_small": {"scenarios": small_n, "repeats": small_runs},
         "memory": {
             "peak_tree_pss_mb": {
                 str(max(1, scenarios // 4)): small_run["peak_tree_pss_mb"],
