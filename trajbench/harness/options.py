@@ -18,20 +18,21 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
 from trajbench.core.errors import ConfigError, DataError
+from trajbench.harness.option_checks import LR_SCHEDULES, check_training_options, option_flag
+from trajbench.harness.option_checks import PRECISIONS as PRECISIONS  # the CLI's help
+from trajbench.harness.option_checks import check_device_text as check_device_text
 from trajbench.schema import MAX_AGENTS, MAX_LANES  # the caps' one definition, re-exported
 from trajbench.schema.manifest import Manifest, as_manifest
 from trajllm.presets import PRESET_NAMES, get_preset
 
 PRESETS = PRESET_NAMES
 
-LR_SCHEDULES = ("warmup_cosine", "cosine", "constant")
-PRECISIONS = ("fp32", "bf16", "fp16")
 FEWSHOT_BUDGETS = ("equal", "proportional")
 NO_SELECTION = "none"  # select_split value that turns selection off (report the last step)
 CONVERGENCE_TOLERANCE = 0.02
@@ -98,51 +99,12 @@ class TrainingOptions:
     report_split: str | None = None
     model_options: dict[str, Any] = field(default_factory=dict)
 
-    def validate(self) -> None:
-        """Raise a one-line :class:`ConfigError` for a value that cannot work."""
-        get_preset(self.preset)
-        _positive_int("--steps", self.steps)
-        _positive_int("--batch-size", self.batch_size)
-        _positive_int("--eval-every", self.eval_every)
-        _positive_int("--early-stopping-patience", self.early_stopping_patience)
-        _positive_int("--threads", self.threads)
-        _positive_int("--max-agents", self.max_agents, optional=False)
-        _positive_int("--max-lanes", self.max_lanes, optional=False)
-        if self.lr is not None and not (_finite(self.lr) and self.lr > 0.0):
-            raise ConfigError(f"--lr must be a finite number > 0, got {self.lr}")
-        if self.weight_decay is not None and not (
-            _finite(self.weight_decay) and self.weight_decay >= 0.0
-        ):
-            raise ConfigError(
-                f"--weight-decay must be a finite number >= 0, got {self.weight_decay}"
-            )
-        if not (_finite(self.grad_clip) and self.grad_clip >= 0.0):
-            raise ConfigError(
-                f"--grad-clip must be a finite number >= 0 (0 = off), got {self.grad_clip}"
-            )
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ConfigError(
-                f"unknown --lr-schedule {self.lr_schedule!r}; choose one of {LR_SCHEDULES}"
-            )
-        if self.precision not in PRECISIONS:
-            raise ConfigError(f"unknown --precision {self.precision!r}; choose one of {PRECISIONS}")
-        if not isinstance(self.compile, bool):
-            raise ConfigError(f"--compile must be true or false, got {self.compile!r}")
-        if self.warmup_steps is not None:
-            if isinstance(self.warmup_steps, bool) or int(self.warmup_steps) != self.warmup_steps:
-                raise ConfigError(f"--warmup-steps must be an integer, got {self.warmup_steps}")
-            if self.warmup_steps < 0:
-                raise ConfigError(f"--warmup-steps must be >= 0, got {self.warmup_steps}")
-            steps = self.steps if self.steps is not None else get_preset(self.preset).training.steps
-            if self.warmup_steps >= steps:
-                raise ConfigError(
-                    f"--warmup-steps ({self.warmup_steps}) must be smaller than --steps ({steps})"
-                )
-        check_device_text(self.device)
-        for name in ("train_split", "select_split", "report_split"):
-            value = getattr(self, name)
-            if value is not None and not str(value).strip():
-                raise ConfigError(f"--{name.replace('_', '-')} is empty")
+    def validate(self, name: Callable[[str], str] | None = None) -> None:
+        """Raise a one-line :class:`ConfigError` for a value that cannot work (types,
+        ranges, names: :func:`trajbench.harness.option_checks.check_training_options`).
+        ``name(field)`` is how a field is called in the message (default its flag,
+        ``--max-agents``; a run's config.json says ``run.training.max_agents``)."""
+        check_training_options(self, name or option_flag)
 
     def resolved(self) -> TrainingOptions:
         """A copy with the preset's and the derived values filled in (validated)."""
@@ -242,17 +204,6 @@ class TrainingViews:
         return self.training.report_split
 
 
-def _finite(value: float) -> bool:
-    return isinstance(value, (int, float)) and math.isfinite(float(value))
-
-
-def _positive_int(flag: str, value: int | None, optional: bool = True) -> None:
-    if value is None and optional:
-        return
-    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ConfigError(f"{flag} must be an integer >= 1, got {value}")
-
-
 def default_warmup(steps: int, schedule: str = "warmup_cosine") -> int:
     """5 % of the budget (rounded down) for ``warmup_cosine``, 0 for the other schedules."""
     return int(0.05 * steps) if schedule == "warmup_cosine" else 0
@@ -261,12 +212,6 @@ def default_warmup(steps: int, schedule: str = "warmup_cosine") -> int:
 def default_eval_every(steps: int) -> int:
     """About 20 evaluations per run: ``max(1, round(steps / 20))``."""
     return max(1, round(steps / 20))
-
-
-def check_device_text(device: str) -> None:
-    """``auto``, ``cpu``, ``cuda`` or ``cuda:N`` (N >= 0); ConfigError otherwise."""
-    if not re.fullmatch(r"auto|cpu|cuda(:\d+)?", str(device)):
-        raise ConfigError(f"--device must be auto, cpu, cuda or cuda:N, got {device!r}")
 
 
 def lr_at(step: int, lr: float, steps: int, warmup_steps: int, schedule: str) -> float:

@@ -117,16 +117,62 @@ def load_weights(model: nn.Module, payload: Mapping[str, Any], where: Path) -> N
 
 
 def load_checkpoint(path: Path | str) -> dict[str, Any]:
-    """``torch.load(path, map_location="cpu", weights_only=True)`` with a clear error."""
+    """``torch.load(path, map_location="cpu", weights_only=True)`` with a clear error, and
+    the payload checked by :func:`check_payload`."""
     path = Path(path)
     if not path.is_file():
         raise DataError(f"checkpoint {path} does not exist")
     try:
-        payload: dict[str, Any] = torch.load(path, map_location="cpu", weights_only=True)
+        payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # a truncated or foreign file: say which one
         raise DataError(f"{path}: cannot load checkpoint ({error})") from None
+    check_payload(payload, path)
+    return dict(payload)
+
+
+# the entries every checkpoint holds, with their types (``model`` is checked by tensor)
+_PAYLOAD_TYPES: dict[str, tuple[tuple[type, ...], str]] = {
+    "model_name": ((str,), "text"),
+    "model_config": ((Mapping,), "dict"),
+    "model": ((Mapping,), "dict"),
+    "frozen": ((list, tuple), "list"),
+    "frozen_digest": ((str,), "text"),
+}
+
+
+def check_payload(payload: Any, path: Path) -> None:
+    """DataError naming the file and the entry unless ``payload`` is a checkpoint: a dict
+    of :data:`CHECKPOINT_FORMAT` with a text ``model_name`` and ``frozen_digest``, a dict
+    ``model_config``, a list of text ``frozen``, integer ``epoch`` / ``step`` when present,
+    and ``model`` a dict of tensors whose every value is finite (a NaN or infinite
+    weight would give NaN predictions and metrics)."""
+    if not isinstance(payload, Mapping):
+        raise DataError(
+            f"{path}: the checkpoint holds a {type(payload).__name__}, not a dict of entries"
+        )
     if payload.get("format") != CHECKPOINT_FORMAT:
         raise DataError(
             f"{path}: checkpoint format {payload.get('format')!r}, expected {CHECKPOINT_FORMAT}"
         )
-    return payload
+    for key, kinds in _PAYLOAD_TYPES.items():
+        if not isinstance(payload.get(key), kinds):
+            found = type(payload[key]).__name__ if key in payload else "nothing"
+            raise DataError(
+                f"{path}: the checkpoint's {key!r} is {found}, not a {kinds[0].__name__}"
+            )
+    if not all(isinstance(name, str) for name in payload["frozen"]):
+        raise DataError(f"{path}: the checkpoint's 'frozen' holds a name that is not text")
+    for key in ("epoch", "step"):
+        value = payload.get(key)
+        if value is not None and (isinstance(value, bool) or not isinstance(value, int)):
+            raise DataError(f"{path}: the checkpoint's {key!r} is {value!r}, not an integer")
+    for name, tensor in payload["model"].items():
+        if not isinstance(name, str) or not isinstance(tensor, torch.Tensor):
+            raise DataError(f"{path}: the checkpoint's model entry {name!r} is not a named tensor")
+        if (tensor.is_floating_point() or tensor.is_complex()) and tensor.numel():
+            bad = int((~torch.isfinite(tensor)).sum())
+            if bad:
+                raise DataError(
+                    f"{path}: weight {name!r}: {bad} of {tensor.numel()} values are not "
+                    "finite (NaN or infinite)"
+                )

@@ -16,7 +16,11 @@ from trajbench.data import ShardDataset
 from trajbench.eval import evaluation as _evaluation
 from trajbench.eval.run_record import RunRecord, is_finished
 from trajbench.harness.experiment.checkpoint import load_checkpoint, load_weights
-from trajbench.harness.experiment.models import _factory
+from trajbench.harness.experiment.run_check import (
+    check_record_matches_checkpoint,
+    checked_run_config,
+    rebuild_model,
+)
 from trajbench.harness.experiment.runtime import _deterministic
 from trajbench.harness.experiment.validation import _check_device
 
@@ -28,7 +32,9 @@ def load_run_model(
     path), loaded with ``weights_only=True``. Returns (model in eval mode, config.json,
     checkpoint payload)."""
     run_dir = Path(run_dir)
-    record = RunRecord.read(run_dir).to_dict()
+    run_record = RunRecord.read(run_dir)
+    config = checked_run_config(run_dir, run_record)
+    record = run_record.to_dict()
     path = (
         Path(checkpoint)
         if checkpoint not in ("best", "last")
@@ -37,7 +43,8 @@ def load_run_model(
     if not path.is_file():
         raise DataError(f"{run_dir}: no checkpoint {path} (has the run finished an epoch?)")
     payload = load_checkpoint(path)
-    model = _factory(str(payload["model_name"])).rebuild(payload["model_config"])
+    check_record_matches_checkpoint(run_dir, run_record, config, payload, path)
+    model = rebuild_model(payload, path)
     load_weights(model, payload, path)
     model.eval()
     return model, record, payload

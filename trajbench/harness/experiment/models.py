@@ -35,10 +35,16 @@ class BuiltModel:
     top_c: int | None = None
 
 
+# (run config, the model config a checkpoint stores) -> (the model config and backbone
+# label that run config gives on the stored config's time grid)
+Expected = Callable[[RunConfig, Mapping[str, Any]], tuple[dict[str, Any], str]]
+
+
 @dataclass
 class ModelFactory:
     build: Callable[[RunConfig], BuiltModel]
     rebuild: Callable[[Mapping[str, Any]], nn.Module]
+    expected: Expected | None = None
 
 
 _MODEL_FACTORIES: dict[str, ModelFactory] = {}
@@ -48,10 +54,14 @@ def register_model(
     name: str,
     build: Callable[[RunConfig], BuiltModel],
     rebuild: Callable[[Mapping[str, Any]], nn.Module],
+    expected: Expected | None = None,
 ) -> None:
     """Make ``RunConfig(model=name)`` build with ``build`` and checkpoints rebuild with
-    ``rebuild`` (tests register small stand-ins this way)."""
-    _MODEL_FACTORIES[name] = ModelFactory(build, rebuild)
+    ``rebuild`` (tests register small stand-ins this way). ``expected`` gives, without
+    building anything, the model config and backbone label a run config builds on a
+    stored config's time grid: evaluation refuses a config.json whose settings do not
+    give the model its checkpoint holds."""
+    _MODEL_FACTORIES[name] = ModelFactory(build, rebuild, expected)
 
 
 def shard_grid(config: RunConfig) -> schema.TimeGrid | None:
@@ -61,17 +71,20 @@ def shard_grid(config: RunConfig) -> schema.TimeGrid | None:
     return Manifest.read(config.shards).grid
 
 
-def _trajllm_config(config: RunConfig, model_options: bool = True) -> Any:
+def _trajllm_config(
+    config: RunConfig, model_options: bool = True, lengths: Mapping[str, int] | None = None
+) -> Any:
     """The preset with the run's variant, K, seed, backbone and top_c and the shards'
-    history / future steps, then (unless ``model_options`` is False) the training
-    options' ``model_options`` over them."""
+    history / future steps (``lengths`` when given: ``history_steps`` / ``future_steps``),
+    then (unless ``model_options`` is False) the training options' ``model_options``."""
     overrides: dict[str, Any] = {
         "variant": config.variant,
         "num_modes": config.k,
         "seed": config.seed,
     }
-    grid = shard_grid(config)
-    if grid is not None:  # the lengths are the data's, not the preset's
+    if lengths is not None:
+        overrides.update(lengths)
+    elif (grid := shard_grid(config)) is not None:  # the data's lengths, not the preset's
         overrides["history_steps"] = grid.history_steps
         overrides["future_steps"] = grid.future_steps
     # training hyper-parameters come from TrainingOptions, not from the model config
@@ -101,6 +114,12 @@ def _build_trajllm(config: RunConfig) -> BuiltModel:
     )
 
 
+def _expected_trajllm(config: RunConfig, stored: Mapping[str, Any]) -> tuple[dict[str, Any], str]:
+    lengths = {k: stored[k] for k in ("history_steps", "future_steps") if k in stored}
+    model_config = _trajllm_config(config, lengths=lengths)
+    return model_config.to_dict(), str(backbone_label(model_config))
+
+
 def _rebuild_trajllm(values: Mapping[str, Any]) -> nn.Module:
     module: nn.Module = build_model(TrajLLMConfig.from_dict(dict(values)))
     return module
@@ -115,18 +134,33 @@ def _build_lstm(config: RunConfig, trajectory_anchor: bool = False) -> BuiltMode
             f"--model-option {sorted(config.training.model_options)}: Traj-LLM model options "
             "do not apply to the LSTM baseline (it has its own config)"
         )
-    hyper = _trajllm_config(config, model_options=False)
+    values = _lstm_values(config, trajectory_anchor)
+    return BuiltModel(
+        module=build_learned_baseline(**values), config=values, backbone=_LSTM_BACKBONE
+    )
+
+
+_LSTM_BACKBONE = "none (LSTM baseline)"
+
+
+def _lstm_values(
+    config: RunConfig, trajectory_anchor: bool, lengths: Mapping[str, int] | None = None
+) -> dict[str, Any]:
+    hyper = _trajllm_config(config, model_options=False, lengths=lengths)
     values: dict[str, Any] = {"k": config.k, "hidden": int(hyper.hidden)}
     if hyper.future_steps != schema.NUSCENES_GRID.future_steps:
         # absent on the nuScenes grid: the stored configs of those runs stay as they were
         values["future_steps"] = int(hyper.future_steps)
     if trajectory_anchor:  # absent for "lstm": its stored configs stay as they were
         values["trajectory_anchor"] = True
-    return BuiltModel(
-        module=build_learned_baseline(**values),
-        config=values,
-        backbone="none (LSTM baseline)",
-    )
+    return values
+
+
+def _expected_lstm(
+    config: RunConfig, stored: Mapping[str, Any], trajectory_anchor: bool = False
+) -> tuple[dict[str, Any], str]:
+    future = stored.get("future_steps", schema.NUSCENES_GRID.future_steps)
+    return _lstm_values(config, trajectory_anchor, {"future_steps": future}), _LSTM_BACKBONE
 
 
 def _build_lstm_cv(config: RunConfig) -> BuiltModel:
@@ -143,9 +177,14 @@ def _rebuild_lstm(values: Mapping[str, Any]) -> nn.Module:
     return module
 
 
-register_model("trajllm", _build_trajllm, _rebuild_trajllm)
-register_model("lstm", _build_lstm, _rebuild_lstm)
-register_model("lstm_cv", _build_lstm_cv, _rebuild_lstm)
+register_model("trajllm", _build_trajllm, _rebuild_trajllm, _expected_trajllm)
+register_model("lstm", _build_lstm, _rebuild_lstm, _expected_lstm)
+register_model(
+    "lstm_cv",
+    _build_lstm_cv,
+    _rebuild_lstm,
+    lambda config, stored: _expected_lstm(config, stored, trajectory_anchor=True),
+)
 
 
 def _factory(name: str) -> ModelFactory:
