@@ -46,15 +46,17 @@ def check_training_options(options: TrainingOptions, name: Callable[[str], str])
     positive_int(name("max_lanes"), options.max_lanes, optional=False)
     if options.lr is not None and not (finite(options.lr) and options.lr > 0.0):
         raise ConfigError(f"{name('lr')} must be a finite number > 0, got {options.lr!r}")
-    for key, value in (("weight_decay", options.weight_decay), ("grad_clip", options.grad_clip)):
-        if (value is not None or key == "grad_clip") and not (finite(value) and value >= 0.0):
-            raise ConfigError(f"{name(key)} must be a finite number >= 0, got {value!r}")
-    for key, value, known in (
+    for key, number in (("weight_decay", options.weight_decay), ("grad_clip", options.grad_clip)):
+        if number is None and key == "weight_decay":  # None: the preset's
+            continue
+        if number is None or not (finite(number) and number >= 0.0):
+            raise ConfigError(f"{name(key)} must be a finite number >= 0, got {number!r}")
+    for key, text, known in (
         ("lr_schedule", options.lr_schedule, LR_SCHEDULES),
         ("precision", options.precision, PRECISIONS),
     ):
-        if not isinstance(value, str) or value not in known:
-            raise ConfigError(f"unknown {name(key)} {value!r}; choose one of {known}")
+        if not isinstance(text, str) or text not in known:
+            raise ConfigError(f"unknown {name(key)} {text!r}; choose one of {known}")
     for key in ("compile", "decay_exclusions"):
         if not isinstance(getattr(options, key), bool):
             raise ConfigError(f"{name(key)} must be true or false, got {getattr(options, key)!r}")

@@ -43,8 +43,9 @@ Validation, checkpoints and files are rank 0's; the other ranks wait at a barrie
 Modules: :mod:`~trajbench.harness.experiment.config` (RunConfig), :mod:`~.models` (model
 factories), :mod:`~.validation` (checks before a run), :mod:`~.runtime` (determinism,
 distributed, epoch seeding), :mod:`~.checkpoint`, :mod:`~.rundir` (the run directory
-and its records, :mod:`trajbench.eval.run_record`), :mod:`~.loop` (:func:`train`) and
-:mod:`~.evaluate_run` (:func:`evaluate`).
+and its records, :mod:`trajbench.eval.run_record`), :mod:`~.loop` (:func:`train`),
+:mod:`~.run_check` (a run folder checked before evaluation) and :mod:`~.evaluate_run`
+(:func:`evaluate`).
 """
 
 from trajbench.eval.run_record import DONE_FILE, RunDone, RunRecord, recorded_setting

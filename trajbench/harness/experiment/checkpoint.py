@@ -154,12 +154,12 @@ def check_payload(payload: Any, path: Path) -> None:
         raise DataError(
             f"{path}: checkpoint format {payload.get('format')!r}, expected {CHECKPOINT_FORMAT}"
         )
-    for key, kinds in _PAYLOAD_TYPES.items():
-        if not isinstance(payload.get(key), kinds):
-            found = type(payload[key]).__name__ if key in payload else "nothing"
-            raise DataError(
-                f"{path}: the checkpoint's {key!r} is {found}, not a {kinds[0].__name__}"
-            )
+    for key, (kinds, kind_name) in _PAYLOAD_TYPES.items():
+        if key not in payload:
+            raise DataError(f"{path}: the checkpoint has no {key!r}")
+        if not isinstance(payload[key], kinds):
+            found = type(payload[key]).__name__
+            raise DataError(f"{path}: the checkpoint's {key!r} is a {found}, not a {kind_name}")
     if not all(isinstance(name, str) for name in payload["frozen"]):
         raise DataError(f"{path}: the checkpoint's 'frozen' holds a name that is not text")
     for key in ("epoch", "step"):

@@ -29,8 +29,10 @@ def load_run_model(
     run_dir: Path | str, checkpoint: str = "best"
 ) -> tuple[nn.Module, dict[str, Any], dict[str, Any]]:
     """Rebuild a run's model from ``checkpoints/<checkpoint>.pt`` (``best`` | ``last``, or a
-    path), loaded with ``weights_only=True``. Returns (model in eval mode, config.json,
-    checkpoint payload)."""
+    path), loaded with ``weights_only=True``. config.json and the checkpoint are checked
+    first (:mod:`~trajbench.harness.experiment.run_check`: values by schema, settings
+    against the checkpoint's model config, finite weights). Returns (model in eval mode,
+    config.json, checkpoint payload)."""
     run_dir = Path(run_dir)
     run_record = RunRecord.read(run_dir)
     config = checked_run_config(run_dir, run_record)
