@@ -34,6 +34,7 @@ from converters.common.shards import (
 from trajbench import schema
 from trajbench.core.errors import ConfigError, DataError, TrajbenchError
 from trajbench.core.io import LOCK_FILE, output_lock, printable
+from trajbench.core.progress import ProgressLog, is_terminal
 from trajbench.schema.manifest import MANIFEST_FILE, Manifest, ShardEntry, SplitCount
 
 # The extractor runs in worker processes; it is set before the pool forks so large
@@ -336,7 +337,18 @@ def _convert_and_commit(
         TimeRemainingColumn(),
     ]
     digests: dict[Path, str | None] = dict(done)  # shard -> sha256 (None: not computed yet)
-    with Progress(*columns, disable=not request.progress, transient=False) as bar:
+    terminal = is_terminal()  # a log file gets one line per shard instead of the bar
+    log = ProgressLog(
+        "convert", len(jobs), "shards",
+        enabled=request.progress and not terminal, done=len(jobs) - len(todo),
+    )  # fmt: skip
+    log.line(f"start, {len(todo)} shards to write into {out}", done=len(jobs) - len(todo))
+
+    def shard_done(job: Any) -> None:
+        bar.advance(task)
+        log.line(f"{job.split}/{job.path(out).name}, {len(job.scenes)} scenes", done=len(digests))
+
+    with Progress(*columns, disable=not (request.progress and terminal), transient=False) as bar:
         task = bar.add_task("convert", total=len(jobs), completed=len(jobs) - len(todo))
         if config.workers > 1 and len(todo) > 1:
             context = multiprocessing.get_context("fork")
@@ -346,11 +358,11 @@ def _convert_and_commit(
             with context.Pool(min(config.workers, len(todo))) as pool:
                 for job, _, digest in pool.imap_unordered(_write_job, ordered):
                     digests[job.path(out)] = digest
-                    bar.advance(task)
+                    shard_done(job)
         else:
             for job in todo:
                 _, _, digests[job.path(out)] = _write_job(job)
-                bar.advance(task)
+                shard_done(job)
 
     counts: dict[str, int] = {}
     records: dict[str, list[dict[str, Any]]] = {}

@@ -384,13 +384,16 @@ def run_outputs(
     }
 
 
-def write_run_outputs(run_dir: Path, result: EvalResult, output: Mapping[str, Any]) -> None:
-    """``predictions_<split>.parquet``, ``per_sample_<split>.parquet``, then (the commit
-    point) ``metrics_<split>.json`` in ``run_dir``, each atomically."""
+def write_run_outputs(
+    run_dir: Path, result: EvalResult, output: Mapping[str, Any], suffix: str = ""
+) -> None:
+    """``predictions_<split><suffix>.parquet``, ``per_sample_<split><suffix>.parquet``,
+    then (the commit point) ``metrics_<split><suffix>.json`` in ``run_dir``, each
+    atomically (``suffix`` e.g. ``_best``: one set of files per checkpoint)."""
     table, _ = predictions_table(result.dataset, result.trajectories, result.probabilities)
-    write_parquet(table, run_dir / f"predictions_{result.split}.parquet")
-    write_parquet(result.per_sample, run_dir / f"per_sample_{result.split}.parquet")
-    schema.atomic_write_json(run_dir / f"metrics_{result.split}.json", dict(output))
+    write_parquet(table, run_dir / f"predictions_{result.split}{suffix}.parquet")
+    write_parquet(result.per_sample, run_dir / f"per_sample_{result.split}{suffix}.parquet")
+    schema.atomic_write_json(run_dir / f"metrics_{result.split}{suffix}.json", dict(output))
 
 
 # --------------------------------------------------------------------------- shard checks

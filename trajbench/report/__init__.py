@@ -67,6 +67,8 @@ from trajbench.report.render import (
     write_table,
 )
 from trajbench.report.scenes import (
+    checkpoint_suffix,
+    predictions_path,
     qualitative_scenes,
     run_record,
 )
@@ -103,6 +105,8 @@ __all__ = [
     "published_fewshot",
     "published_full_result",
     "published_parameters",
+    "checkpoint_suffix",
+    "predictions_path",
     "qualitative_scenes",
     "run_record",
     "safe_file_name",

@@ -5,6 +5,7 @@ shards the run was evaluated on.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +33,15 @@ def qualitative_scenes(
     seed: int = 0,
     frame: str = "agent",
     shards: Path | str | None = None,
+    checkpoint: str = "best",
+    sample_ids: Sequence[str] | None = None,
 ) -> list[SampleScene]:
-    """Scenes for :func:`sample_figure` from a run's ``predictions_<split>.parquet``.
+    """Scenes for :func:`sample_figure` from a run's predictions of ``checkpoint``
+    (:func:`predictions_path`).
 
     ``samples`` samples of the split are drawn with ``numpy.random.default_rng(seed)``
-    (in split order; all of them when the split is smaller). ``frame`` = ``agent``
+    (in split order; all of them when the split is smaller), unless ``sample_ids`` names
+    them (``plot --sample ID``; an id without predictions is a DataError). ``frame`` = ``agent``
     (the target at the origin heading along +y) or ``global`` (map coordinates, via
     ``global = R(-rotation) @ local + origin``).
     """
@@ -48,9 +53,12 @@ def qualitative_scenes(
         raise ConfigError(f"--frame must be agent or global, got {frame!r}")
     run_dir = Path(run_dir)
     record = RunRecord.read(run_dir)
-    path = run_dir / f"predictions_{split}.parquet"
-    if not path.is_file():
-        raise DataError(f"{path} not found: evaluate the run on {split!r} first")
+    path = predictions_path(run_dir, split, checkpoint)
+    if path is None:
+        raise DataError(
+            f"{run_dir}: no predictions of checkpoint {checkpoint} on {split!r}; run "
+            f"trajbench evaluate --run {run_dir} --split {split} --checkpoint {checkpoint}"
+        )
     table = pq.read_table(path).to_pandas()
     root = Path(shards) if shards is not None else Path(record.setting("shards"))
     dataset = ShardDataset(root, split)
@@ -62,12 +70,24 @@ def qualitative_scenes(
             f"{path}: {len(missing)} predicted samples are not in {root}/{split} "
             f"(first: {missing[0]}); pass the shard folder the run was evaluated on"
         )
-    chosen = sorted(
-        np.random.default_rng(seed).choice(len(ids), size=min(samples, len(ids)), replace=False)
-    )
+    if sample_ids:
+        unknown = [i for i in sample_ids if i not in set(ids)]
+        if unknown:
+            raise DataError(
+                f"{path}: no predictions for sample {unknown[0]!r} (ids look like {ids[0]!r}; "
+                "trajbench inspect lists a split's samples)"
+            )
+        chosen = [ids.index(i) for i in dict.fromkeys(sample_ids)]
+    else:
+        chosen = sorted(
+            np.random.default_rng(seed).choice(
+                len(ids), size=min(samples, len(ids)), replace=False
+            )
+        )
     column = "trajectory" if frame == "agent" else "trajectory_global"
-    commit = "?" if record.git_commit is None else record.git_commit
-    run = record.run
+    model = str(record.setting("model", "?"))
+    if model == "trajllm":
+        model = f"Traj-LLM {record.setting('variant', '')}".strip()
     scenes = []
     for index in chosen:
         sample_id = ids[int(index)]
@@ -97,15 +117,32 @@ def qualitative_scenes(
         ]
         history = place(sample["target_history"][sample["target_history_mask"]])
         future = place(sample["target_future"][sample["target_future_mask"]])
-        title = (
-            f"{sample_id} | {run.get('model', '?')} {run.get('variant', '')} K={len(probabilities)} | "
-            f"{split} | {frame} frame\n{record.data.get('source', '?')} | "
-            f"{record.model.get('backbone', '?')} | preset {run.get('preset', '?')} | "
-            f"seed {run.get('seed', '?')} | commit {commit}"
-        )
+        title = f"{sample_id}: {model}, K={len(probabilities)}, {split}, checkpoint {checkpoint}"
         scenes.append(
             SampleScene(
                 sample_id, lanes, history, future, predictions, probabilities, neighbors, title
             )
         )
     return scenes
+
+
+def predictions_path(run_dir: Path | str, split: str, checkpoint: str = "best") -> Path | None:
+    """The run's predictions of ``checkpoint`` on ``split``: ``predictions_<split>_<checkpoint>
+    .parquet`` (``trajbench evaluate``), else for ``best`` the unsuffixed
+    ``predictions_<split>.parquet`` (a sweep's reported checkpoint); None when neither exists."""
+    run_dir = Path(run_dir)
+    named = run_dir / f"predictions_{split}{checkpoint_suffix(checkpoint)}.parquet"
+    if named.is_file():
+        return named
+    plain = run_dir / f"predictions_{split}.parquet"
+    return plain if checkpoint == "best" and plain.is_file() else None
+
+
+
+def checkpoint_suffix(checkpoint: str) -> str:
+    """``_best`` / ``_last``, or ``_<file stem>`` for a checkpoint path (``ck/step40.pt``
+    -> ``_step40``): how the names of a checkpoint's evaluation files end."""
+    if checkpoint in ("best", "last"):
+        return f"_{checkpoint}"
+    stem = Path(checkpoint).stem
+    return "_" + "".join(c if c.isalnum() or c in "-_." else "-" for c in stem)

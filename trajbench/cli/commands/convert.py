@@ -34,6 +34,7 @@ from rich.text import Text
 
 from converters.common import ConvertConfig, load_converter
 from converters.scenarionet import DEFAULT_MIN_DISPLACEMENT
+from trajbench.cli.commands import options as o
 from trajbench.core.sources import SOURCE_NAMES
 
 
@@ -112,7 +113,7 @@ def register(app: typer.Typer) -> None:
         workers: int = typer.Option(
             1, "--workers", help="Worker processes (shards are written in parallel)."
         ),
-        no_progress: bool = typer.Option(False, "--no-progress", help="No progress output."),
+        no_progress: o.NoProgress = False,
         split_mode: str = typer.Option(
             "auto",
             "--split-mode",

@@ -44,7 +44,7 @@ def register(app: typer.Typer) -> None:
         jobs: int | None = typer.Option(
             None, "--jobs", help="Parallel runs (default: min(4, CPU count))."
         ),
-        no_progress: bool = typer.Option(False, "--no-progress", help="No progress bars."),
+        no_progress: o.NoProgress = False,
     ) -> None:
         """Synthesize a small nuScenes-format dataroot (or, with --source av2, an AV2-layout
         dataset), convert it, run a short ablation and few-shot sweep (tiny preset, offline

@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import typer
+from rich.console import Console
+
+from trajbench.cli.commands import options as o
 
 
 def register(app: typer.Typer) -> None:
@@ -21,9 +25,12 @@ def register(app: typer.Typer) -> None:
             None, "--shards", help="Shard folder (default: the run's)."
         ),
         checkpoint: str = typer.Option(
-            "best", "--checkpoint", help="best | last | a checkpoint path."
+            "best",
+            "--checkpoint",
+            help="best (selected on the selection split; the final model without one) | "
+            "last | a checkpoint path.",
         ),
-        device: str = typer.Option("cpu", "--device", help="cpu | cuda."),
+        device: o.EvalDevice = "auto",
         threads: int | None = typer.Option(
             None, "--threads", help="torch CPU threads (default: the run's)."
         ),
@@ -35,41 +42,66 @@ def register(app: typer.Typer) -> None:
         ),
         k: int = typer.Option(5, "--k", help="With --baseline: modes (AV2: 6)."),
     ) -> None:
-        """Write RUN/predictions_<split>.parquet, RUN/per_sample_<split>.parquet and
-        RUN/metrics_<split>.json; print the metrics (k = 1 and K), the off-road rate and
-        the ground truth's own off-road rate per location (the off-road floor).
+        """Write RUN/predictions_<split>_<checkpoint>.parquet,
+        RUN/per_sample_<split>_<checkpoint>.parquet and RUN/metrics_<split>_<checkpoint>.json
+        (checkpoint: best, last, or the checkpoint file's stem), so the evaluations of two
+        checkpoints never replace each other; print the checkpoint and its step, the
+        metrics (k = 1 and K), the off-road rate and the ground truth's own off-road rate
+        per location (the off-road floor).
 
         Shards that do not match the run's (frame, lane segment points, history / future
         steps, schema version) are refused. With --baseline NAME --shards DIR --out OUT:
-        the same three files for a registered baseline, in OUT."""
+        predictions_/per_sample_/metrics_<split> files for a registered baseline, in OUT."""
         if baseline is not None or run is None:
-            result = _evaluate_baseline(baseline, run, shards, split, out, k, device)
-        else:
-            from trajbench.harness.experiment import (
-                evaluate,  # imports torch: only when the command runs
-            )
-
-            result = evaluate(
-                run,
-                split=split,
-                shards=shards,
-                checkpoint=checkpoint,
-                device=device,
-                threads=threads,
-            )
-        keys = (
-            "split",
-            "num_samples",
-            "metrics",
-            "offroad_rate",
-            "offroad_rate_per_location",
-            "offroad_floor",
-            "offroad_floor_per_location",
-            "offroad_note",
-            "metrics_note",
+            chosen = "cpu" if device == "auto" else device
+            result = _evaluate_baseline(baseline, run, shards, split, out, k, chosen)
+            typer.echo(json.dumps(_summary(result), indent=2, sort_keys=True))
+            return
+        from trajbench.harness.experiment import (
+            evaluate,  # imports torch: only when the command runs
         )
-        summary = {key: result[key] for key in keys if key in result}
+        from trajbench.report.scenes import checkpoint_suffix
+
+        result = evaluate(
+            run,
+            split=split,
+            shards=shards,
+            checkpoint=checkpoint,
+            device=device,
+            threads=threads,
+            per_checkpoint=True,
+        )
+        provenance = result.get("provenance", {})
+        step = provenance.get("checkpoint_step", provenance.get("checkpoint_epoch"))
+        unit = "step" if "checkpoint_step" in provenance else "epoch"
+        suffix = checkpoint_suffix(checkpoint)
+        Console(stderr=True).print(
+            f"{run}: checkpoint {checkpoint} ({unit} {step}) on {split}, "
+            f"{result.get('num_samples')} samples -> metrics_{split}{suffix}.json, "
+            f"predictions_{split}{suffix}.parquet, per_sample_{split}{suffix}.parquet",
+            highlight=False,
+            markup=False,
+            soft_wrap=True,
+        )
+        summary = _summary(result)
+        summary["checkpoint"] = checkpoint
+        summary[f"checkpoint_{unit}"] = step
         typer.echo(json.dumps(summary, indent=2, sort_keys=True))
+
+
+def _summary(result: dict[str, Any]) -> dict[str, Any]:
+    """The printed part of an evaluation's metrics JSON."""
+    keys = (
+        "split",
+        "num_samples",
+        "metrics",
+        "offroad_rate",
+        "offroad_rate_per_location",
+        "offroad_floor",
+        "offroad_floor_per_location",
+        "offroad_note",
+    )
+    return {key: result[key] for key in keys if key in result}
 
 
 def _evaluate_baseline(

@@ -58,7 +58,20 @@ Bootstrap = Annotated[
 BootstrapSeed = Annotated[
     int, typer.Option("--bootstrap-seed", help="Seed of the bootstrap's random generator.")
 ]
-NoProgress = Annotated[bool, typer.Option("--no-progress", help="No progress bars.")]
+# one quiet flag for every command that shows progress (--no-progress: the same flag)
+NoProgress = Annotated[
+    bool,
+    typer.Option(
+        "--quiet",
+        "-q",
+        "--no-progress",
+        help="No progress: neither the bars (terminal) nor the progress lines (log file).",
+    ),
+]
+EvalDevice = Annotated[
+    str,
+    typer.Option("--device", help="auto (CUDA when present, as in train) | cpu | cuda | cuda:N."),
+]
 Folds = Annotated[
     int | None,
     typer.Option(

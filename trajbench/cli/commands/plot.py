@@ -11,7 +11,10 @@ from rich.console import Console
 def register(app: typer.Typer) -> None:
     """Add ``trajbench plot``."""
 
-    @app.command("plot")
+    @app.command(
+        "plot",
+        epilog="Example: trajbench plot --run runs/tiny --out figures --sample scene-0061_12_ab12",
+    )
     def plot(
         run: Path = typer.Option(..., "--run", help="A finished run directory (trajbench train)."),
         samples: int = typer.Option(8, "--samples", help="How many samples to draw."),
@@ -27,6 +30,12 @@ def register(app: typer.Typer) -> None:
             None, "--shards", help="Shard folder (default: the run's)."
         ),
         svg: bool = typer.Option(False, "--svg", help="Also write SVG."),
+        checkpoint: str = typer.Option(
+            "best", "--checkpoint", help="Whose predictions: best | last | a checkpoint path."
+        ),
+        sample: list[str] | None = typer.Option(
+            None, "--sample", help="Draw this sample id (repeatable); overrides --samples."
+        ),
     ) -> None:
         """Qualitative figures of a run's predictions, one PNG per sample (paper Figs. 9-10).
 
@@ -46,13 +55,27 @@ def register(app: typer.Typer) -> None:
         record = report.run_record(run)
         chosen_split = split or _default_split(record)
         console = Console()
-        if not (run / f"predictions_{chosen_split}.parquet").is_file():
+        if report.predictions_path(run, chosen_split, checkpoint) is None:
             from trajbench.harness.experiment import evaluate
 
-            console.print(f"{run}: no predictions for {chosen_split}; evaluating first")
-            evaluate(run, split=chosen_split, shards=shards)
+            console.print(
+                f"{run}: no predictions of checkpoint {checkpoint} on {chosen_split}; "
+                "evaluating first",
+                markup=False,
+                highlight=False,
+            )
+            evaluate(
+                run, split=chosen_split, shards=shards, checkpoint=checkpoint, per_checkpoint=True
+            )
         scenes = report.qualitative_scenes(
-            run, chosen_split, samples, seed=seed, frame=frame, shards=shards
+            run,
+            chosen_split,
+            samples,
+            seed=seed,
+            frame=frame,
+            shards=shards,
+            checkpoint=checkpoint,
+            sample_ids=sample or None,
         )
         formats = ("png", "svg") if svg else ("png",)
         written = []

@@ -39,7 +39,7 @@ def register(app: typer.Typer) -> None:
         workdir: Path | None = typer.Option(
             None, "--workdir", help="Keep the data and the run here."
         ),
-        progress: bool = typer.Option(False, "--progress", help="Show training progress."),
+        quiet: o.NoProgress = False,
     ) -> None:
         """Train and evaluate a fixed tiny configuration on fixed seeded synthetic data and
         compare every metric with the baseline (lower is better; Traj-LLM's: the mean over
@@ -95,7 +95,7 @@ def register(app: typer.Typer) -> None:
             shown = ", ".join(f"{n.split('/')[-1]} {v:.4f}" for n, v in sorted(values.items()))
             console.print(f"  seed {seed}: {shown} ({seconds:.1f} s)", highlight=False)
 
-        measurement = r.measure(config, workdir, progress=progress, seeds=seeds, on_seed=on_seed)
+        measurement = r.measure(config, workdir, progress=not quiet, seeds=seeds, on_seed=on_seed)
         console.print(
             f"measured {len(measurement.metrics)} metrics in {measurement.seconds:.1f} s",
             highlight=False,

@@ -46,7 +46,7 @@ def register(app: typer.Typer) -> None:
         resume: bool = typer.Option(
             False, "--resume", help="Continue an unfinished run from checkpoints/last.pt."
         ),
-        quiet: bool = typer.Option(False, "--quiet", help="No progress bars."),
+        quiet: o.NoProgress = False,
     ) -> None:
         """Train a model for a step budget; writes config.json, env.json, metrics.csv/json
         (one row per evaluation), checkpoints/ (best on the selection split, last), DONE."""

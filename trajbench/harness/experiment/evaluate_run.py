@@ -23,6 +23,7 @@ from trajbench.harness.experiment.run_check import (
 )
 from trajbench.harness.experiment.runtime import _deterministic
 from trajbench.harness.experiment.validation import _check_device
+from trajbench.report.scenes import checkpoint_suffix
 
 
 def load_run_model(
@@ -61,6 +62,7 @@ def evaluate(
     batch_size: int | None = None,
     threads: int | None = None,
     out_dir: Path | str | None = None,
+    per_checkpoint: bool = False,
 ) -> dict[str, Any]:
     """Predict a split with a trained run and write its predictions and metrics.
 
@@ -77,6 +79,9 @@ def evaluate(
     ``threads`` defaults to the run's ``threads`` setting. ``out_dir`` (default: the run
     directory) is where the three files go, so that evaluations of another checkpoint do
     not replace the reported one's (sweeps put ``checkpoint="last"`` in ``RUN/eval-last``).
+    With ``per_checkpoint`` (``trajbench evaluate``) the names end in the checkpoint's
+    :func:`checkpoint_suffix` (``metrics_val_best.json``, ``metrics_val_last.json``), so
+    the evaluations of two checkpoints lie side by side.
     """
     run_dir = Path(run_dir)
     parsed_device = _check_device(device)
@@ -132,5 +137,9 @@ def evaluate(
     )
     target = Path(out_dir) if out_dir is not None else run_dir
     target.mkdir(parents=True, exist_ok=True)
-    _evaluation.write_run_outputs(target, result, output)
+    suffix = checkpoint_suffix(checkpoint) if per_checkpoint else ""
+    if suffix:
+        output["per_sample_file"] = f"per_sample_{split}{suffix}.parquet"
+    _evaluation.write_run_outputs(target, result, output, suffix=suffix)
     return output
+

@@ -57,12 +57,12 @@ from trajbench.harness.experiment.runtime import (
     _dist_from_env,
     _env_info,
     _LossModule,
-    _progress,
     _seed_epoch,
     compile_errors,
     compile_model,
     epoch_indices,
 )
+from trajbench.harness.experiment.progress import TrainProgress
 from trajbench.harness.experiment.selection_record import SelectionRecord
 from trajbench.harness.experiment.validation import (
     _check_device,
@@ -364,8 +364,11 @@ def _train(
     started = time.perf_counter()
     order: list[int] = []
     order_epoch = -1
-    with _progress(progress and dist.main) as bar:
-        task = bar.add_task("steps", total=total_steps, completed=step, loss="-", rate="-")
+    with TrainProgress(progress and dist.main, out.name, total_steps, step) as shown:
+        shown.started(
+            f"{resolved.model}, {resolved.variant}, K={resolved.k}, seed {resolved.seed}, "
+            f"{len(train_set)} training samples"
+        )
         network.train()
         while step < total_steps and not stopped_early:
             epoch, within = divmod(step, steps_per_epoch)
@@ -379,10 +382,7 @@ def _train(
             lr = float(optimizer.param_groups[0]["lr"])
             step += 1
             elapsed = max(time.perf_counter() - started, 1e-9)
-            bar.update(
-                task, advance=1, loss=f"{sums['total'] / max(seen, 1):.3f}",
-                rate=f"{seen * dist.world / elapsed:.0f}",
-            )  # fmt: skip
+            shown.advanced(sums["total"] / max(seen, 1), seen * dist.world / elapsed)
             if step % eval_every and step != total_steps:
                 continue
             train_means = _reduce_means(sums, seen, dist, device)
@@ -437,17 +437,16 @@ def _train(
                     },
                     last_path,
                 )
-                if progress:
-                    shown = (
-                        f"{splits.select} {selection_key} {values[selection_key]:.4f}"
-                        if values is not None
-                        else "no selection split"
-                    )
-                    bar.console.print(
-                        f"step {step}/{total_steps}: train loss {train_means['total']:.4f}, "
-                        + shown + (" (best)" if improved else ""),
-                        highlight=False, markup=False,
-                    )  # fmt: skip
+                selected = (
+                    f"{splits.select} {selection_key} {values[selection_key]:.4f}"
+                    if values is not None
+                    else "no selection split"
+                )
+                shown.evaluated(
+                    step,
+                    f"train loss {train_means['total']:.4f}, {selected}"
+                    + (" (best)" if improved else ""),
+                )
             stopped_early = _patience_spent(state, options, step)
             if dist.active:  # only rank 0 tracks the best step: it decides for every rank
                 flag = torch.tensor([int(stopped_early)], device=device)
@@ -461,6 +460,8 @@ def _train(
                 return
     if dist.main:
         _write_done(out, state, resolved, splits, total_steps, stopped_early, last_path)
+        ended = "stopped early" if stopped_early else "done"
+        shown.ended(step, f"{ended}, reported step {state.best_step or step}")
     dist.barrier()
 
 

@@ -1,10 +1,20 @@
 """Model factories: how ``RunConfig(model=...)`` builds its model and how a checkpoint
 rebuilds it (:func:`register_model`; ``trajllm``, ``lstm`` and ``lstm_cv`` are registered
-here)."""
+here), and plug-in models (:func:`plugin_factory`).
+
+A plug-in model is named ``package.module:factory`` (imported from ``sys.path``) or by an
+entry point of the group :data:`PLUGIN_GROUP` (``[project.entry-points."trajbench.models"]
+mymodel = "package.module:factory"`` in its package's ``pyproject.toml``). ``factory(k=K)``
+returns an ``nn.Module`` with ``loss(batch) -> {"total": tensor, ...}`` and
+``predict(batch, k) -> Prediction`` (docs/extending.md). A checkpoint stores the name and
+``{"k": K}``, so ``evaluate`` rebuilds it by calling the factory again.
+"""
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
+from importlib import metadata
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -187,7 +197,86 @@ register_model(
 )
 
 
+PLUGIN_GROUP = "trajbench.models"
+PLUGIN_BACKBONE = "none (plug-in model)"
+
+
+def _load_plugin(name: str) -> Callable[..., Any] | None:
+    """The factory callable named ``module:attribute`` or by a :data:`PLUGIN_GROUP` entry
+    point (None: neither form)."""
+    if ":" in name:
+        module_name, _, attribute = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as error:
+            raise ConfigError(
+                f"--model {name}: cannot import {module_name!r} ({error}); put its package on "
+                "PYTHONPATH or pip install it (docs/extending.md)"
+            ) from error
+        factory = getattr(module, attribute, None)
+        if not callable(factory):
+            raise ConfigError(f"--model {name}: {module_name} has no callable {attribute!r}")
+        return factory  # type: ignore[no-any-return]
+    for entry in metadata.entry_points(group=PLUGIN_GROUP):
+        if entry.name == name:
+            loaded = entry.load()
+            return loaded  # type: ignore[no-any-return]
+    return None
+
+
+def _checked_module(name: str, factory: Callable[..., Any], k: int) -> nn.Module:
+    module = factory(k=k)
+    if not isinstance(module, nn.Module):
+        raise ConfigError(
+            f"--model {name}: the factory returned {type(module).__name__}, not an nn.Module"
+        )
+    missing = [m for m in ("loss", "predict") if not callable(getattr(module, m, None))]
+    if missing:
+        raise ConfigError(
+            f"--model {name}: the model has no {' / '.join(missing)} method "
+            "(loss(batch) -> dict with 'total', predict(batch, k) -> Prediction; docs/extending.md)"
+        )
+    return module
+
+
+def plugin_factory(name: str) -> ModelFactory | None:
+    """A :class:`ModelFactory` for a plug-in model name (None: not a plug-in name).
+
+    ``build`` calls ``factory(k=config.k)`` after the trainer has seeded torch with the
+    run's seed; the stored model config is ``{"k": K}`` and ``rebuild`` calls the factory
+    with it. The module's ``backbone`` attribute, if any, labels the run's backbone."""
+    factory = _load_plugin(name)
+    if factory is None:
+        return None
+
+    def build(config: RunConfig) -> BuiltModel:
+        if config.training.model_options:
+            raise ConfigError(
+                f"--model-option {sorted(config.training.model_options)}: Traj-LLM model "
+                f"options do not apply to the plug-in model {name} (it takes K only)"
+            )
+        module = _checked_module(name, factory, config.k)
+        label = str(getattr(module, "backbone", PLUGIN_BACKBONE))
+        return BuiltModel(module=module, config={"k": config.k}, backbone=label)
+
+    def rebuild(values: Mapping[str, Any]) -> nn.Module:
+        return _checked_module(name, factory, int(values["k"]))
+
+    return ModelFactory(build, rebuild)
+
+
 def _factory(name: str) -> ModelFactory:
     if name not in _MODEL_FACTORIES:
-        raise ConfigError(f"unknown model {name!r}; choose one of {sorted(_MODEL_FACTORIES)}")
+        plugin = plugin_factory(name)
+        if plugin is None:
+            raise ConfigError(
+                f"unknown model {name!r}; choose one of {sorted(_MODEL_FACTORIES)}, or name "
+                "your own as package.module:factory (docs/extending.md)"
+            )
+        _MODEL_FACTORIES[name] = plugin
     return _MODEL_FACTORIES[name]
+
+
+def is_plugin(name: str) -> bool:
+    """Whether ``name`` is a plug-in model (not one of the registered built-ins)."""
+    return name not in ("trajllm", "lstm", "lstm_cv") and _factory(name) is not None

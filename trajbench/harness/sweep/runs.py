@@ -24,6 +24,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from trajbench.core.errors import DataError, TrajbenchError
 from trajbench.core.io import read_json
+from trajbench.core.progress import ProgressLog, is_terminal
 from trajbench.eval.run_record import DONE_FILE, RunRecord, is_finished
 from trajbench.harness import experiment
 from trajbench.harness.sweep.settings import (
@@ -68,7 +69,10 @@ class ExperimentRunner:
             seed=spec.seed,
             training=training,
         )
-        return Path(experiment.train(config, resume=True, progress=False))
+        # in a log file each run prints its own start, evaluation and end lines; on a
+        # terminal the sweep's bar is the only one
+        lines = settings.progress and not is_terminal()
+        return Path(experiment.train(config, resume=True, progress=lines))
 
     def evaluate(
         self, run_dir: Path, split: str, checkpoint: str = "best", out_dir: Path | None = None
@@ -258,23 +262,35 @@ def execute_groups(
         TextColumn("runs"),
         TimeElapsedColumn(),
     ]
-    with Progress(*columns, console=console, disable=not first.progress) as bar:
+    terminal = is_terminal(console.file if console is not None else None)
+    log = ProgressLog("sweep", len(jobs), "runs", enabled=first.progress and not terminal)
+    where = sorted({str(job.run_dir.parent) for job in jobs})
+    log.line(f"{len(jobs)} runs into {', '.join(where)}, {first.jobs} at a time", done=0)
+    with Progress(*columns, console=console, disable=not (first.progress and terminal)) as bar:
         task = bar.add_task("train+evaluate", total=len(jobs))
 
         def finished(job: _Job, outcome: Callable[[], RunResult]) -> None:
             try:
-                results[(str(job.run_dir), job.spec)] = outcome()
+                result = results[(str(job.run_dir), job.spec)] = outcome()
+                status = "reused" if result.reused else "trained"
+                metric = f"minADE_{job.spec.k}"
+                if metric in result.metrics:
+                    status += f", {metric} {result.metrics[metric]:.4f}"
             except TrajbenchError as error:
                 failures.append(f"{job.spec.name}: {error}")
+                status = "FAILED"
             except Exception as error:  # noqa: BLE001 - reported with its traceback below
                 failures.append(
                     f"{job.spec.name}: {type(error).__name__}: {error}\n{traceback.format_exc()}"
                 )
+                status = "FAILED"
             bar.advance(task)
+            log.line(f"end {job.run_dir.name} ({status})", done=len(results) + len(failures))
 
         if first.jobs == 1 or len(jobs) <= 1:
             for job in jobs:
                 bar.update(task, description=job.spec.name)
+                log.line(f"start {job.run_dir.name}", done=len(results) + len(failures))
                 finished(job, functools.partial(_run_job, job))
         else:
             context = multiprocessing.get_context("spawn")
