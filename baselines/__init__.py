@@ -8,11 +8,19 @@
   so in its name, "physics oracle (uses ground truth)"
 - ``lane_following``: lane centrelines at the current speed (:class:`LaneFollowing`)
 - ``lstm``: the learned LSTM encoder-decoder (needs ``k``; to be trained)
+
+A baseline of your own takes the same path as a plug-in model (docs/extending.md): name
+it ``package.module:factory`` or register it as an entry point of the group
+:data:`PLUGIN_GROUP` (``trajbench.baselines``); ``factory()`` returns a predictor
+(``name`` and ``predict(batch, k) -> Prediction``; ``oracle = True`` if it reads the
+ground truth).
 """
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
+from importlib import metadata
 from typing import Any
 
 from baselines.lane_following import LaneFollowing, LaneFollowingConfig
@@ -32,11 +40,43 @@ BASELINES: dict[str, Callable[..., Any]] = {
 ORACLES = frozenset({"physics_oracle"})
 
 
+PLUGIN_GROUP = "trajbench.baselines"
+
+
+def plugin_baseline(name: str) -> Callable[..., Any] | None:
+    """The factory of a plug-in baseline: ``package.module:factory`` or an entry point of
+    :data:`PLUGIN_GROUP` named ``name`` (None: neither; a module that does not import is
+    a ConfigError)."""
+    if ":" in name:
+        module_name, _, attribute = name.partition(":")
+        try:
+            module = importlib.import_module(module_name)
+        except ImportError as error:
+            raise ConfigError(
+                f"baseline {name}: cannot import {module_name!r} ({error}); put its package on "
+                "PYTHONPATH or pip install it (docs/extending.md)"
+            ) from error
+        factory = getattr(module, attribute, None)
+        if not callable(factory):
+            raise ConfigError(f"baseline {name}: {module_name} has no callable {attribute!r}")
+        return factory  # type: ignore[no-any-return]
+    for entry in metadata.entry_points(group=PLUGIN_GROUP):
+        if entry.name == name:
+            loaded = entry.load()
+            return loaded  # type: ignore[no-any-return]
+    return None
+
+
 def get_baseline(name: str, **kwargs: Any) -> Any:
-    """Build the baseline registered as ``name`` with ``kwargs`` for its factory."""
-    if name not in BASELINES:
-        raise ConfigError(f"unknown baseline {name!r}; known: {', '.join(sorted(BASELINES))}")
-    return BASELINES[name](**kwargs)
+    """Build the baseline registered as ``name`` (or the plug-in so named) with ``kwargs``
+    for its factory."""
+    factory = BASELINES.get(name) or plugin_baseline(name)
+    if factory is None:
+        raise ConfigError(
+            f"unknown baseline {name!r}; known: {', '.join(sorted(BASELINES))}, or your own "
+            "as package.module:factory (docs/extending.md)"
+        )
+    return factory(**kwargs)
 
 
 __all__ = [
@@ -50,4 +90,5 @@ __all__ = [
     "PhysicsOracle",
     "build_learned_baseline",
     "get_baseline",
+    "plugin_baseline",
 ]

@@ -134,6 +134,12 @@ def register(app: typer.Typer) -> None:
             "lstm_cv): the control for Traj-LLM's trajectory_anchor=constant_velocity "
             "(on in the tiny preset, or set by --model-option).",
         ),
+        model: list[str] | None = typer.Option(
+            None,
+            "--model",
+            help="Also train your own model, package.module:factory or an entry point of "
+            "trajbench.models (docs/extending.md), as a learned row; repeatable.",
+        ),
         bootstrap: o.Bootstrap = 1000,
         bootstrap_seed: o.BootstrapSeed = 0,
         folds: o.Folds = None,
@@ -167,7 +173,9 @@ def register(app: typer.Typer) -> None:
             if set(chosen) <= set(VARIANTS)
             else chosen,
             baselines=() if no_baselines else str_list(baselines),
-            learned_baselines=(() if no_lstm else ("lstm",)) + (("lstm_cv",) if lstm_cv else ()),
+            learned_baselines=(() if no_lstm else ("lstm",))
+            + (("lstm_cv",) if lstm_cv else ())
+            + tuple(model or ()),
             bootstrap=bootstrap,
             bootstrap_seed=bootstrap_seed,
             folds=FoldSettings(folds, fold_seed),

@@ -41,7 +41,9 @@ def register(app: typer.Typer) -> None:
         model: str = typer.Option(
             "trajllm",
             "--model",
-            help="trajllm | lstm (the learned baseline) | lstm_cv (the LSTM, CV-anchored).",
+            help="trajllm | lstm (the learned baseline) | lstm_cv (the LSTM, CV-anchored) | "
+            "your own: package.module:factory or a trajbench.models entry point "
+            "(docs/extending.md).",
         ),
         resume: bool = typer.Option(
             False, "--resume", help="Continue an unfinished run from checkpoints/last.pt."

@@ -278,5 +278,10 @@ def _factory(name: str) -> ModelFactory:
 
 
 def is_plugin(name: str) -> bool:
-    """Whether ``name`` is a plug-in model (not one of the registered built-ins)."""
-    return name not in ("trajllm", "lstm", "lstm_cv") and _factory(name) is not None
+    """Whether ``name`` is a plug-in model (``module:factory`` or an entry point; a
+    ``module:factory`` that does not import is a ConfigError that says so)."""
+    if name in ("trajllm", "lstm", "lstm_cv"):
+        return False
+    if name in _MODEL_FACTORIES:
+        return True
+    return plugin_factory(name) is not None

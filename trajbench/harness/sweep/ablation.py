@@ -14,6 +14,7 @@ from trajbench import report
 from trajbench.core.errors import ConfigError
 from trajbench.eval import provenance as prov
 from trajbench.eval.bootstrap import Interval, check_resamples
+from trajbench.harness.experiment.models import is_plugin
 from trajbench.harness.sweep import folds
 from trajbench.harness.sweep.baseline_eval import (
     BaselineResult,
@@ -133,7 +134,7 @@ def ablation_table(
     for model in sorted({r.spec.model for r in runs if r.spec.model != "trajllm"}):
         chosen = [r for r in runs if r.spec.model == model and r.spec.k == k]
         cells = {
-            "model": LEARNED_BASELINE_LABELS[model],
+            "model": LEARNED_BASELINE_LABELS.get(model, f"{model} (plug-in)"),
             "llm": False,
             "lora": False,
             "lane": False,
@@ -238,7 +239,9 @@ def _check_ablation(config: AblationConfig) -> tuple[str, ...]:
     unknown = sorted(set(config.variants) - set(VARIANTS))
     if unknown or not config.variants:
         raise ConfigError(f"variants must be among {VARIANTS}, got {list(config.variants)}")
-    unknown = sorted(set(config.learned_baselines) - set(LEARNED_BASELINES))
+    unknown = sorted(
+        m for m in set(config.learned_baselines) - set(LEARNED_BASELINES) if not is_plugin(m)
+    )
     if unknown:
         raise ConfigError(f"unknown learned baselines {unknown}; known: {LEARNED_BASELINES}")
     baseline_names = default_baselines() if config.baselines is None else tuple(config.baselines)

@@ -35,10 +35,19 @@ def _check_baselines(names: Sequence[str]) -> None:
     """Fail before training when a named baseline is not registered."""
     registry = getattr(baselines, "BASELINES", None)
     if isinstance(registry, Mapping):
-        unknown = [n for n in names if n not in registry or n in LEARNED_BASELINES]
+        unknown = [
+            n
+            for n in names
+            if (n not in registry and getattr(baselines, "plugin_baseline", _none)(n) is None)
+            or n in LEARNED_BASELINES
+        ]
         if unknown:
             known = sorted(n for n in registry if n not in LEARNED_BASELINES)
             raise ConfigError(f"unknown baselines {unknown}; known: {', '.join(known)}")
+
+
+def _none(_: str) -> None:
+    return None
 
 
 def is_oracle(name: str, predictor: Any) -> bool:

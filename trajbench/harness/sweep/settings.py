@@ -205,7 +205,8 @@ class RunSpec:
 
     @property
     def name(self) -> str:
-        name = f"{self.model}-{self.variant}-k{self.k}-f{self.fraction:g}-s{self.seed}"
+        model = self.model.replace(":", ".")  # a plug-in's package.module:factory
+        name = f"{model}-{self.variant}-k{self.k}-f{self.fraction:g}-s{self.seed}"
         return name if self.steps is None else f"{name}-n{self.steps}"
 
 
