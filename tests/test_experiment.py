@@ -107,7 +107,9 @@ def test_run_directory_layout_and_loss_falls(straight: Path, shards: Path) -> No
     assert done["best_step"] == best["step"] and done["best_metrics"] == best["select"]
     assert done["final_metrics"] == history[-1]["select"] and done["final_step"] == 4
     assert done["selection_split"] == "train_val" and done["report_split"] == "mini_val"
-    assert isinstance(done["converged"], bool) and done["early_stopped"] is False
+    assert done["early_stopped"] is False
+    # evaluations at steps 2 and 4 only: too few for the rule (two on each side of 0.8 S)
+    assert done["converged"] is None and done["convergence"]["too_short"] is True
     best_ckpt = load_checkpoint(straight / "checkpoints" / "best.pt")
     assert best_ckpt["step"] == best["step"]
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import importlib
 import sys
+from importlib import metadata
+from typing import Any
 
 import typer
 from rich.console import Console
@@ -39,10 +41,79 @@ _app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    # plain click help: wraps at the terminal's width with the flags in full, and the
+    # metavars click derives (INTEGER, PATH, TEXT) instead of type tags
+    rich_markup_mode=None,
 )
+
+# one example per command, shown under its --help (the data paths are the README's)
+EXAMPLES = {
+    "synth": "trajbench synth --out data/synthetic --scenes 20",
+    "convert": "trajbench convert data/scenarionet-mini --source scenarionet "
+    "--split-mode seeded --out shards/mini",
+    "inspect": "trajbench inspect --shards shards/mini --out figures/inspect",
+    "params": "trajbench params --preset tiny",
+    "train": "trajbench train --shards shards/mini --out runs/tiny --preset tiny --steps 400 "
+    "> runs/tiny.log 2>&1",
+    "evaluate": "trajbench evaluate --run runs/tiny --split val --checkpoint last",
+    "ablate": "trajbench ablate --shards shards/mini --out results/ablation --k 5 --seeds 0 1 2 "
+    "--steps 400 --model mypackage.model:build",
+    "fewshot": "trajbench fewshot --shards shards/mini --out results/fewshot --k 5 --steps 400",
+    "plot": "trajbench plot --run runs/tiny --out figures/run --samples 4 --checkpoint best",
+    "regress": "trajbench regress --quiet",
+    "demo": "trajbench demo --out results/demo",
+}
+
+
+def _version() -> str:
+    try:
+        return metadata.version("trajbench")
+    except metadata.PackageNotFoundError:
+        return "unknown (not installed)"
+
+
+def _show_version(value: bool) -> None:
+    if value:
+        typer.echo(f"trajbench {_version()}")
+        raise typer.Exit()
+
+
+@_app.callback()
+def _main(
+    version: bool = typer.Option(
+        False,
+        "--version",
+        help="Print trajbench's version and exit.",
+        callback=_show_version,
+        is_eager=True,
+    ),
+) -> None:
+    """Trajectory prediction toolkit and benchmark harness around Traj-LLM.
+
+    Every command has --help with an example; docs/cli.md describes them all."""
+
 
 for _name in COMMAND_MODULES:
     importlib.import_module(f"trajbench.cli.commands.{_name}").register(_app)
+
+
+def _tidy(command: Any) -> Any:
+    """The click command with an example under each command's help and a metavar
+    (``K...``) for every repeatable option instead of a type tag."""
+    commands = getattr(command, "commands", {})
+    for name, sub in commands.items():
+        if name in EXAMPLES and not sub.epilog:
+            sub.epilog = "Example:\n\n\b\n  " + EXAMPLES[name]
+        for param in sub.params:
+            option = getattr(param, "param_type_name", "") == "option"
+            if option and getattr(param, "multiple", False) and param.metavar is None:
+                param.metavar = param.name.upper().rstrip("S") + "..." if param.name else None
+    return command
+
+
+def command() -> Any:
+    """The whole CLI as one click command (the typer app, tidied; typer's own click)."""
+    return _tidy(typer.main.get_command(_app))
 
 
 def print_error(message: str) -> None:
@@ -72,7 +143,7 @@ def app() -> None:
     line and exits with code 2.
     """
     try:
-        _app()
+        command()(prog_name="trajbench")
     except TrajbenchError as error:
         print_error(str(error))
         sys.exit(2)

@@ -245,6 +245,19 @@ def fewshot_steps(steps: int, fraction: float, budget: str) -> int:
     raise ConfigError(f"unknown --fewshot-budget {budget!r}; choose one of {FEWSHOT_BUDGETS}")
 
 
+# evaluations the convergence rule needs on each side of 0.8 S (fewer: "too short to tell")
+MIN_EVALUATIONS_PER_SIDE = 2
+
+
+def too_short_to_tell(history_steps: Sequence[int], total_steps: int) -> bool:
+    """Whether a run has too few evaluations for :func:`converged`'s rule: fewer than
+    :data:`MIN_EVALUATIONS_PER_SIDE` at step <= 0.8 S, or fewer after it (e.g. a 40-step
+    run evaluated at steps 20 and 40)."""
+    cut = (1.0 - CONVERGENCE_TAIL) * total_steps
+    head = sum(1 for s in history_steps if s <= cut)
+    return min(head, len(history_steps) - head) < MIN_EVALUATIONS_PER_SIDE
+
+
 def converged(
     history_steps: Sequence[int],
     values: Sequence[float],

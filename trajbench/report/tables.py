@@ -45,7 +45,8 @@ MR_NOTE = (
 CONVERGED_NOTE = (
     "Converged: as recorded by the trainer (the selection-split curve over the last 20 % of "
     "training improved by less than 2 %); 'no' flags a run that was still improving when it "
-    "stopped, so its numbers measure the budget as much as the model. '-': not recorded."
+    "stopped, so its numbers measure the budget as much as the model; 'too short to tell': "
+    "fewer than two evaluations on either side of 80 % of training. '-': not recorded."
 )
 
 
@@ -271,11 +272,17 @@ NO_SELECTION = "none"  # the trainer's select_split value for "no selection spli
 UNKNOWN_SELECTION = "(not recorded)"  # selection_split of a run that records none
 
 
-def _recorded_converged(done: RunDone | None, record: RunRecord | None) -> bool | None:
-    """``DONE.converged``, else a ``converged`` at the top of config.json (as a stand-in
-    trainer may keep it); None when neither records a value."""
+TOO_SHORT = "too short to tell"  # a run with too few evaluations for the convergence rule
+
+
+def _recorded_converged(done: RunDone | None, record: RunRecord | None) -> bool | str | None:
+    """``DONE.converged``, :data:`TOO_SHORT` when DONE records too few evaluations for the
+    rule, else a ``converged`` at the top of config.json (as a stand-in trainer may keep
+    it); None when none records a value."""
     if done is not None and done.converged is not None:
         return bool(done.converged)
+    if done is not None and (done.convergence or {}).get("too_short"):
+        return TOO_SHORT
     value = None if record is None else record.extra.get("converged")
     return None if value is None else bool(value)
 
@@ -317,10 +324,14 @@ def run_details(run_dir: Path | str) -> dict[str, Any]:
 
 
 def converged_text(results: Sequence[Any]) -> str | None:
-    """``yes`` (every seed converged), ``no`` / ``no (2 of 3 seeds)``, or None (unknown)."""
+    """``yes`` (every seed converged), ``no`` / ``no (2 of 3 seeds)``, ``too short to tell``
+    (a seed had too few evaluations for the rule), or None (unknown)."""
     flags = [getattr(r, "converged", None) for r in results]
     if not flags or any(f is None for f in flags):
         return None
+    short = sum(1 for f in flags if f == TOO_SHORT)
+    if short:
+        return TOO_SHORT if short == len(flags) else f"{TOO_SHORT} ({short} of {len(flags)} seeds)"
     failed = sum(1 for f in flags if not f)
     if not failed:
         return "yes"
@@ -358,6 +369,7 @@ def frames_of(results: Sequence[Any]) -> list[pd.DataFrame] | None:
 
 __all__ = [
     "CONVERGED_NOTE",
+    "TOO_SHORT",
     "MR_NOTE",
     "TABLE_METRICS",
     "converged_text",

@@ -11,10 +11,7 @@ from rich.console import Console
 def register(app: typer.Typer) -> None:
     """Add ``trajbench plot``."""
 
-    @app.command(
-        "plot",
-        epilog="Example: trajbench plot --run runs/tiny --out figures --sample scene-0061_12_ab12",
-    )
+    @app.command("plot")
     def plot(
         run: Path = typer.Option(..., "--run", help="A finished run directory (trajbench train)."),
         samples: int = typer.Option(8, "--samples", help="How many samples to draw."),

@@ -201,6 +201,7 @@ def _write_done(
         metric = "training loss (mean per evaluation interval)"
     steps = [int(r["step"]) for r in history]
     horizon = steps[-1] if stopped_early else total_steps
+    short = _training.too_short_to_tell(steps, horizon)
     RunDone(
         best_step=int(best["step"]),
         best_metrics=best["select"],
@@ -208,8 +209,9 @@ def _write_done(
         selection=_selection_text(resolved.k, splits.select),
         selection_split=splits.select,
         report_split=splits.report,
-        converged=_training.converged(steps, curve, horizon),
+        converged=None if short else _training.converged(steps, curve, horizon),
         convergence={
+            "too_short": short,  # too few evaluations for the rule: converged is null
             "metric": metric,
             "rule": "(best at step <= 0.8 S - best overall) / best at step <= 0.8 S < 0.02",
             "horizon_steps": horizon,

@@ -228,7 +228,7 @@ class RunResult:
     reused: bool
     trainable_parameters: int | None = None
     per_sample: str | None = None
-    converged: bool | None = None
+    converged: bool | str | None = None  # or report.tables.TOO_SHORT
     selection_split: str | None = None
     report_split: str | None = None
     checkpoint: str = "selected"  # SweepSettings.report_checkpoint of the evaluation
