@@ -221,7 +221,9 @@ def _convert(
         if not map_path(dataroot, location).is_file():
             raise DataError(
                 f"{map_path(dataroot, location)}: map expansion file of location {location!r} not found "
-                f"(named by {tables.table('log')})"
+                f"(named by {tables.table('log')}); download the nuScenes map expansion (v1.3) from "
+                "nuscenes.org/nuscenes#download and unzip it into DATAROOT/maps (its expansion/ "
+                "folder holds <location>.json)"
             )
     location_maps: dict[str, LocationMap] = {}
     lane_maps: dict[str, LaneMap] = {}

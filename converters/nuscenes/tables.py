@@ -275,9 +275,15 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     """Parse and cross-check the six tables of ``DATAROOT/<version>``."""
     version_dir = Path(dataroot) / version
     if not version_dir.is_dir():
-        raise DataError(
-            f"{version_dir}: no such folder; is {dataroot} a nuScenes dataroot with {version}?"
+        present = sorted(
+            p.name for p in Path(dataroot).glob("v*") if (p / "scene.json").is_file()
         )
+        hint = (
+            f"it holds {', '.join(present)}: pass --version {present[0]}"
+            if present
+            else f"no version folder (v1.0-mini, v1.0-trainval) with scene.json in {dataroot}"
+        )
+        raise DataError(f"{version_dir}: no such folder; {hint}")
 
     def table(
         name: str,

@@ -456,7 +456,14 @@ def pick_split(
     for name in (preferred, fallback):
         if name in available:
             return name
+    flag = "--select-split" if role == "selection" else f"--{role}-split"
+    if len(available) == 1:
+        raise ConfigError(
+            f"{root}: every sample is in the one split {available[0]!r}, so there is no "
+            f"{role} split; convert again with --split-mode seeded (a seeded scene split into "
+            f"train / val) or pass {flag}"
+        )
     raise ConfigError(
         f"{root}: neither {preferred!r} nor {fallback!r} is listed in the manifest "
-        f"(splits: {list(available)}); pass the {role} split explicitly"
+        f"(splits: {list(available)}); pass {flag} with one of them"
     )
