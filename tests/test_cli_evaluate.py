@@ -23,7 +23,9 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     training = TrainingOptions(
         steps=6, batch_size=4, eval_every=2, max_agents=8, max_lanes=16, threads=1, lr=0.05
     )
-    config = experiment.RunConfig(str(shards), str(root / "run"), model=PLUGIN, k=3, training=training)
+    config = experiment.RunConfig(
+        str(shards), str(root / "run"), model=PLUGIN, k=3, training=training
+    )
     return experiment.train(config, progress=False)
 
 
@@ -61,7 +63,9 @@ def test_best_and_last_are_written_side_by_side_and_named_on_the_console(
     assert on_disk["provenance"]["checkpoint"] == "best"
     assert on_disk["provenance"]["checkpoint_step"] == best_step
     assert on_disk["metrics"] == best["metrics"]
-    assert json.loads((run / "metrics_mini_val_last.json").read_text())["metrics"] == last["metrics"]
+    assert (
+        json.loads((run / "metrics_mini_val_last.json").read_text())["metrics"] == last["metrics"]
+    )
     assert on_disk["per_sample_file"] == "per_sample_mini_val_best.parquet"
 
 

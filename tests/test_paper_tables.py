@@ -2,8 +2,20 @@
 
 from __future__ import annotations
 
+import json
+import re
+import shutil
+import subprocess
+from collections.abc import Iterator
+from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
+import pandas as pd
+import pytest
+from shard_fixtures import write_shard_folder
+
+from trajbench.harness import sweep
 from trajbench.harness.options import too_short_to_tell
 from trajbench.report import tables
 
@@ -19,3 +31,79 @@ def test_a_run_with_too_few_evaluations_reads_too_short_to_tell() -> None:
     assert tables.converged_text([short, short]) == "too short to tell"
     assert tables.converged_text([yes, short, yes]) == "too short to tell (1 of 3 seeds)"
     assert tables.converged_text([yes]) == "yes"
+
+
+# ------------------------------------------------------------- an ablation for a paper
+
+
+@pytest.fixture(scope="module")
+def paper_tables(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Path]]:
+    """The ablation of the sweep tests (stand-in runner, two seeds, one baseline) with
+    ``columns="paper"``."""
+    from test_sweep import FakeBaseline, FakeRunner, _settings
+
+    import baselines
+
+    tmp_path = tmp_path_factory.mktemp("paper")
+    registry = {"cv": FakeBaseline("constant velocity", False, 3.0)}
+    with pytest.MonkeyPatch.context() as monkeypatch:
+        monkeypatch.setattr(baselines, "get_baseline", registry.__getitem__)
+        monkeypatch.setattr(baselines, "BASELINES", registry)
+        yield _ablation(tmp_path, FakeRunner(), _settings)
+
+
+def _ablation(tmp_path: Path, runner: Any, make_settings: Any) -> dict[str, Path]:
+    shards = write_shard_folder(tmp_path / "shards", {"mini_train": 20, "mini_val": 8})
+    settings = make_settings(shards, tmp_path / "out", seeds=(0, 1), columns="paper")
+    config = sweep.AblationConfig(settings, baselines=("cv",), learned_baselines=(), bootstrap=200)
+    paths: dict[str, Path] = sweep.run_ablation(config, runner=runner).tables["ablation_k5"]
+    return paths
+
+
+def test_a_paper_table_reads_back_with_plain_pandas(paper_tables: dict[str, Path]) -> None:
+    frame = pd.read_csv(paper_tables["csv"])  # no comment= needed: nothing but the table
+    assert list(frame.columns) == [
+        "model", "minADE_5", "minADE_5_std", "minADE_5_n", "minFDE_5", "minFDE_5_std",
+        "minFDE_5_n", "MR_endpoint_5", "MR_endpoint_5_std", "MR_endpoint_5_n", "minADE_1",
+        "minADE_1_std", "minADE_1_n", "delta_minADE_5", "delta_minADE_5_low",
+        "delta_minADE_5_high", "ranked",
+    ]  # fmt: skip
+    numeric = [c for c in frame.columns if c not in ("model", "ranked")]
+    assert all(pd.api.types.is_numeric_dtype(frame[c]) for c in numeric)
+    assert frame["ranked"].dtype == bool
+    full = frame.set_index("model").loc["Traj-LLM"]
+    # the stand-in's seeds 0 and 1 score 1.00 and 1.01 (tests/test_sweep.py FakeRunner)
+    assert full["minADE_5"] == pytest.approx(1.005) and full["minADE_5_n"] == 2
+    lstm_free = frame.set_index("model").loc["w/o LLM"]
+    assert lstm_free["delta_minADE_5"] == pytest.approx(0.3 * 1.005)  # 1.3x the full model
+    assert lstm_free["delta_minADE_5_low"] <= lstm_free["delta_minADE_5"]
+    # JSON keeps every column; the sidecar holds the provenance
+    data = json.loads(paper_tables["json"].read_text())
+    assert any(c["key"] == "converged" for c in data["columns"])
+    sidecar = json.loads(paper_tables["provenance"].read_text())
+    assert sidecar["provenance"]["data_source"] == "fixture" and sidecar["notes"]
+
+
+def test_paper_markdown_and_latex(paper_tables: dict[str, Path], tmp_path: Path) -> None:
+    md = paper_tables["md"].read_text()
+    assert "<" not in md and "ablation_k5.provenance.json" in md
+    header = next(line for line in md.splitlines() if line.startswith("| Model"))
+    assert header.count("|") == 7  # label + 5 paper columns
+    tex = paper_tables["tex"].read_text()
+    assert r"\begin{table*}" in tex and r"\resizebox{\textwidth}{!}{%" in tex
+    assert r"\toprule" in tex and r"\cmidrule" not in tex.split(r"\midrule")[1]
+    body = tex.split(r"\midrule")[1].split(r"\bottomrule")[0]
+    assert re.search(r"(?<![$A-Za-z])-[0-9]", body) is None  # every minus is $-$
+    if shutil.which("pdflatex") is None:
+        pytest.skip("pdflatex not installed: the LaTeX is checked as text only")
+    document = tmp_path / "paper.tex"
+    document.write_text(
+        "\\documentclass[twocolumn]{article}\n\\usepackage{booktabs,graphicx,amssymb}\n"
+        "\\begin{document}\n\\input{" + str(paper_tables["tex"]) + "}\n\\end{document}\n"
+    )
+    result = subprocess.run(
+        ["pdflatex", "-interaction=nonstopmode", "-halt-on-error", document.name],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stdout[-2000:]
+    assert (tmp_path / "paper.pdf").is_file()

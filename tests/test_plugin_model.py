@@ -101,11 +101,14 @@ def test_a_plugin_model_shows_up_in_the_ablation_table(shards: Path, tmp_path: P
     plugin_run = next(r for r in outcome.runs if r.spec.model == PLUGIN)
     assert Path(plugin_run.run_dir).name == "plugin_model.model.build-full-k3-f1-s0"
     evaluated = json.loads((Path(plugin_run.run_dir) / "metrics_mini_val.json").read_text())
-    rows = {r["model"]: r for r in json.loads(outcome.tables["ablation_k3"]["json"].read_text())["rows"]}
+    rows = {
+        r["model"]: r for r in json.loads(outcome.tables["ablation_k3"]["json"].read_text())["rows"]
+    }
     row = rows[f"{PLUGIN} (plug-in)"]
     assert row["minADE_3"]["mean"] == pytest.approx(evaluated["metrics"]["minADE_3"])
     assert row["params"] == plugin_run.trainable_parameters and row["seeds"] == 1
     assert "delta_minADE_3" in row  # compared with Traj-LLM like the LSTM
+    assert row["converged"] == "too short to tell"  # evaluated at steps 2 and 4 only
 
 
 def test_a_plugin_baseline_takes_the_same_path(

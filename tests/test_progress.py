@@ -77,7 +77,9 @@ def test_train_prints_start_evaluation_and_end_lines_into_a_file(
     text = _train_into_file(shards, tmp_path / "run", tmp_path / "train.log")
     lines = [line for line in text.splitlines() if line.startswith("train run ")]
     assert len(lines) == 4, text
-    assert re.fullmatch(r"train run 0/4 steps: start \(.*K=3.*16 training samples\) \(elapsed .*\)", lines[0])
+    assert re.fullmatch(
+        r"train run 0/4 steps: start \(.*K=3.*16 training samples\) \(elapsed .*\)", lines[0]
+    )
     assert lines[1].startswith("train run 2/4 steps: train loss ")
     assert lines[2].startswith("train run 4/4 steps: train loss ")
     assert ", ETA " in lines[1] and "end, done, reported step 4" in lines[3]
@@ -94,7 +96,12 @@ def test_a_sweep_prints_a_line_when_each_run_starts_and_ends(
     shards: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     settings = _settings(
-        shards, tmp_path, seeds=(0, 1), progress=True, train_split="mini_train", report_split="mini_val"
+        shards,
+        tmp_path,
+        seeds=(0, 1),
+        progress=True,
+        train_split="mini_train",
+        report_split="mini_val",
     )
     specs = [sweep.RunSpec("trajllm", "full", 5, 1.0, s) for s in (0, 1)]
     file = io.StringIO()
@@ -103,7 +110,9 @@ def test_a_sweep_prints_a_line_when_each_run_starts_and_ends(
     names = [sweep.run_name(spec, settings) for spec in specs]
     assert lines[0].startswith(f"sweep 0/2 runs: 2 runs into {settings.runs_dir()}, 1 at a time")
     assert lines[1].startswith(f"sweep 0/2 runs: start {names[0]} (elapsed ")
-    assert re.match(rf"sweep 1/2 runs: end {names[0]} \(trained, minADE_5 1\.0+\) \(elapsed .*, ETA ", lines[2])
+    assert re.match(
+        rf"sweep 1/2 runs: end {names[0]} \(trained, minADE_5 1\.0+\) \(elapsed .*, ETA ", lines[2]
+    )
     assert lines[3].startswith(f"sweep 1/2 runs: start {names[1]}")
     assert lines[4].startswith(f"sweep 2/2 runs: end {names[1]} (trained, minADE_5 1.01")
     assert len(lines) == 5 and file.getvalue() == ""  # no bar on a console that is a file

@@ -110,7 +110,8 @@ def test_highlights_lower_is_better_ties_and_unranked_rows() -> None:
 def test_latex_booktabs_bold_underline_and_provenance() -> None:
     tex = report.to_latex(_table())
     assert r"\toprule" in tex and r"\midrule" in tex and r"\bottomrule" in tex
-    assert r"\begin{tabular}{@{}l|c|c|cc|c@{}}" in tex
+    assert r"\begin{tabular}{@{}lccccc@{}}" in tex and "|" not in tex.split("tabular")[1]
+    assert r"\begin{table*}" in tex and r"\resizebox{\textwidth}{!}{%" in tex
     lines = {line.split(" & ")[0]: line for line in tex.splitlines() if " & " in line}
     assert r"\textbf{1.100} $\pm$ 0.141" in lines["Traj-LLM"]
     assert r"\underline{0.300}" in lines["Traj-LLM"] and r"\textbf{1.24}" in lines["Traj-LLM"]
@@ -119,27 +120,29 @@ def test_latex_booktabs_bold_underline_and_provenance() -> None:
     oracle = lines[r"oracle\_x \& co"]  # escaped, and never highlighted
     assert r"\textbf" not in oracle and r"\underline" not in oracle
     assert r"\multicolumn{1}{c}{paper}" in tex and r"\cmidrule(lr){6-6}" in tex
-    assert r"\label{tab:t}" in tex and r"50\% of data" in tex
+    assert r"\label{tab:t}" in tex
     for line in PROV.lines():
         assert f"% {line}" in tex
-    assert "data source: synthetic" in tex.split(r"\bottomrule")[1]
+    footnote = tex.split(r"\bottomrule")[1]  # short: it points to the sidecar
+    assert "t.provenance.json" in footnote and "data source" not in footnote
 
 
 def test_markdown_highlight_and_provenance() -> None:
     md = report.to_markdown(_table())
     row = next(line for line in md.splitlines() if line.startswith("| Traj-LLM"))
-    assert "**1.100** ± 0.141" in row and "<u>0.300</u>" in row and "✓" in row
-    assert "Column groups: paper: minADE." in md
-    for line in PROV.lines():
-        assert f"- {line}" in md
+    assert "**1.100** ± 0.141" in row and "*0.300*" in row and "✓" in row
+    assert "<" not in md  # no HTML
+    assert "Column groups: paper: minADE." in md and "- 50% of data" in md
+    assert md.rstrip().endswith("t.provenance.json")
 
 
 def test_csv_reads_back_with_pandas_and_carries_provenance(tmp_path: Path) -> None:
     paths = report.write_table(_table(), tmp_path)
-    assert sorted(paths) == ["csv", "json", "md", "tex"]
-    text = paths["csv"].read_text()
-    assert text.startswith("# data source: synthetic\n")
-    frame = pd.read_csv(paths["csv"], comment="#")
+    assert sorted(paths) == ["csv", "json", "md", "provenance", "tex"]
+    sidecar = json.loads(paths["provenance"].read_text())
+    assert sidecar["provenance_lines"] == PROV.lines() and sidecar["notes"] == ["50% of data"]
+    assert not paths["csv"].read_text().startswith("#")
+    frame = pd.read_csv(paths["csv"])
     assert list(frame["model"]) == ["Traj-LLM", "w/o LLM", "w/o Lane", "oracle_x & co"]
     assert frame.loc[0, "minADE"] == pytest.approx(1.1)
     assert frame.loc[0, "minADE_std"] == pytest.approx(np.std([1.0, 1.2], ddof=1))
@@ -447,8 +450,8 @@ def test_interval_cells_mark_differences_that_exclude_zero(tmp_path: Path) -> No
     assert "1.000 [0.900, 1.100]" in md and "excludes zero" in md  # unsigned; legend line
     tex = report.to_latex(table)
     assert r"+0.200 [+0.050, +0.310]$^\dagger$" in tex and r"$^\dagger$ the 95 \%" in tex
-    assert "w/o LoRA & +0.010 [-0.040, +0.060] & -" in tex
-    frame = pd.read_csv(report.write_table(table, tmp_path)["csv"], comment="#")
+    assert "w/o LoRA & +0.010 [$-$0.040, +0.060] & -" in tex  # a real minus sign
+    frame = pd.read_csv(report.write_table(table, tmp_path)["csv"])
     assert list(frame.columns[:4]) == ["model", "delta", "delta_low", "delta_high"]
     assert frame.loc[1, "delta_low"] == pytest.approx(0.05) and np.isnan(frame.loc[0, "delta"])
     data = report.to_json(table)

@@ -165,7 +165,7 @@ def test_ablation_writes_every_format_and_reuses_finished_runs(
     outcome = sweep.run_ablation(config, runner=FakeRunner())
     assert len(FakeRunner.calls) == 8  # 4 variants x 2 seeds
     paths = outcome.tables["ablation_k5"]
-    assert sorted(paths) == ["csv", "json", "md", "tex"]
+    assert sorted(paths) == ["csv", "json", "md", "provenance", "tex"]
     data = json.loads(paths["json"].read_text())
     rows = {r["model"]: r for r in data["rows"]}
     full = rows["Traj-LLM"]
@@ -192,7 +192,8 @@ def test_ablation_writes_every_format_and_reuses_finished_runs(
     tex = paths["tex"].read_text()
     assert r"\textbf{1.005}" in tex and r"\toprule" in tex and r"\bottomrule" in tex
     md = paths["md"].read_text()
-    assert "data source: fixture" in md and "commit:" in md and "date:" in md
+    sidecar = "\n".join(json.loads(paths["provenance"].read_text())["provenance_lines"])
+    assert "data source: fixture" in sidecar and "commit:" in sidecar and "date:" in sidecar
     assert (tmp_path / "ablation_runs.json").is_file() and (
         tmp_path / "ablation_runs.csv"
     ).is_file()

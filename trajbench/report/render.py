@@ -6,16 +6,24 @@ print ``estimate [low, high]``; where the interval excludes zero the cell is mar
 a dagger (``†`` in Markdown, ``$^\\dagger$`` in LaTeX) and the table carries a legend line.
 
 Every written table carries its :class:`~trajbench.eval.provenance.Provenance` (data source,
-backbone, preset, seeds, commit, date, command): Markdown as a list under the table,
-CSV as leading ``# key: value`` comment lines (read with
-``pandas.read_csv(path, comment="#")``), JSON under ``"provenance"``, LaTeX as comment
-lines plus a footnote inside the table. All files are written atomically.
+backbone, preset, seeds, commit, date, command) in a sidecar, ``<name>.provenance.json``
+(:func:`provenance_sidecar`: the provenance and the table's notes), which every format
+points to: Markdown in its last line, LaTeX in a short footnote (plus ``%`` comment
+lines, which print nothing), JSON under ``"provenance"`` as well. The CSV is tidy: one
+header row, one row per table row, no comment lines, numbers as numbers, so plain
+``pandas.read_csv(path)`` reads it. All files are written atomically.
+
+``columns`` (:func:`select_columns`): ``full`` (every column), ``paper`` (the label,
+minADE_K, minFDE_K, MR_K (endpoint), minADE_1 and the Δ of minADE_K with its interval)
+or a comma list of column keys; JSON always keeps every column.
 """
 
 from __future__ import annotations
 
 import csv
 import io
+import re
+from dataclasses import replace
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -28,6 +36,10 @@ from trajbench.eval.bootstrap import Interval, format_interval
 from trajbench.report.table import Column, Stat, Table, format_params, has_intervals
 
 TABLE_FORMATS = ("md", "csv", "json", "tex")
+COLUMN_CHOICES = ("paper", "full")
+PROVENANCE_SUFFIX = ".provenance.json"
+# a hyphen that is a minus sign: before a digit, not inside a word
+_MINUS = re.compile(r"(?<![A-Za-z0-9])-(?=[0-9])")
 
 DAGGER = "†"
 INTERVAL_LEGEND = (
@@ -93,7 +105,7 @@ def _markdown_cell(value: Any, column: Column, mark: str | None) -> str:
     if mark == "best":
         main = f"**{main}**"
     elif mark == "second":
-        main = f"<u>{main}</u>"
+        main = f"*{main}*"
     return f"{main} ± {spread}" if spread is not None else main
 
 
@@ -102,6 +114,8 @@ def _latex_cell(value: Any, column: Column, mark: str | None) -> str:
     if column.kind == "check":
         return r"$\checkmark$" if value else "-"
     main = latex_escape(main)
+    if column.kind in ("metric", "interval", "int"):
+        main = _MINUS.sub("$-$", main)  # a minus sign, not a hyphen
     if isinstance(value, Interval) and column.kind == "interval" and value.excludes_zero:
         main = main + r"$^\dagger$"
     if mark == "best":
@@ -112,8 +126,8 @@ def _latex_cell(value: Any, column: Column, mark: str | None) -> str:
 
 
 def to_markdown(table: Table) -> str:
-    """GitHub Markdown: title, the table (best **bold**, second <u>underlined</u>), notes,
-    provenance."""
+    """GitHub Markdown without HTML: title, the table (best **bold**, second *italic*),
+    notes, and a line naming the provenance sidecar."""
     marks = table.highlights()
     lines = [f"## {table.title}", ""]
     headers = [c.header for c in table.columns]
@@ -131,7 +145,7 @@ def to_markdown(table: Table) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     lines.append("")
     lines.append(
-        "Lower is better for every metric; best in **bold**, second <u>underlined</u>"
+        "Lower is better for every metric; best in **bold**, second in *italics*"
         " (ranked within each column; rows marked as not ranked are excluded)."
     )
     if has_intervals(table):
@@ -149,18 +163,20 @@ def to_markdown(table: Table) -> str:
     for note in table.notes:
         lines.append(f"- {note}")
     lines.append("")
-    lines.append("Produced by:")
-    lines.extend(f"- {line}" for line in table.provenance.lines())
+    lines.append(
+        f"Provenance (data source, backbone, preset, seeds, commit): {sidecar_name(table)}"
+    )
     return "\n".join(lines) + "\n"
 
 
 def to_csv(table: Table) -> str:
-    """CSV: ``# key: value`` provenance comments, then one header row and one row per
-    table row. Metric columns with a spread get a ``<key>_std`` and ``<key>_n`` column;
-    interval cells give ``<key>`` (the estimate), ``<key>_low``, ``<key>_high``."""
+    """Tidy CSV: one header row and one row per table row, nothing else (the provenance
+    is in the sidecar). Metric columns with a spread get a ``<key>_std`` and ``<key>_n``
+    column; interval cells give ``<key>`` (the estimate), ``<key>_low``, ``<key>_high``;
+    checks and ``ranked`` are ``true`` / ``false``; a text cell that starts with a
+    number and a percent sign (a few-shot ratio, ``"10%"``) also gets ``<key>_value``,
+    the number as a fraction (0.1)."""
     buffer = io.StringIO()
-    for line in table.provenance.lines():
-        buffer.write(f"# {line}\n")
     writer = csv.writer(buffer, lineterminator="\n")
     header: list[str] = []
     with_spread = {
@@ -173,12 +189,19 @@ def to_csv(table: Table) -> str:
         for c in table.columns
         if any(isinstance(r.cells.get(c.key), Interval) for r in table.rows)
     }
+    with_percent = {
+        c.key
+        for c in table.columns
+        if c.kind == "text" and any(_percent(r.cells.get(c.key)) is not None for r in table.rows)
+    }
     for c in table.columns:
         header.append(c.key)
         if c.key in with_spread:
             header.extend([f"{c.key}_std", f"{c.key}_n"])
         if c.key in with_interval:
             header.extend([f"{c.key}_low", f"{c.key}_high"])
+        if c.key in with_percent:
+            header.append(f"{c.key}_value")
     header.append("ranked")
     writer.writerow(header)
     for row in table.rows:
@@ -206,9 +229,18 @@ def to_csv(table: Table) -> str:
                 out.append(str(value))
             if c.key in with_spread:
                 out.extend(["", "1" if value is not None else ""])
+            if c.key in with_percent:
+                fraction = _percent(value)
+                out.append("" if fraction is None else repr(fraction))
         out.append("true" if row.rank else "false")
         writer.writerow(out)
     return buffer.getvalue()
+
+
+def _percent(value: Any) -> float | None:
+    """``"10%"`` / ``"100% (full data, reference)"`` -> 0.1 / 1.0; None for other cells."""
+    match = re.match(r"\s*([0-9]+(?:\.[0-9]+)?)\s*%", value) if isinstance(value, str) else None
+    return float(match.group(1)) / 100.0 if match else None
 
 
 def _json_value(value: Any) -> Any:
@@ -245,36 +277,35 @@ def to_json(table: Table) -> dict[str, Any]:
 
 
 def to_latex(table: Table) -> str:
-    """A booktabs ``table`` environment as the paper typesets its tables.
+    """A booktabs ``table*`` (both columns of a two-column paper), the tabular inside
+    ``\\resizebox{\\textwidth}{!}`` so that a wide table fits the page.
 
-    Needs ``\\usepackage{booktabs}`` and ``amssymb`` (for ``\\checkmark``). Best values are
-    ``\\textbf``, second ``\\underline``; measured and published columns sit under their
-    own ``\\multicolumn`` heading.
+    Needs ``\\usepackage{booktabs}``, ``graphicx`` (``\\resizebox``) and ``amssymb`` (for
+    ``\\checkmark``). No vertical rules; measured and published columns sit under their
+    own ``\\multicolumn`` heading with a ``\\cmidrule``. Best values are ``\\textbf``,
+    second ``\\underline``; negative numbers carry a real minus sign (``$-$``). A short
+    footnote: the dagger's legend and the provenance sidecar's name.
     """
     marks = table.highlights()
     lines = [f"% {line}" for line in table.provenance.lines()]
-    lines.append("% Requires \\usepackage{booktabs} and \\usepackage{amssymb}.")
-    # A rule between column blocks, as the paper's "l|cc|ccc": wherever the group or
-    # the kind of cell changes.
-    spec = ""
-    previous: tuple[str, str] | None = None
-    for index, c in enumerate(table.columns):
-        block = (
-            c.group,
-            "metric" if c.kind == "metric" else "check" if c.kind == "check" else "other",
-        )
-        if previous is not None and block != previous:
-            spec += "|"
-        spec += "l" if c.kind == "text" and index == 0 else "c"
-        previous = block
+    lines.append(
+        "% Requires \\usepackage{booktabs}, \\usepackage{graphicx} and \\usepackage{amssymb}."
+    )
+    spec = "".join(
+        "l" if c.kind == "text" and index == 0 else "c" for index, c in enumerate(table.columns)
+    )
     lines += [
-        r"\begin{table}[htpb]",
+        r"\begin{table*}[htpb]",
         r"\centering",
         rf"\caption{{{latex_escape(table.title)}}}",
     ]
     if table.label:
         lines.append(rf"\label{{{table.label}}}")
-    lines += [rf"\begin{{tabular}}{{@{{}}{spec}@{{}}}}", r"\toprule"]
+    lines += [
+        r"\resizebox{\textwidth}{!}{%",
+        rf"\begin{{tabular}}{{@{{}}{spec}@{{}}}}",
+        r"\toprule",
+    ]
     runs = _group_runs(table.columns)
     if len({g for g, _, _ in runs}) > 1:
         heads, rules = [], []
@@ -296,17 +327,19 @@ def to_latex(table: Table) -> str:
             _latex_cell(row.cells.get(c.key), c, marks.get(c.key, {}).get(i)) for c in table.columns
         ]
         lines.append(" & ".join(cells) + r" \\")
-    lines += [r"\bottomrule", r"\end{tabular}"]
-    footer = [latex_escape(n) for n in table.notes]
+    lines += [r"\bottomrule", r"\end{tabular}}"]
+    footer = []
     if has_intervals(table):
-        footer.insert(
-            0, r"$^\dagger$ " + latex_escape(INTERVAL_LEGEND.removeprefix(DAGGER).strip())
+        footer.append(r"$^\dagger$ " + latex_escape(INTERVAL_LEGEND.removeprefix(DAGGER).strip()))
+    commit = table.provenance.to_dict().get("commit") or "unknown"
+    footer.append(
+        latex_escape(
+            f"Measured with trajbench (commit {str(commit)[:12]}); data, backbone, preset, "
+            f"seeds and notes in {sidecar_name(table)}."
         )
-    footer += [
-        latex_escape(line) for line in table.provenance.lines() if not line.startswith("command:")
-    ]
+    )
     lines.append(r"\par\smallskip{\footnotesize " + r" \\ ".join(footer) + "}")
-    lines.append(r"\end{table}")
+    lines.append(r"\end{table*}")
     return "\n".join(lines) + "\n"
 
 
@@ -322,25 +355,82 @@ def _group_runs(columns: Sequence[Column]) -> list[tuple[str, int, int]]:
     return runs
 
 
+def sidecar_name(table: Table) -> str:
+    """The file name of the table's provenance sidecar, ``<name>.provenance.json``."""
+    return f"{table.name}{PROVENANCE_SUFFIX}"
+
+
+def provenance_sidecar(table: Table) -> dict[str, Any]:
+    """What the sidecar holds: the table's name and title, its provenance (data source,
+    backbone, preset, seeds, commit, date, command) and its notes."""
+    return {
+        "table": table.name,
+        "title": table.title,
+        "provenance": table.provenance.to_dict(),
+        "provenance_lines": table.provenance.lines(),
+        "notes": list(table.notes),
+    }
+
+
+def select_columns(table: Table, columns: str = "full") -> Table:
+    """The table with the chosen columns (rows and provenance unchanged).
+
+    ``full``: all. ``paper``: the leading text column (the row label), then minADE_K,
+    minFDE_K, MR_endpoint_K, minADE_1 and ``delta_minADE_K`` (the Δ with its interval;
+    ``ci_minADE_K`` where the table has no Δ), K the largest k of the table's metrics,
+    in that order, those the table has. Otherwise a comma list of column keys, in the
+    order given (unknown keys: a ConfigError listing the table's)."""
+    if columns == "full":
+        return table
+    keys = [c.key for c in table.columns]
+    if columns == "paper":
+        ks = [int(m.group(1)) for k in keys if (m := re.fullmatch(r"minADE_(\d+)", k))]
+        big = max(ks, default=1)
+        wanted = [keys[0], f"minADE_{big}", f"minFDE_{big}", f"MR_endpoint_{big}", "minADE_1"]
+        wanted.append(
+            f"delta_minADE_{big}" if f"delta_minADE_{big}" in keys else f"ci_minADE_{big}"
+        )
+        chosen = [k for k in dict.fromkeys(wanted) if k in keys]
+    else:
+        chosen = [k.strip() for k in columns.split(",") if k.strip()]
+        unknown = [k for k in chosen if k not in keys]
+        if unknown or not chosen:
+            raise ConfigError(
+                f"--columns {columns!r}: {table.name} has no column {unknown or columns!r}; "
+                f"use paper, full or a comma list of {', '.join(keys)}"
+            )
+    by_key = {c.key: c for c in table.columns}
+    return replace(table, columns=[by_key[k] for k in chosen])
+
+
 def write_table(
-    table: Table, out_dir: Path | str, formats: Iterable[str] = TABLE_FORMATS
+    table: Table,
+    out_dir: Path | str,
+    formats: Iterable[str] = TABLE_FORMATS,
+    columns: str = "full",
 ) -> dict[str, Path]:
-    """Write ``<out_dir>/<table.name>.{md,csv,json,tex}`` atomically; return the paths."""
+    """Write ``<out_dir>/<table.name>.{md,csv,json,tex}`` and the provenance sidecar
+    ``<table.name>.provenance.json`` atomically; return the paths (the sidecar under
+    ``"provenance"``). ``columns`` (:func:`select_columns`) applies to md, csv and tex."""
     out = Path(out_dir)
     paths: dict[str, Path] = {}
+    shown = select_columns(table, columns)
     for fmt in formats:
         path = out / f"{table.name}.{fmt}"
         if fmt == "md":
-            atomic_write_bytes(path, to_markdown(table).encode())
+            atomic_write_bytes(path, to_markdown(shown).encode())
         elif fmt == "csv":
-            atomic_write_bytes(path, to_csv(table).encode())
+            atomic_write_bytes(path, to_csv(shown).encode())
         elif fmt == "json":
             atomic_write_json(path, to_json(table))
         elif fmt == "tex":
-            atomic_write_bytes(path, to_latex(table).encode())
+            atomic_write_bytes(path, to_latex(shown).encode())
         else:
             raise ConfigError(
                 f"unknown table format {fmt!r}; choose from {', '.join(TABLE_FORMATS)}"
             )
         paths[fmt] = path
+    sidecar = out / sidecar_name(table)
+    atomic_write_json(sidecar, provenance_sidecar(table))
+    paths["provenance"] = sidecar
     return paths

@@ -100,6 +100,7 @@ def settings_from_options(training: TrainingOptions, **options: Any) -> Any:
         jobs=options["jobs"],
         progress=not options["no_progress"],
         report_checkpoint=options.get("report_checkpoint", "selected"),
+        columns=options.get("columns", "full"),
     )
 
 
@@ -145,6 +146,7 @@ def register(app: typer.Typer) -> None:
         folds: o.Folds = None,
         fold_seed: o.FoldSeed = 0,
         report_checkpoint: o.ReportCheckpoint = "selected",
+        columns: o.Columns = "full",
         no_progress: o.NoProgress = False,
     ) -> None:
         """Train and evaluate Traj-LLM and its ablations (w/o LLM, w/o LoRA, w/o Lane) on the
@@ -165,6 +167,7 @@ def register(app: typer.Typer) -> None:
             no_progress=no_progress,
             default_seeds=(0, 1, 2),
             report_checkpoint=report_checkpoint,
+            columns=columns,
         )
         chosen = str_list(variants) or VARIANTS
         config = AblationConfig(

@@ -43,6 +43,7 @@ def register(app: typer.Typer) -> None:
         folds: o.Folds = None,
         fold_seed: o.FoldSeed = 0,
         report_checkpoint: o.ReportCheckpoint = "selected",
+        columns: o.Columns = "full",
         no_progress: o.NoProgress = False,
     ) -> None:
         """Train on nested seeded subsets of the training split (each ratio, the same step
@@ -63,6 +64,7 @@ def register(app: typer.Typer) -> None:
             jobs=jobs,
             no_progress=no_progress,
             report_checkpoint=report_checkpoint,
+            columns=columns,
         )
         config = FewshotConfig(
             settings=settings,

@@ -68,6 +68,15 @@ NoProgress = Annotated[
         help="No progress: neither the bars (terminal) nor the progress lines (log file).",
     ),
 ]
+Columns = Annotated[
+    str,
+    typer.Option(
+        "--columns",
+        help="Table columns in Markdown, CSV and LaTeX: paper (minADE_K, minFDE_K, MR_K "
+        "endpoint, minADE_1, Δ minADE_K with its interval) | full | a comma list of column "
+        "keys (the JSON always has all).",
+    ),
+]
 EvalDevice = Annotated[
     str,
     typer.Option("--device", help="auto (CUDA when present, as in train) | cpu | cuda | cuda:N."),

@@ -138,6 +138,9 @@ class SweepSettings(TrainingViews):
     # selection split's curve still recorded). A reporting choice: not part of the runs'
     # identity (:meth:`fingerprint`), so the same runs can be reported either way.
     report_checkpoint: str = "selected"
+    # The tables' columns in Markdown, CSV and LaTeX: "full", "paper" or a comma list of
+    # keys (trajbench.report.render.select_columns); a reporting choice, not identity.
+    columns: str = "full"
 
     @property
     def steps(self) -> int:
