@@ -180,49 +180,76 @@ class SampleScene:
     probabilities: np.ndarray  # [K]
     neighbors: list[np.ndarray]  # each [H', 2] valid history points
     title: str = ""
+    neighbor_types: list[int] = field(default_factory=list)  # AGENT_TYPES code per neighbour
+    drivable: list[np.ndarray] = field(default_factory=list)  # exterior rings [P, 2] in view
+    holes: list[np.ndarray] = field(default_factory=list)  # interior rings [P, 2]
+
+
+# agent types as `trajbench inspect` draws them (vehicle, pedestrian, cyclist)
+AGENT_COLOURS = {0: "#7b3294", 1: "#1a9641", 2: "#d95f02"}
+AGENT_LABELS = {0: "vehicle", 1: "pedestrian", 2: "cyclist"}
+DRIVABLE_COLOUR = "#eeeeee"
+# one colour per mode, most probable first (tab10, the agent types' and history's hues last)
+MODE_COLOURS = ("#d62728", "#17becf", "#8c564b", "#e377c2", "#bcbd22", "#ff7f0e", "#2ca02c",
+                "#9467bd", "#7f7f7f", "#1f77b4")  # fmt: skip
 
 
 def sample_figure(scene: SampleScene, stem: Path, formats: Sequence[str] = ("png",)) -> list[Path]:
     """A figure in the style of the paper's Figs. 9-10 for one sample.
 
-    Lane segments in light grey, other agents' histories in dark grey, the target's
-    history in blue, the ground-truth future in green and the K predicted trajectories
-    in red, each end point labelled with its probability (line width grows with it).
+    The drivable area (when the shards have maps) filled light grey, lane segments in
+    grey, other agents' histories coloured by type as ``trajbench inspect`` draws them,
+    the target's history in blue, the ground-truth future in black (dashed), and each of
+    the K predicted trajectories in its own colour (:data:`MODE_COLOURS`), its
+    end point numbered and its probability in the legend (line width grows with it).
+    The legend sits outside the axes, right of the data.
     """
     plt = _matplotlib()
-    figure, axis = plt.subplots(figsize=(6, 6))
+    figure, axis = plt.subplots(figsize=(7.5, 5.5))
+    for ring in scene.drivable:
+        axis.fill(ring[:, 0], ring[:, 1], color=DRIVABLE_COLOUR, zorder=0, linewidth=0)
+    for ring in scene.holes:
+        axis.fill(ring[:, 0], ring[:, 1], color="white", zorder=0, linewidth=0)
+    if scene.drivable:
+        axis.fill([], [], color=DRIVABLE_COLOUR, label="drivable area")
     for lane in scene.lanes:
-        axis.plot(lane[:, 0], lane[:, 1], color="0.8", linewidth=1, zorder=1)
+        axis.plot(lane[:, 0], lane[:, 1], color="0.7", linewidth=1, zorder=1)
+    labelled: set[int] = set()
     for i, track in enumerate(scene.neighbors):
         if len(track):
+            kind = scene.neighbor_types[i] if i < len(scene.neighbor_types) else -1
+            colour = AGENT_COLOURS.get(kind, "0.35")
+            label = AGENT_LABELS.get(kind, "other agent")
             axis.plot(
                 track[:, 0],
                 track[:, 1],
-                color="0.35",
+                color=colour,
                 linewidth=1.2,
                 zorder=2,
-                label="other agents" if i == 0 else None,
+                label=label if kind not in labelled else None,
             )
-            axis.scatter(track[-1:, 0], track[-1:, 1], color="0.35", s=12, zorder=2)
+            labelled.add(kind)
+            axis.scatter(track[-1:, 0], track[-1:, 1], color=colour, s=12, zorder=2)
     order = np.argsort(-scene.probabilities, kind="stable")
     p_max = float(scene.probabilities.max()) if scene.probabilities.size else 1.0
     for rank, mode in enumerate(order, start=1):
         trajectory, p = scene.predictions[mode], float(scene.probabilities[mode])
         path = np.vstack([scene.history[-1:], trajectory]) if len(scene.history) else trajectory
+        colour = MODE_COLOURS[(rank - 1) % len(MODE_COLOURS)]
         axis.plot(
             path[:, 0],
             path[:, 1],
-            color="red",
-            alpha=0.85,
+            color=colour,
+            alpha=0.9,
             linewidth=0.8 + 2.2 * p / max(p_max, 1e-9),
             zorder=3,
-            label=f"prediction {rank}: p={p:.2f}",
+            label=f"mode {rank}: p = {p:.2f}",
         )
         axis.annotate(
             str(rank),
             trajectory[-1],
             fontsize=7,
-            color="darkred",
+            color=colour,
             zorder=5,
             xytext=(2, 2),
             textcoords="offset points",
@@ -243,7 +270,13 @@ def sample_figure(scene: SampleScene, stem: Path, formats: Sequence[str] = ("png
             np.vstack([scene.history[-1:], scene.future]) if len(scene.history) else scene.future
         )
         axis.plot(
-            truth[:, 0], truth[:, 1], color="green", linewidth=2, zorder=4, label="ground truth"
+            truth[:, 0],
+            truth[:, 1],
+            color="black",
+            linestyle="--",
+            linewidth=2,
+            zorder=4,
+            label="ground truth",
         )
     # a square view around the target's history, future and predictions, 5 m margin
     extent = np.vstack(
@@ -260,8 +293,9 @@ def sample_figure(scene: SampleScene, stem: Path, formats: Sequence[str] = ("png
     axis.set_aspect("equal", adjustable="box")
     axis.set_xlabel("x (m)")
     axis.set_ylabel("y (m)")
-    axis.legend(fontsize=7, loc="upper left")
+    axis.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     axis.set_title(scene.title or scene.sample_id, fontsize=8)
+    figure.tight_layout()
     return save_figure(figure, stem, formats)
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from trajbench.core.errors import ConfigError, DataError
-from trajbench.core.geometry import to_global
+from trajbench.core.geometry import to_global, to_local
 from trajbench.eval.run_record import RunRecord
 from trajbench.report.figures import SampleScene
 
@@ -115,13 +115,27 @@ def qualitative_scenes(
             )
             if m.any()
         ]
+        types = [
+            int(t)
+            for t, m in zip(
+                sample["neighbor_type"], sample["neighbor_history_mask"], strict=True
+            )
+            if m.any()
+        ]
         history = place(sample["target_history"][sample["target_history_mask"]])
         future = place(sample["target_future"][sample["target_future_mask"]])
         title = f"{sample_id}: {model}, K={len(probabilities)}, {split}, checkpoint {checkpoint}"
+        def from_global(
+            points: np.ndarray, origin: Any = origin, rotation: float = rotation
+        ) -> np.ndarray:
+            return points if frame == "global" else to_local(points, origin, rotation)
+
+        drivable, holes = _drivable_rings(root, str(sample["location"]), origin, from_global)
         scenes.append(
             SampleScene(
-                sample_id, lanes, history, future, predictions, probabilities, neighbors, title
-            )
+                sample_id, lanes, history, future, predictions, probabilities, neighbors, title,
+                types, drivable, holes,
+            )  # fmt: skip
         )
     return scenes
 
@@ -146,3 +160,33 @@ def checkpoint_suffix(checkpoint: str) -> str:
         return f"_{checkpoint}"
     stem = Path(checkpoint).stem
     return "_" + "".join(c if c.isalnum() or c in "-_." else "-" for c in stem)
+
+
+VIEW_RADIUS = 80.0  # metres of drivable area drawn around the target
+
+
+def _drivable_rings(
+    root: Path, location: str, origin: Any, from_global: Any
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The drivable area of ``maps/<location>.drivable.wkb`` within :data:`VIEW_RADIUS` of
+    the target (global ``origin``), as exterior and interior rings moved by
+    ``from_global`` (global -> the figure's frame). Empty without the file."""
+    path = root / "maps" / f"{location}.drivable.wkb"
+    if not path.is_file():
+        return [], []
+    from shapely import wkb
+    from shapely.geometry import Point
+
+    area = wkb.loads(path.read_bytes()).intersection(
+        Point(float(origin[0]), float(origin[1])).buffer(VIEW_RADIUS)
+    )
+    polygons = list(getattr(area, "geoms", [area]))
+    exterior, interior = [], []
+    for polygon in polygons:
+        if polygon.is_empty or polygon.geom_type != "Polygon":
+            continue
+        exterior.append(from_global(np.asarray(polygon.exterior.coords, np.float64)[:, :2]))
+        interior += [
+            from_global(np.asarray(r.coords, np.float64)[:, :2]) for r in polygon.interiors
+        ]
+    return exterior, interior
