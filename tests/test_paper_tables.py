@@ -107,3 +107,53 @@ def test_paper_markdown_and_latex(paper_tables: dict[str, Path], tmp_path: Path)
     )  # fmt: skip
     assert result.returncode == 0, result.stdout[-2000:]
     assert (tmp_path / "paper.pdf").is_file()
+
+
+# ------------------------------------------------------------------ figures for a paper
+
+
+def test_a_paper_figure_keeps_its_provenance_out_of_the_image(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from PIL import Image
+
+    from trajbench import report
+    from trajbench.eval.provenance import Provenance
+    from trajbench.report.table import Stat
+
+    provenance = Provenance(
+        data_source="synthetic", backbone="minilm-l6 (pretrained)", preset="tiny",
+        seeds=[0, 1], commit="abc123", date="2025-01-01T00:00:00Z", command="trajbench fewshot",
+    )  # fmt: skip
+    points = [
+        report.CurvePoint(
+            r, {m: Stat.of([v, v + 0.1]) for m in ("minADE", "minFDE", "MR_endpoint")}
+        )
+        for r, v in ((0.1, 2.0), (0.5, 1.5))
+    ]
+    drawn: list[Any] = []
+    real_save = report.figures.save_figure
+
+    def keep(figure: Any, stem: Path, *args: Any, **kwargs: Any) -> list[Path]:
+        drawn.append(figure)
+        return real_save(figure, stem, *args, **kwargs)
+
+    monkeypatch.setattr(report.figures, "save_figure", keep)
+    paths = report.fewshot_figure(5, points, None, None, None, provenance, tmp_path / "curve")
+    assert [p.name for p in paths] == [
+        "curve.png", "curve.svg", "curve.pdf", "curve.provenance.json"
+    ]  # fmt: skip
+    (figure,) = drawn
+    texts = [t.get_text() for t in figure.texts] + [a.get_title() for a in figure.axes]
+    assert not any("abc123" in t or "synthetic" in t for t in texts)  # nothing in the image
+    assert figure._suptitle is None
+    assert all(a.get_legend() is None for a in figure.axes) and figure.legends  # outside
+    # the panels fill the width: the three axes span at least 90 % of it
+    left = min(a.get_position().x0 for a in figure.axes)
+    right = max(a.get_position().x1 for a in figure.axes)
+    assert right - left >= 0.9
+    description = Image.open(tmp_path / "curve.png").text["Description"]
+    assert "commit: abc123" in description and "data source: synthetic" in description
+    sidecar = json.loads((tmp_path / "curve.provenance.json").read_text())
+    assert sidecar["provenance_lines"] == provenance.lines()
+    assert (tmp_path / "curve.pdf").read_bytes().startswith(b"%PDF")

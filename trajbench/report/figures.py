@@ -17,33 +17,63 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.core.io import atomic_write_bytes
+from trajbench.core.io import atomic_write_bytes, atomic_write_json
 from trajbench.eval.bootstrap import Interval
-from trajbench.eval.provenance import MODEL_OPTIONS_KEY, Provenance
+from trajbench.eval.provenance import Provenance
 from trajbench.report.table import Stat
 
 
-def _figure_bytes(figure: Any, fmt: str) -> bytes:
+def _figure_bytes(figure: Any, fmt: str, description: str | None = None) -> bytes:
     buffer = io.BytesIO()
-    figure.savefig(buffer, format=fmt, dpi=150, bbox_inches="tight", metadata=_svg_metadata(fmt))
+    figure.savefig(
+        buffer, format=fmt, dpi=150, bbox_inches="tight", metadata=_metadata(fmt, description)
+    )
     return buffer.getvalue()
 
 
-def _svg_metadata(fmt: str) -> dict[str, Any] | None:
-    # A fixed date keeps SVG output byte-stable between identical runs.
-    return {"Date": None} if fmt == "svg" else None
+def _metadata(fmt: str, description: str | None) -> dict[str, Any] | None:
+    """Per format: the provenance as the file's description (PNG ``Description`` text
+    chunk, SVG ``Description``, PDF ``Subject``), and no creation date in SVG and PDF,
+    which keeps their bytes stable between identical runs."""
+    if fmt == "svg":
+        return {"Date": None, **({"Description": description} if description else {})}
+    if fmt == "pdf":
+        return {"CreationDate": None, **({"Subject": description} if description else {})}
+    if fmt == "png" and description:
+        return {"Description": description, "Software": "trajbench"}
+    return None
 
 
-def save_figure(figure: Any, stem: Path, formats: Sequence[str] = ("png", "svg")) -> list[Path]:
-    """Save a matplotlib figure as ``<stem>.<fmt>`` for each format, atomically."""
+def save_figure(
+    figure: Any,
+    stem: Path,
+    formats: Sequence[str] = ("png", "svg"),
+    provenance: Provenance | None = None,
+) -> list[Path]:
+    """Save a matplotlib figure as ``<stem>.<fmt>`` for each format, atomically.
+
+    With ``provenance``: its lines go into each file's metadata (:func:`_metadata`), not
+    into the image, and into the sidecar ``<stem>.provenance.json`` (returned last)."""
     import matplotlib.pyplot as plt
 
+    description = "; ".join(provenance.lines()) if provenance is not None else None
     paths = []
     for fmt in formats:
         path = stem.with_name(f"{stem.name}.{fmt}")
-        atomic_write_bytes(path, _figure_bytes(figure, fmt))
+        atomic_write_bytes(path, _figure_bytes(figure, fmt, description))
         paths.append(path)
     plt.close(figure)
+    if provenance is not None:
+        sidecar = stem.with_name(f"{stem.name}.provenance.json")
+        atomic_write_json(
+            sidecar,
+            {
+                "figure": stem.name,
+                "provenance": provenance.to_dict(),
+                "provenance_lines": provenance.lines(),
+            },
+        )
+        paths.append(sidecar)
     return paths
 
 
@@ -99,7 +129,8 @@ def fewshot_figure(
     full-data point, clearly labelled as published.
     """
     plt = _matplotlib()
-    figure, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    # a two-column paper's text width; the panels fill it
+    figure, axes = plt.subplots(1, 3, figsize=(7.2, 2.9))
     ordered = sorted(points, key=lambda p: p.ratio)
     for axis, (metric, ylabel) in zip(axes, CURVE_METRICS, strict=True):
         xs = [100 * p.ratio for p in ordered if metric in p.values]
@@ -154,18 +185,20 @@ def fewshot_figure(
                 linewidth=1,
                 label="paper, 100% data",
             )
-        axis.set_xlabel("training data (%)")
-        axis.set_ylabel(f"{ylabel}, K={k}")
+        axis.set_xlabel("training data (%)", fontsize=8)
+        axis.set_ylabel(f"{ylabel}, K={k}", fontsize=8)
+        axis.tick_params(labelsize=7)
         axis.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    options = provenance.extra.get(MODEL_OPTIONS_KEY, "none")
-    figure.suptitle(
-        f"Few-shot study, K={k} | {provenance.data_source} | {provenance.backbone} | "
-        f"preset {provenance.preset} | commit {provenance.commit}"
-        + ("" if options == "none" else f" | model options {options}"),
-        fontsize=8,
-    )
-    return save_figure(figure, stem)
+    # one legend for the three panels, below them: never over the data
+    handles, labels = axes[0].get_legend_handles_labels()
+    figure.legend(
+        handles, labels, loc="lower center", ncol=min(len(labels), 4), fontsize=7,
+        frameon=False, bbox_to_anchor=(0.5, 0.0),
+    )  # fmt: skip
+    figure.tight_layout(rect=(0.0, 0.08 + 0.05 * ((len(labels) - 1) // 4), 1.0, 1.0))
+    # no title and no provenance in the image (a caption belongs to the paper): the
+    # provenance is in the files' metadata and the sidecar
+    return save_figure(figure, stem, ("png", "svg", "pdf"), provenance=provenance)
 
 
 @dataclass
