@@ -48,8 +48,18 @@ def main() -> None:
     commands = {
         "import torch": [python, "-c", "import torch"],
         "import torch + transformers": [python, "-c", "import torch, transformers.modeling_utils"],
-        "evaluate": [python, "-m", "trajbench", "evaluate", "--run", str(args.run),
-                     "--split", args.split, "--threads", "1"],  # fmt: skip
+        "evaluate": [
+            python,
+            "-m",
+            "trajbench",
+            "evaluate",
+            "--run",
+            str(args.run),
+            "--split",
+            args.split,
+            "--threads",
+            "1",
+        ],  # fmt: skip
         "params --preset tiny": [python, "-m", "trajbench", "params", "--preset", "tiny"],
     }
     trees = {"this checkout": ROOT}
@@ -70,8 +80,12 @@ def main() -> None:
         "what": "wall seconds of a fresh `python -m trajbench ...` subprocess, median of "
         f"{args.repeats}; ratio = median / median of `import torch, transformers.modeling_utils`",
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                    "load_average_start": load_start, "load_average_end": os.getloadavg()},  # fmt: skip
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "load_average_start": load_start,
+            "load_average_end": os.getloadavg(),
+        },  # fmt: skip
         "run": str(args.run),
         "split": args.split,
         "trees": {k: str(v) for k, v in trees.items()},

@@ -191,7 +191,7 @@ def test_ablation_writes_every_format_and_reuses_finished_runs(
     assert "mini_val (8 samples)" in data["provenance"]["extra"]["reported split"]
     tex = paths["tex"].read_text()
     assert r"\textbf{1.005}" in tex and r"\toprule" in tex and r"\bottomrule" in tex
-    md = paths["md"].read_text()
+    assert paths["md"].read_text().rstrip().endswith("ablation_k5.provenance.json")
     sidecar = "\n".join(json.loads(paths["provenance"].read_text())["provenance_lines"])
     assert "data source: fixture" in sidecar and "commit:" in sidecar and "date:" in sidecar
     assert (tmp_path / "ablation_runs.json").is_file() and (

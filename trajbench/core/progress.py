@@ -16,10 +16,10 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Callable
-from typing import TextIO
+from typing import IO
 
 
-def is_terminal(stream: TextIO | None = None) -> bool:
+def is_terminal(stream: IO[str] | None = None) -> bool:
     """Whether ``stream`` (default: stderr, where progress goes) is an interactive terminal."""
     stream = stream if stream is not None else sys.stderr
     isatty = getattr(stream, "isatty", None)
@@ -51,7 +51,7 @@ class ProgressLog:
         total: int | None = None,
         unit: str = "",
         enabled: bool = True,
-        stream: TextIO | None = None,
+        stream: IO[str] | None = None,
         clock: Callable[[], float] = time.monotonic,
         done: int = 0,
     ) -> None:

@@ -23,8 +23,8 @@ from __future__ import annotations
 import csv
 import io
 import re
-from dataclasses import replace
 from collections.abc import Iterable, Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 

@@ -80,9 +80,7 @@ def qualitative_scenes(
         chosen = [ids.index(i) for i in dict.fromkeys(sample_ids)]
     else:
         chosen = sorted(
-            np.random.default_rng(seed).choice(
-                len(ids), size=min(samples, len(ids)), replace=False
-            )
+            np.random.default_rng(seed).choice(len(ids), size=min(samples, len(ids)), replace=False)
         )
     column = "trajectory" if frame == "agent" else "trajectory_global"
     model = str(record.setting("model", "?"))
@@ -117,14 +115,13 @@ def qualitative_scenes(
         ]
         types = [
             int(t)
-            for t, m in zip(
-                sample["neighbor_type"], sample["neighbor_history_mask"], strict=True
-            )
+            for t, m in zip(sample["neighbor_type"], sample["neighbor_history_mask"], strict=True)
             if m.any()
         ]
         history = place(sample["target_history"][sample["target_history_mask"]])
         future = place(sample["target_future"][sample["target_future_mask"]])
         title = f"{sample_id}: {model}, K={len(probabilities)}, {split}, checkpoint {checkpoint}"
+
         def from_global(
             points: np.ndarray, origin: Any = origin, rotation: float = rotation
         ) -> np.ndarray:
@@ -133,8 +130,17 @@ def qualitative_scenes(
         drivable, holes = _drivable_rings(root, str(sample["location"]), origin, from_global)
         scenes.append(
             SampleScene(
-                sample_id, lanes, history, future, predictions, probabilities, neighbors, title,
-                types, drivable, holes,
+                sample_id,
+                lanes,
+                history,
+                future,
+                predictions,
+                probabilities,
+                neighbors,
+                title,
+                types,
+                drivable,
+                holes,
             )  # fmt: skip
         )
     return scenes
@@ -150,7 +156,6 @@ def predictions_path(run_dir: Path | str, split: str, checkpoint: str = "best") 
         return named
     plain = run_dir / f"predictions_{split}.parquet"
     return plain if checkpoint == "best" and plain.is_file() else None
-
 
 
 def checkpoint_suffix(checkpoint: str) -> str:

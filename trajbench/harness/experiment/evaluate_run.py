@@ -142,4 +142,3 @@ def evaluate(
         output["per_sample_file"] = f"per_sample_{split}{suffix}.parquet"
     _evaluation.write_run_outputs(target, result, output, suffix=suffix)
     return output
-

@@ -40,6 +40,7 @@ from trajbench.harness.experiment.checkpoint import (
 )
 from trajbench.harness.experiment.config import RunConfig
 from trajbench.harness.experiment.models import _factory
+from trajbench.harness.experiment.progress import TrainProgress
 from trajbench.harness.experiment.rundir import (
     _check_out_dir,
     _check_resumable,
@@ -62,7 +63,6 @@ from trajbench.harness.experiment.runtime import (
     compile_model,
     epoch_indices,
 )
-from trajbench.harness.experiment.progress import TrainProgress
 from trajbench.harness.experiment.selection_record import SelectionRecord
 from trajbench.harness.experiment.validation import (
     _check_device,
