@@ -31,6 +31,7 @@ COMMAND_MODULES = (
     "ablate",
     "fewshot",
     "plot",
+    "curves",
     "regress",
     "demo",
 )
@@ -60,6 +61,7 @@ EXAMPLES = {
     "--steps 400 --model mypackage.model:build",
     "fewshot": "trajbench fewshot --shards shards/mini --out results/fewshot --k 5 --steps 400",
     "plot": "trajbench plot --run runs/tiny --out figures/run --samples 4 --checkpoint best",
+    "curves": "trajbench curves runs/tiny runs/small --out figures/curves",
     "regress": "trajbench regress --quiet",
     "demo": "trajbench demo --out results/demo",
 }

@@ -12,6 +12,8 @@ not selected on. A run directory holds everything needed to trust and reproduce 
       metrics.csv            one row per evaluation: step, epoch, lr, train losses since
                              the previous evaluation, selection-split metrics, seconds
       metrics.json           the same rows ("evaluations") plus the best step
+      tensorboard/           the same numbers as TensorBoard events, when the optional
+                             tensorboard package is installed (:mod:`~.events`)
       checkpoints/last.pt    model, optimizer, grad scaler, step, RNG states, history
       checkpoints/best.pt    the reported model: lowest selection minADE_k (or, without a
                              selection split, the final model)

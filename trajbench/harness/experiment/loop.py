@@ -364,7 +364,7 @@ def _train(
     started = time.perf_counter()
     order: list[int] = []
     order_epoch = -1
-    with TrainProgress(progress and dist.main, out.name, total_steps, step) as shown:
+    with TrainProgress(progress and dist.main, out, total_steps, step, dist.main) as shown:
         shown.started(
             f"{resolved.model}, {resolved.variant}, K={resolved.k}, seed {resolved.seed}, "
             f"{len(train_set)} training samples"
@@ -424,6 +424,7 @@ def _train(
                 if improved or (select_set is None and final):
                     _atomic_torch_save({**weights, "kind": "best"}, out / "checkpoints" / "best.pt")
                 write_metrics(out, state.history, {**summary, "best_step": state.best_step})
+                shown.recorded(state.history[-1])
                 _atomic_torch_save(
                     {
                         **weights,

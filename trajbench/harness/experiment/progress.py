@@ -8,17 +8,26 @@ evaluation and one when it ends, each with elapsed time and ETA.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from pathlib import Path
 from types import TracebackType
 from typing import Any
 
 from trajbench.core.progress import ProgressLog, is_terminal
+from trajbench.harness.experiment.events import EventLog
 from trajbench.harness.experiment.runtime import _progress
 
 
 class TrainProgress:
-    """Progress of one run of ``total_steps`` steps, ``start_step`` of them already done."""
+    """Progress of one run of ``total_steps`` steps, ``start_step`` of them already done,
+    and its TensorBoard events (:class:`~trajbench.harness.experiment.events.EventLog`,
+    written by the main rank whether or not progress is shown)."""
 
-    def __init__(self, enabled: bool, name: str, total_steps: int, start_step: int) -> None:
+    def __init__(
+        self, enabled: bool, out: Path, total_steps: int, start_step: int, main: bool = True
+    ) -> None:
+        name = out.name
+        self.events = EventLog(out, enabled=main)
         self.terminal = is_terminal()
         self.enabled = enabled
         self.total_steps = total_steps
@@ -47,6 +56,7 @@ class TrainProgress:
         trace: TracebackType | None,
     ) -> None:
         self.bar.__exit__(kind, error, trace)
+        self.events.close()
 
     def started(self, text: str) -> None:
         """The run starts (or resumes at ``start_step``)."""
@@ -55,6 +65,10 @@ class TrainProgress:
     def advanced(self, loss: float, samples_per_second: float) -> None:
         """One optimizer step done (the bar only)."""
         self.bar.update(self.task, advance=1, loss=f"{loss:.3f}", rate=f"{samples_per_second:.0f}")
+
+    def recorded(self, row: Mapping[str, Any]) -> None:
+        """An evaluation's metrics.json row, for the TensorBoard events."""
+        self.events.evaluation(row)
 
     def evaluated(self, step: int, text: str) -> None:
         """An evaluation at ``step``: a line under the bar, or a log line."""
