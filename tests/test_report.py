@@ -467,7 +467,7 @@ def test_fewshot_figure_draws_bands_and_the_reference_line(
 
     drawn: list[object] = []
 
-    def keep(figure: object, stem: Path, *formats: object) -> list[Path]:
+    def keep(figure: object, stem: Path, *formats: object, **provenance: object) -> list[Path]:
         drawn.append(figure)
         return []
 

@@ -99,6 +99,10 @@ for _name in COMMAND_MODULES:
     importlib.import_module(f"trajbench.cli.commands.{_name}").register(_app)
 
 
+def _no_type(ctx: Any) -> None:
+    return None
+
+
 def _tidy(command: Any) -> Any:
     """The click command with an example under each command's help and a metavar
     (``K...``) for every repeatable option instead of a type tag."""
@@ -107,9 +111,11 @@ def _tidy(command: Any) -> Any:
         if name in EXAMPLES and not sub.epilog:
             sub.epilog = "Example:\n\n\b\n  " + EXAMPLES[name]
         for param in sub.params:
-            option = getattr(param, "param_type_name", "") == "option"
-            if option and getattr(param, "multiple", False) and param.metavar is None:
+            kind = getattr(param, "param_type_name", "")
+            if kind == "option" and getattr(param, "multiple", False) and param.metavar is None:
                 param.metavar = param.name.upper().rstrip("S") + "..." if param.name else None
+            if kind == "argument" and param.nargs != 1:  # RUN... says it: no <list[Path]>
+                param.display_type_rich = _no_type
     return command
 
 

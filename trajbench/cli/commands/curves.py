@@ -12,7 +12,9 @@ def register(app: typer.Typer) -> None:
 
     @app.command("curves")
     def curves_command(
-        runs: list[Path] = typer.Argument(..., help="One or more run folders (trajbench train)."),
+        runs: list[Path] = typer.Argument(
+            ..., metavar="RUN", help="One or more run folders (trajbench train)."
+        ),
         out: Path = typer.Option(..., "--out", help="Folder for curves.png and curves.pdf."),
     ) -> None:
         """Plot each run's training loss and selection-split minADE_K (metrics.csv) against
