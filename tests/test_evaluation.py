@@ -232,7 +232,7 @@ def test_evaluate_refuses_shards_that_do_not_match_the_run(
         experiment.evaluate(run, split="mini_val")
     text = str(error.value)
     assert str(shards) in text and str(run) in text and "\n" not in text
-    assert not (run / "metrics_mini_val.json").exists()
+    assert not (run / "metrics_mini_val_best.json").exists()
     assert not (run / "per_sample_mini_val.parquet").exists()
 
 
@@ -255,7 +255,7 @@ def test_cli_evaluate_with_other_shards_exits_2(
     printed = json.loads(capsys.readouterr().out)
     assert printed["offroad_floor_per_location"] == {LOCATION: 0.0}
     assert printed["offroad_rate"] is not None and "minADE_1" in printed["metrics"]
-    (run / "metrics_mini_val.json").unlink()
+    (run / "metrics_mini_val_best.json").unlink()  # evaluate names its files per checkpoint
     other = write_shard_folder(tmp_path / "four", {"mini_val": 3}, lane_segment_points=4)
     monkeypatch.setattr(
         sys,
@@ -267,7 +267,7 @@ def test_cli_evaluate_with_other_shards_exits_2(
     assert exit_info.value.code == 2
     err = capsys.readouterr().err
     assert "do not match" in err and "lane_segment_points" in err
-    assert not (run / "metrics_mini_val.json").exists()
+    assert not (run / "metrics_mini_val_best.json").exists()
 
 
 def test_per_sample_matrix_aligns_by_sample_id() -> None:

@@ -829,7 +829,7 @@ def test_evaluate_a_trained_run_on_a_single_split(
         capsys,
     )
     assert code == 0, err
-    metrics = json.loads((run / "metrics_test.json").read_text())
+    metrics = json.loads((run / "metrics_test_best.json").read_text())
     assert metrics["num_samples"] == 5
 
 

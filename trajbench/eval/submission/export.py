@@ -129,8 +129,12 @@ def export_arrays(
 
 def run_files(run_dir: Path, split: str) -> tuple[Path, Path]:
     """(predictions, metrics) files of ``split`` in an evaluated run: the one place that
-    knows evaluate's output names."""
-    return run_dir / f"predictions_{split}.parquet", run_dir / f"metrics_{split}.json"
+    knows evaluate's output names. ``predictions_<split>.parquet`` (a sweep's or a
+    baseline's evaluation), else the best checkpoint's ``predictions_<split>_best.parquet``
+    (``trajbench evaluate`` names its files per checkpoint)."""
+    plain = run_dir / f"predictions_{split}.parquet", run_dir / f"metrics_{split}.json"
+    best = run_dir / f"predictions_{split}_best.parquet", run_dir / f"metrics_{split}_best.json"
+    return best if not plain[0].is_file() and best[0].is_file() else plain
 
 
 def run_shards(run_dir: Path, split: str) -> Path:
