@@ -57,6 +57,8 @@ EXAMPLES = {
     "train": "trajbench train --shards shards/mini --out runs/tiny --preset tiny --steps 400 "
     "> runs/tiny.log 2>&1",
     "evaluate": "trajbench evaluate --run runs/tiny --split val --checkpoint last",
+    "export": "trajbench export --run runs/tiny --split val --format nuscenes --out sub.json",
+    "score": "trajbench score sub.json --shards shards/mini --split val",
     "ablate": "trajbench ablate --shards shards/mini --out results/ablation --k 5 --seeds 0 1 2 "
     "--steps 400 --model mypackage.model:build",
     "fewshot": "trajbench fewshot --shards shards/mini --out results/fewshot --k 5 --steps 400",
