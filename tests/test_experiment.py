@@ -414,4 +414,4 @@ def test_cli_train_and_evaluate(shards: Path, tmp_path: Path) -> None:
     assert isinstance(again.exception, ConfigError) and "finished run" in str(again.exception)
     result = runner.invoke(_app, ["evaluate", "--run", str(out), "--split", "mini_val"])
     assert result.exit_code == 0, result.output
-    assert json.loads(result.output)["num_samples"] == 8
+    assert json.loads(result.stdout)["num_samples"] == 8  # the checkpoint line is on stderr

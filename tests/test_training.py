@@ -159,7 +159,9 @@ def test_selection_split_picks_the_checkpoint_and_report_split_is_not_used(
     assert record["data"]["selection_samples"] == 8
     done = json.loads((run / "DONE").read_text())
     assert done["selection_split"] == "train_val" and done["report_split"] == "mini_val"
-    assert done["reported_checkpoint"] == "best" and isinstance(done["converged"], bool)
+    assert done["reported_checkpoint"] == "best"
+    # evaluations at steps 1-4: one after 0.8 S, too few for the convergence rule
+    assert done["converged"] is None and done["convergence"]["too_short"] is True
     rows = json.loads((run / "metrics.json").read_text())["evaluations"]
     best = min(rows, key=lambda r: r["select"]["minADE_5"])  # first on ties
     assert done["best_step"] == best["step"]
