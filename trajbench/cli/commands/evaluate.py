@@ -100,6 +100,7 @@ def _summary(result: dict[str, Any]) -> dict[str, Any]:
         "offroad_floor",
         "offroad_floor_per_location",
         "offroad_note",
+        "metrics_note",
     )
     return {key: result[key] for key in keys if key in result}
 
