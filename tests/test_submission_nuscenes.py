@@ -213,7 +213,7 @@ def test_a_trained_run_exports_and_scores_as_the_devkit(dataroot, devkit, tmp_pa
     assert all(len(set(r["probabilities"])) == K for r in records)
     theirs = devkit(records)
     ours = score_file(submission, shards, SPLIT)["metrics"]
-    evaluated_metrics = json.loads((run / f"metrics_{SPLIT}.json").read_text())["metrics"]
+    evaluated_metrics = json.loads((run / f"metrics_{SPLIT}_best.json").read_text())["metrics"]
     for position, k in enumerate((1, 5)):
         for devkit_name, name in (
             ("MinADEK", "minADE"),
