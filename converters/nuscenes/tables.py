@@ -275,9 +275,7 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     """Parse and cross-check the six tables of ``DATAROOT/<version>``."""
     version_dir = Path(dataroot) / version
     if not version_dir.is_dir():
-        present = sorted(
-            p.name for p in Path(dataroot).glob("v*") if (p / "scene.json").is_file()
-        )
+        present = sorted(p.name for p in Path(dataroot).glob("v*") if (p / "scene.json").is_file())
         hint = (
             f"it holds {', '.join(present)}: pass --version {present[0]}"
             if present

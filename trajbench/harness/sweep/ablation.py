@@ -350,9 +350,7 @@ def _write_ablation(
             bootstrap=boot,
             extra_notes=notes,
         )
-        outcome.tables[table.name] = report.write_table(
-            table, tables_dir, columns=settings.columns
-        )
+        outcome.tables[table.name] = report.write_table(table, tables_dir, columns=settings.columns)
     outcome.runs_file = Path(config.settings.out) / "ablation_runs.json"
     write_runs(outcome.runs_file, recorded, baselines)
     return outcome

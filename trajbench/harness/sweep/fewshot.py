@@ -236,9 +236,7 @@ def run_fewshot(
         table = fewshot_table(
             k, runs, ratios, train_samples, provenance, bootstrap=boot, extra_notes=notes
         )
-        outcome.tables[table.name] = report.write_table(
-            table, tables_dir, columns=settings.columns
-        )
+        outcome.tables[table.name] = report.write_table(table, tables_dir, columns=settings.columns)
         points = [
             _curve_point([x for x in runs if x.spec.k == k and x.spec.fraction == r], r, k, boot)
             for r in ratios

@@ -338,8 +338,13 @@ def _pooled_metrics(parts: Sequence[tuple[Mapping[str, float], int]]) -> dict[st
     return {key: sum(float(m[key]) * n for m, n in parts) / total for key in sorted(keys)}
 
 
-def _all_or_none(flags: Sequence[bool | None]) -> bool | None:
-    return None if any(f is None for f in flags) else all(bool(f) for f in flags)
+def _all_or_none(flags: Sequence[bool | str | None]) -> bool | str | None:
+    """None when a fold's flag is unknown; a fold's text flag (too short to tell) when
+    any fold has one; else whether every fold converged."""
+    if any(f is None for f in flags):
+        return None
+    texts = [f for f in flags if isinstance(f, str)]
+    return texts[0] if texts else all(bool(f) for f in flags)
 
 
 def pool_runs(
