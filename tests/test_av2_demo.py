@@ -35,6 +35,10 @@ def test_av2_demo_runs_end_to_end(tmp_path: Path) -> None:
     assert sorted(outcome.fewshot.tables) == ["fewshot_k6"]
     rows = json.loads(outcome.ablation.tables["ablation_k6"]["json"].read_text())["rows"]
     assert any(r["model"].startswith("constant velocity") for r in rows)
+    # AV2's metrics beside nuScenes', each under its convention, for runs and baselines
+    table = outcome.ablation.tables["ablation_k6"]["md"].read_text()
+    assert "minADE_6 (AV2)" in table and "MR_6 (AV2)" in table and "ADE of the mode with" in table
+    assert all(isinstance(r.get("av2_minADE_6"), (int, float, dict)) for r in rows), rows[0]
     # every trained run predicted K = 6 modes of 60 steps (x, y) for each val sample
     run_dirs = {r.run_dir for r in outcome.ablation.runs + outcome.fewshot.runs if r.run_dir}
     assert len(run_dirs) == 4 + 1 + 1  # 4 variants + LSTM, one few-shot ratio (100 % reused)

@@ -42,6 +42,14 @@ MR_NOTE = (
     "maximum error >= 2 m; MR_k (endpoint): a miss iff the minFDE mode's final error > 2 m "
     "(the paper's convention). k = 1 scores the most probable mode alone."
 )
+# AV2's single-agent metrics at k = K, shown beside the nuScenes ones when the runs have them
+AV2_TABLE_METRICS = ("av2_minADE", "av2_minFDE", "av2_MR", "av2_brier_minFDE")
+AV2_NOTE = (
+    "AV2 columns (av2.datasets.motion_forecasting.eval.metrics at k = K): minADE_K (AV2) is "
+    "the ADE of the mode with the least final error, not the least ADE; MR_K (AV2) a miss iff "
+    "that mode's final error > 2 m; brier-minFDE_K (AV2) = its final error + (1 - p)^2 with "
+    "the mode's probability as predicted."
+)
 CONVERGED_NOTE = (
     "Converged: as recorded by the trainer (the selection-split curve over the last 20 % of "
     "training improved by less than 2 %); 'no' flags a run that was still improving when it "
@@ -70,6 +78,30 @@ def metric_columns(k: int) -> list[Column]:
             ),
         ]
     return columns
+
+
+def av2_metric_keys(k: int) -> list[str]:
+    """``av2_minADE_K, av2_minFDE_K, av2_MR_K, av2_brier_minFDE_K``."""
+    return [f"{m}_{int(k)}" for m in AV2_TABLE_METRICS]
+
+
+def has_av2_metrics(results: Iterable[Any], k: int) -> bool:
+    """Whether any result's metrics hold AV2's (runs and baselines on AV2 shards)."""
+    return any(f"av2_minADE_{int(k)}" in (getattr(r, "metrics", None) or {}) for r in results)
+
+
+def av2_metric_columns(k: int) -> list[Column]:
+    """Columns of :func:`av2_metric_keys`, labelled with their convention (:data:`AV2_NOTE`)."""
+    labels = {
+        "av2_minADE": ("minADE_{k} (AV2)", r"minADE$_{{{k}}}^{{\mathrm{{AV2}}}}$"),
+        "av2_minFDE": ("minFDE_{k} (AV2)", r"minFDE$_{{{k}}}^{{\mathrm{{AV2}}}}$"),
+        "av2_MR": ("MR_{k} (AV2)", r"MR$_{{{k}}}^{{\mathrm{{AV2}}}}$"),
+        "av2_brier_minFDE": ("brier-minFDE_{k} (AV2)", r"b-minFDE$_{{{k}}}^{{\mathrm{{AV2}}}}$"),
+    }
+    return [
+        Column(f"{m}_{k}", labels[m][0].format(k=k), labels[m][1].format(k=k))
+        for m in AV2_TABLE_METRICS
+    ]
 
 
 def delta_columns(k: int, sample_level: bool = False) -> list[Column]:
@@ -370,7 +402,12 @@ def frames_of(results: Sequence[Any]) -> list[pd.DataFrame] | None:
 __all__ = [
     "CONVERGED_NOTE",
     "TOO_SHORT",
+    "AV2_NOTE",
+    "AV2_TABLE_METRICS",
     "MR_NOTE",
+    "av2_metric_columns",
+    "av2_metric_keys",
+    "has_av2_metrics",
     "TABLE_METRICS",
     "converged_text",
     "delta_columns",

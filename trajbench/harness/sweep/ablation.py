@@ -106,7 +106,8 @@ def ablation_table(
         )
         return cells
 
-    keys = [*tables.metric_keys(k), "offroad_rate"]
+    av2 = tables.has_av2_metrics(runs, k)
+    keys = [*tables.metric_keys(k), *(tables.av2_metric_keys(k) if av2 else []), "offroad_rate"]
     rows: list[Row] = []
     for variant in variants:
         chosen = [
@@ -183,6 +184,7 @@ def ablation_table(
         Column("seeds", "Seeds", kind="int", group=""),
         Column("converged", "Converged", kind="text", group=""),
         *tables.metric_columns(k),
+        *(tables.av2_metric_columns(k) if av2 else []),
         *tables.mean_interval_columns(k),
         *_offroad_columns(rows),
         # no full model: no differences; the sample-level column beside scene-level ones
@@ -195,6 +197,7 @@ def ablation_table(
     split = next((r.report_split for r in runs if r.report_split), "the reported split")
     notes = [
         tables.MR_NOTE,
+        *([tables.AV2_NOTE] if av2 else []),
         "Measured: mean ± sample std over seeds (no spread with one seed). "
         "LLM / LoRA / Lane: the components each variant keeps in this code.",
         f"minADE [95% CI]: the row's mean over seeds and samples with its 95 % bootstrap "

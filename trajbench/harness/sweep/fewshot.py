@@ -77,7 +77,8 @@ def fewshot_table(
     boot = bootstrap or BootstrapSettings()
     published = report.published_fewshot(k)
     paper_full = report.published_full_result(k) or {}
-    keys = [*tables.metric_keys(k), "offroad_rate"]
+    av2 = tables.has_av2_metrics(runs, k)
+    keys = [*tables.metric_keys(k), *(tables.av2_metric_keys(k) if av2 else []), "offroad_rate"]
     rows: list[Row] = []
     extra_full = 1.0 not in ratios and any(r.spec.fraction == 1.0 and r.spec.k == k for r in runs)
     for ratio in [*ratios, *([1.0] if extra_full else [])]:
@@ -113,6 +114,7 @@ def fewshot_table(
         Column("seeds", "Seeds", kind="int", group=""),
         Column("converged", "Converged", kind="text", group=""),
         *tables.metric_columns(k),
+        *(tables.av2_metric_columns(k) if av2 else []),
         Column(
             f"ci_minADE_{k}", f"minADE_{k} [95% CI]", rf"minADE$_{{{k}}}$ [95\% CI]", rank=False
         ),
@@ -127,6 +129,7 @@ def fewshot_table(
     split = next((r.report_split for r in runs if r.report_split), "the reported split")
     notes = [
         tables.MR_NOTE,
+        *([tables.AV2_NOTE] if av2 else []),
         "Each ratio trains on a nested seeded subset of the training split (for one seed the "
         "smaller subset lies inside the larger) and is evaluated on the same full split.",
         "Measured: mean ± sample std over seeds. The full-data row is a reference, not ranked.",

@@ -25,6 +25,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from trajbench.core.errors import DataError, TrajbenchError
 from trajbench.core.io import read_json
 from trajbench.core.progress import ProgressLog, is_terminal
+from trajbench.eval.metrics import AV2_METRIC_NAMES
 from trajbench.eval.run_record import DONE_FILE, RunRecord, is_finished
 from trajbench.harness import experiment
 from trajbench.harness.sweep.settings import (
@@ -82,8 +83,9 @@ class ExperimentRunner:
 
 def pick_metrics(values: Mapping[str, Any], k: int, where: str) -> dict[str, float]:
     """The tables' metrics out of an evaluation dict (top level or ``"metrics"``):
-    ``{name}_{k}`` for every name of :data:`METRICS` and k in {1, K}, plus the off-road
-    rate and its ground-truth floor when present (top level). Each must be a finite
+    ``{name}_{k}`` for every name of :data:`METRICS` and k in {1, K}, plus AV2's metrics
+    (``av2_*``, written for shards on AV2's grid) and the off-road rate and its
+    ground-truth floor when present (top level). Each must be a finite
     number: a NaN read from a metrics file is an error, never a table entry."""
 
     def number(key: str, value: Any) -> float:
@@ -105,6 +107,10 @@ def pick_metrics(values: Mapping[str, Any], k: int, where: str) -> dict[str, flo
             if key not in source:
                 raise DataError(f"{where}: metric {key!r} missing (have {sorted(source)})")
             out[key] = number(key, source[key])
+    for kk in sorted({1, int(k)}):
+        for name in AV2_METRIC_NAMES:
+            if f"{name}_{kk}" in source:
+                out[f"{name}_{kk}"] = number(f"{name}_{kk}", source[f"{name}_{kk}"])
     for key in _OFFROAD_KEYS:
         if values.get(key) is not None:
             out[key] = number(key, values[key])
