@@ -94,6 +94,12 @@ names.
 
 from __future__ import annotations
 
+from converters.synthetic.annotation import (
+    ANCHOR_NOISE_M,
+    ANCHOR_PROBABILITY,
+    FIXED_BOX_PROBABILITY,
+    annotate,
+)
 from converters.synthetic.config import (
     DENSITIES,
     EXTRA_SIZES,
@@ -170,10 +176,8 @@ from converters.synthetic.stats import (
 )
 from converters.synthetic.traffic import (
     CYCLIST_CURB_OFFSET,
-    POSITION_NOISE_M,
     SIM_DT,
     SIM_LEAD,
-    YAW_NOISE_RAD,
     Agent,
     SceneResult,
 )
@@ -185,6 +189,10 @@ from converters.synthetic.writer import (
 from trajbench.core.splits import SCENE_SPLITS_FILE
 
 __all__ = [
+    "ANCHOR_NOISE_M",
+    "ANCHOR_PROBABILITY",
+    "FIXED_BOX_PROBABILITY",
+    "annotate",
     "ATTRIBUTES",
     "Agent",
     "CATEGORIES",
@@ -208,7 +216,6 @@ __all__ = [
     "MOUTH_MARGIN",
     "NUM_IN_TRAIN_VAL",
     "PAST_STEPS",
-    "POSITION_NOISE_M",
     "PREDICTION_FILE",
     "Piece",
     "Pose",
@@ -235,7 +242,6 @@ __all__ = [
     "VEHICLE_TYPES",
     "VERSIONS",
     "VISIBILITIES",
-    "YAW_NOISE_RAD",
     "arclines",
     "build_map",
     "category_group",

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from converters.synthetic.annotation import annotate
 from converters.synthetic.config import (
     EXTRA_SIZES,
     REALISTIC_MOVING_SHARES,
@@ -27,10 +28,8 @@ from converters.synthetic.config import (
 from converters.synthetic.network import SHOULDER, SIDEWALK, SynthMap
 from converters.synthetic.traffic import (
     CYCLIST_CURB_OFFSET,
-    POSITION_NOISE_M,
     SIM_DT,
     SIM_LEAD,
-    YAW_NOISE_RAD,
     Agent,
     SceneResult,
     _allowed_speed,
@@ -43,7 +42,12 @@ from converters.synthetic.traffic import (
     _road_pose,
     _Route,
     _signal_green,
+    speed_drift,
 )
+
+SPEED_DRIFT_SIGMA = 0.08  # spread of a driver's desired speed around the allowed one (log)
+SPEED_DRIFT_TAU_S = 4.0  # s, how long a driver keeps a faster or slower pace
+TURN_WEIGHT = 1.2  # weight of a turning connector against 1 for straight on
 
 # A candidate agent: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
 Candidate = tuple[
@@ -129,7 +133,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         if force_turn is not None:
             exits = [c for c in exits if smap.lanes[c].turn == force_turn] or exits
         if exits:
-            weights = np.array([1.0 if smap.lanes[c].turn == "straight" else 0.8 for c in exits])
+            weights = np.array(
+                [1.0 if smap.lanes[c].turn == "straight" else TURN_WEIGHT for c in exits]
+            )
             conn = exits[int(rng.choice(len(exits), p=weights / weights.sum()))]
             legs.append((conn, conn))
             out_lane = smap.lanes[conn].outgoing[0]
@@ -181,11 +187,11 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
                 "cruise": cruise,
                 "kind": kind,
                 "platoon": platoon,
-                "a_max": float(rng.uniform(1.2, 2.5)),
+                "a_max": float(rng.uniform(1.5, 3.0)),
                 "b": float(rng.uniform(1.8, 3.0)),
                 "headway": float(rng.uniform(1.0, 1.8)),
-                "lat_acc": float(rng.uniform(1.8, 3.0)),
-                "radius": float(rng.uniform(45, 75)),
+                "lat_acc": float(rng.uniform(2.2, 3.5)),
+                "radius": float(rng.uniform(60, 95)),
             }
         )
 
@@ -195,7 +201,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     ego_route, _ = route_from(ego_lane, "none")
     ego_s0 = ego_route.s_stop - float(rng.uniform(15, 90))
     add_vehicle(ego_route, "vehicle.car", ego_s0, "ego", 0)
-    specs[0]["cruise"] = float(rng.uniform(6, 11))
+    specs[0]["cruise"] = float(rng.uniform(8, 14))
     platoon_members: dict[int, list[int]] = {}
     for pi, (_, lid) in enumerate(approaches):
         count = int(rng.poisson(config.vehicles_per_lane))
@@ -204,7 +210,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             continue
         shared = ego_route if ego_here else route_from(lid, "none")[0]
         members: list[int] = [0] if ego_here else []
-        pos = float(rng.uniform(-150, 60)) + shared.s_stop
+        pos = float(rng.uniform(-120, 120)) + shared.s_stop
         upstream = shared.legs[: shared.legs.index((lid, lid))]
         for _ in range(count):
             if ego_here and abs(pos - ego_s0) < 14.0:
@@ -266,7 +272,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     yaw_all = np.concatenate([r.yaw for r in routes])
     v_all = np.concatenate(
         [
-            _allowed_speed(r, sp["cruise"], sp["lat_acc"], 1.5)
+            _allowed_speed(r, sp["cruise"], sp["lat_acc"], 2.5)
             for r, sp in zip(routes, specs, strict=True)
         ]
     )
@@ -289,9 +295,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     )
     # Yield events: brake to a stop for a while (a pedestrian, a car pulling out);
     # slow-downs: cruise at a fraction of the allowed speed for a while.
-    yield_t = np.where(rng.random(n_veh) < 0.12, rng.uniform(-3, 16, n_veh), np.inf)
+    yield_t = np.where(rng.random(n_veh) < 0.06, rng.uniform(-3, 16, n_veh), np.inf)
     yield_dur = rng.uniform(2, 6, n_veh)
-    slow_t = np.where(rng.random(n_veh) < 0.2, rng.uniform(-3, 16, n_veh), np.inf)
+    slow_t = np.where(rng.random(n_veh) < 0.1, rng.uniform(-3, 16, n_veh), np.inf)
     slow_dur = rng.uniform(2, 5, n_veh)
     slow_factor = rng.uniform(0.35, 0.7, n_veh)
     s_hist, v_hist = _drive(
@@ -313,6 +319,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         cycle,
         (yield_t, yield_dur),
         (slow_t, slow_dur, slow_factor),
+        speed_drift(len(t_grid), n_veh, SPEED_DRIFT_SIGMA, SPEED_DRIFT_TAU_S, rng),
     )
 
     # keyframes
@@ -513,13 +520,14 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         if run <= 0:
             continue
         sl = slice(start, start + run)
+        seen_xy, seen_yaw = annotate(xy[sl], yaw[sl], kind, rng)
         agents.append(
             Agent(
                 category=category,
                 size=size,
                 first=start,
-                xy=xy[sl] + rng.normal(0.0, POSITION_NOISE_M, (run, 2)),
-                yaw=yaw[sl] + rng.normal(0.0, YAW_NOISE_RAD, run),
+                xy=seen_xy,
+                yaw=seen_yaw,
                 speed=speed[sl],
                 distance=dist[sl],
                 kind=kind,

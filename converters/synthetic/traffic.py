@@ -19,8 +19,6 @@ import numpy as np
 from converters.synthetic.network import CHAMFER, CROSSING_DEPTH, DENSE_STEP, SIDEWALK, SynthMap
 
 SIM_DT = 0.25
-POSITION_NOISE_M = 0.03  # annotation noise, per keyframe
-YAW_NOISE_RAD = 0.005
 CYCLIST_CURB_OFFSET = 0.6  # m from the curbside lane's centre toward the curb
 SIM_LEAD = 4.0  # s simulated before the first keyframe
 
@@ -185,11 +183,14 @@ def _drive(
     cycle: tuple[float, float, float, float],
     yields: tuple[np.ndarray, np.ndarray],
     slows: tuple[np.ndarray, np.ndarray, np.ndarray],
+    drift: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Intelligent-driver-model integration of all vehicles of a scene along their routes.
 
     a = a_max [1 - (v / v_des)^4 - (s*(v, dv) / gap)^2], s* = 2 + v T + v dv / (2 sqrt(a_max b)),
-    with v_des the route's allowed speed (times a slow-down factor while one is on) and
+    with v_des the route's allowed speed times ``drift`` (n_steps, n_veh: each driver's
+    slowly wandering share of it, see :func:`speed_drift`) and a slow-down factor while
+    one is on, and
     the gap to the leader (while both are on shared lanes) or to a stop point: the stop
     line while the approach's signal is red and the vehicle can still stop
     (gap > v^2 / 8, i.e. at 4 m/s^2), or a yield point v^2 / 4 + 3 m ahead while a yield
@@ -198,7 +199,7 @@ def _drive(
     """
     n_steps, n_veh = len(t_grid), len(s)
     tt = t_grid[:, None]
-    slow = np.where((tt >= slows[0]) & (tt < slows[0] + slows[1]), slows[2], 1.0)
+    slow = np.where((tt >= slows[0]) & (tt < slows[0] + slows[1]), slows[2], 1.0) * drift
     green0, green1 = _signal_green(t_grid, cycle)
     red = np.where(group == 0, ~green0[:, None], ~green1[:, None])
     yield_on = (tt >= yields[0]) & (tt < yields[0] + yields[1])
@@ -238,6 +239,25 @@ def _drive(
         s = np.minimum(s + 0.5 * (v + v_new) * SIM_DT, s_hi)
         v = v_new
     return s_hist, v_hist
+
+
+def speed_drift(
+    n_steps: int, n_veh: int, sigma: float, tau_s: float, rng: np.random.Generator
+) -> np.ndarray:
+    """(n_steps, n_veh) factors exp(x) of the desired speed, x an Ornstein-Uhlenbeck process.
+
+    x_0 ~ N(0, sigma^2), x_{t+1} = r x_t + sqrt(1 - r^2) sigma e_t with r = exp(-SIM_DT / tau_s)
+    and e_t ~ N(0, 1): stationary N(0, sigma^2), correlation time tau_s. Drivers do not hold
+    one speed: they drift around their cruise speed over several seconds.
+    """
+    r = math.exp(-SIM_DT / tau_s)
+    noise = rng.normal(0.0, 1.0, (n_steps, n_veh))
+    x = np.empty((n_steps, n_veh))
+    x[0] = sigma * noise[0]
+    scale = math.sqrt(1.0 - r * r) * sigma
+    for step in range(1, n_steps):
+        x[step] = r * x[step - 1] + scale * noise[step]
+    return np.exp(x)
 
 
 def _box_conflicts(

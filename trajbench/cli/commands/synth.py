@@ -12,6 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
 from converters.synthetic import DENSITIES, STATS_FILE, density_config, write_dataroot_summary
+from converters.synthetic.motion import add_motion_stats
 from trajbench.core.errors import ConfigError
 from trajbench.core.io import check_seed
 
@@ -92,6 +93,17 @@ def register(app: typer.Typer) -> None:
             highlight=False,
         )
         stats_path = out / STATS_FILE
+        motion = add_motion_stats(out, s.version)
+        if "error" in motion:
+            console.print(f"motion statistics not measured: {motion['error']}", highlight=False)
+        else:
+            console.print(
+                f"motion against the real nuScenes-mini scenes: {motion['within']} of "
+                f"{motion['compared']} figures within {motion['tolerance']:.0%} "
+                f"(constant-velocity 6 s error {motion['synthetic']['targets']['constant_velocity_fde_6s_m']['mean']:.1f} m, "
+                f"real {motion['real']['targets']['constant_velocity_fde_6s_m']['mean']:.1f} m)",
+                highlight=False,
+            )
         if stats_path.is_file():
             stats = json.loads(stats_path.read_text())["synthetic"]
             console.print(

@@ -1,0 +1,70 @@
+"""How an annotator boxes a simulated agent: anchor keyframes, interpolation between them.
+
+Real nuScenes tracks (as the converted real scenes show) are not independent noisy
+samples of the motion: runs of consecutive keyframes lie exactly on a straight line at
+equal spacing (the boxes between two hand-placed ones were interpolated), and the
+hand-placed boxes carry decimetre-level error. :func:`annotate` does the same to a
+simulated track (true positions ``xy`` (n, 2), headings ``yaw`` (n,)):
+
+- a standing agent (parked car, static object) keeps one box for its whole track with
+  probability ``FIXED_BOX_PROBABILITY``; otherwise it is annotated like a moving one
+  with ``STANDING_NOISE_M``;
+- a moving agent's anchors are its first and last keyframes and every keyframe in
+  between with probability ``ANCHOR_PROBABILITY``; an anchor's box is the true one
+  moved by N(0, ``ANCHOR_NOISE_M``^2) in x and y and turned by N(0, ``YAW_NOISE_RAD``^2);
+  a keyframe between anchors a < k < b gets p_k = p_a + (k - a) / (b - a) (p_b - p_a)
+  (and the same for the unwrapped heading): linear in the keyframe index; every box
+  then moves N(0, ``WOBBLE_M``^2) along its heading (the few millimetres by which real
+  interpolated boxes leave a straight, evenly spaced line).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+ANCHOR_PROBABILITY = 0.7
+# anchor box error (along the track, across it) in metres, by kind of agent
+ANCHOR_NOISE_M: dict[str, tuple[float, float]] = {
+    "vehicle": (0.15, 0.06),
+    "cyclist": (0.1, 0.04),
+    "pedestrian": (0.05, 0.05),
+    "parked": (0.03, 0.03),
+    "static": (0.03, 0.03),
+}
+YAW_NOISE_RAD = 0.01
+FIXED_BOX_PROBABILITY = 0.8
+WOBBLE_M = 0.001  # along-track error of every box of a moving agent, interpolated ones too
+STANDING_KINDS = ("parked", "static")
+
+
+def annotate(
+    xy: np.ndarray, yaw: np.ndarray, kind: str, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
+    """Annotated positions (n, 2) and headings (n,) of a track (see the module docstring)."""
+    n = len(xy)
+    standing = kind in STANDING_KINDS
+    if standing and rng.random() < FIXED_BOX_PROBABILITY:
+        return np.array(xy, dtype=float), np.array(yaw, dtype=float)
+    along, across = ANCHOR_NOISE_M[kind]
+    anchor = rng.random(n) < ANCHOR_PROBABILITY
+    anchor[0] = anchor[-1] = True
+    idx = np.flatnonzero(anchor)
+    heading = np.asarray(yaw, dtype=float)[idx]
+    e_along = rng.normal(0.0, along, len(idx))
+    e_across = rng.normal(0.0, across, len(idx))
+    noisy_xy = xy[idx] + np.stack(
+        [
+            e_along * np.cos(heading) - e_across * np.sin(heading),
+            e_along * np.sin(heading) + e_across * np.cos(heading),
+        ],
+        axis=1,
+    )
+    noisy_yaw = np.unwrap(heading) + rng.normal(0.0, YAW_NOISE_RAD, len(idx))
+    k = np.arange(n)
+    out_xy = np.stack(
+        [np.interp(k, idx, noisy_xy[:, 0]), np.interp(k, idx, noisy_xy[:, 1])], axis=1
+    )
+    out_yaw = np.interp(k, idx, noisy_yaw)
+    wobble = rng.normal(0.0, WOBBLE_M, n)
+    out_xy += wobble[:, None] * np.stack([np.cos(out_yaw), np.sin(out_yaw)], axis=1)
+    return out_xy, out_yaw
