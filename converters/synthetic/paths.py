@@ -82,7 +82,23 @@ def dense_stations(length: float, step: float) -> np.ndarray:
 
 
 def outline_stations(pieces: list[Piece]) -> np.ndarray:
-    """Stations for polygon outlines: piece ends, arcs every <= 4 degrees and <= 6 m."""
+    """Stations for polygon outlines: the two ends of the path and, between them, the
+    midpoints of its pieces cut into steps of at most 4 degrees and 6 m (arcs) or whole
+    (straights); never an inner piece end.
+
+    A lane polygon's exterior runs along one such boundary and back along the other
+    (:mod:`~converters.synthetic.map_json`). Inner piece ends are avoided because that
+    is where two ``arcline_path_3`` records meet: the devkit's discretised centreline
+    holds the meeting point twice (up to rounding), a zero-length step without a
+    direction, and a polygon node nearest to it could not be put on a side of the lane
+    (trajdata's reading of lane edges, see tests/test_lane_polygons.py).
+    """
+    cuts = _piece_cuts(pieces)
+    return np.concatenate([[0.0], 0.5 * (cuts[1:] + cuts[:-1]), [cuts[-1]]])
+
+
+def _piece_cuts(pieces: list[Piece]) -> np.ndarray:
+    """Piece ends, and arcs cut every <= 4 degrees and <= 6 m."""
     out, base = [0.0], 0.0
     for p in pieces:
         n = (
