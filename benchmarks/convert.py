@@ -30,6 +30,10 @@
    ``load + per_sample * N / W`` for W cores with perfect scaling (the generous
    comparison, reported as the headline ratio).
 
+``--trajdata`` runs the trajdata case instead (``benchmarks/convert_trajdata.py``): trajbench against
+trajdata 1.4.0, run from its own venv, on a realistic v1.0-mini dataroot; writes
+``benchmarks/results/convert-trajdata.json``.
+
 Writes ``benchmarks/results/convert-<density>-<scenes>.json`` (with the load average
 at the start and end of the whole run) and prints a summary.
 """
@@ -226,6 +230,8 @@ def reference_main(dataroot: Path, samples: int) -> None:
 
 
 def main() -> None:
+    from convert_trajdata import add_trajdata_arguments, run_trajdata_entries
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--scenes", type=int, default=850)
     parser.add_argument("--density", default="realistic", help="light | realistic")
@@ -251,7 +257,10 @@ def main() -> None:
     parser.add_argument("--av2-scenarios", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--before", type=Path, default=None, help="versions: the old checkout")
+    add_trajdata_arguments(parser)  # the trajdata case: benchmarks/convert_trajdata.py
     args = parser.parse_args()
+    if run_trajdata_entries(args):
+        return
     if args._reference is not None:
         reference_main(args._reference, args.reference_samples)
         return

@@ -50,13 +50,13 @@ def test_session_dataroot(synthetic_dataroot: Path, tmp_path: Path) -> None:
         "scene-0061", "scene-0103", "scene-0301", "scene-0302", "scene-0303", "scene-0655",
     ]  # fmt: skip
     assert _tables(synthetic_dataroot, version) == {
-        "scene": 6, "sample": 240, "instance": 83, "sample_annotation": 1721,
+        "scene": 6, "sample": 240, "instance": 149, "sample_annotation": 2714,
     }  # fmt: skip
     assert _entries(synthetic_dataroot) == {
-        "mini_train": 182, "mini_val": 35, "train": 313, "train_val": 95, "val": 35,
+        "mini_train": 118, "mini_val": 31, "train": 244, "train_val": 62, "val": 31,
     }  # fmt: skip
     assert _converted(synthetic_dataroot, tmp_path / "out", version, ("train", "val")) == {
-        "train": 313, "val": 35,
+        "train": 244, "val": 31,
     }  # fmt: skip
 
 
@@ -67,12 +67,12 @@ def test_one_scene_dataroot(tmp_path: Path) -> None:
     root = write_dataroot(tmp_path / "root", SynthConfig(scenes=1, seed=11))
     assert _scenes(root, version) == ["scene-0061"]
     assert _tables(root, version) == {
-        "scene": 1, "sample": 39, "instance": 14, "sample_annotation": 413,
+        "scene": 1, "sample": 39, "instance": 13, "sample_annotation": 365,
     }  # fmt: skip
     assert _entries(root) == {
-        "mini_train": 138, "mini_val": 0, "train": 0, "train_val": 138, "val": 0,
+        "mini_train": 30, "mini_val": 0, "train": 0, "train_val": 30, "val": 0,
     }  # fmt: skip
-    assert _converted(root, tmp_path / "out", version, ("train_val",)) == {"train_val": 138}
+    assert _converted(root, tmp_path / "out", version, ("train_val",)) == {"train_val": 30}
 
 
 @pytest.mark.parametrize(
@@ -81,15 +81,15 @@ def test_one_scene_dataroot(tmp_path: Path) -> None:
         pytest.param(
             SynthConfig(scenes=4, seed=3),
             ["scene-0061", "scene-0103", "scene-0301", "scene-0655"],
-            {"scene": 4, "sample": 162, "instance": 31, "sample_annotation": 597},
-            {"mini_train": 60, "mini_val": 15, "train": 27, "train_val": 44, "val": 15},
+            {"scene": 4, "sample": 162, "instance": 79, "sample_annotation": 1727},
+            {"mini_train": 27, "mini_val": 23, "train": 15, "train_val": 27, "val": 23},
             id="trainval-4-scenes-seed-3",  # tests/test_nuscenes_convert.py's dataroot
         ),
         pytest.param(
             SynthConfig(scenes=3, seed=5, version="v1.0-mini"),
             ["scene-0061", "scene-0103", "scene-0655"],
-            {"scene": 3, "sample": 120, "instance": 32, "sample_annotation": 697},
-            {"mini_train": 70, "mini_val": 32, "train": 16, "train_val": 54, "val": 32},
+            {"scene": 3, "sample": 120, "instance": 62, "sample_annotation": 1395},
+            {"mini_train": 70, "mini_val": 42, "train": 31, "train_val": 39, "val": 42},
             id="mini-3-scenes-seed-5",  # tests/test_nuscenes_convert.py's mini dataroot
         ),
     ],

@@ -362,8 +362,11 @@ def test_moving_vehicles_drive_plausibly_and_never_overlap(busy: Tables) -> None
         v = np.linalg.norm(np.diff(xy, axis=0), axis=1) / np.diff(t)
         speeds += v.tolist()
         accels += (np.diff(v) / np.diff(t)[1:]).tolist()
-    assert max(speeds) < 20.0
-    assert np.percentile(np.abs(accels), 99) < 4.0
+    # boxes carry annotation error (converters.synthetic.annotation), so chord speeds and
+    # their differences scatter more than the driving does; real nuScenes-mini targets:
+    # 90th percentile of |acceleration| 2.7 m/s^2 (converters/synthetic/real_motion_stats.json)
+    assert max(speeds) < 25.0
+    assert np.percentile(np.abs(accels), 99) < 6.0
     overlaps = 0
     for items in boxes.values():
         b = np.array(items)

@@ -25,7 +25,7 @@ import numpy as np
 ANCHOR_PROBABILITY = 0.7
 # anchor box error (along the track, across it) in metres, by kind of agent
 ANCHOR_NOISE_M: dict[str, tuple[float, float]] = {
-    "vehicle": (0.15, 0.06),
+    "vehicle": (0.15, 0.04),
     "cyclist": (0.1, 0.04),
     "pedestrian": (0.05, 0.05),
     "parked": (0.03, 0.03),

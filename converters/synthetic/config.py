@@ -25,7 +25,7 @@ VEHICLE_TYPES: dict[
         float, tuple[float, float], tuple[float, float], tuple[float, float], tuple[float, float]
     ],
 ] = {
-    "vehicle.car": (0.80, (1.75, 2.05), (4.2, 5.0), (1.45, 1.9), (11.0, 19.0)),
+    "vehicle.car": (0.80, (1.75, 2.05), (4.2, 5.0), (1.45, 1.9), (12.0, 20.0)),
     "vehicle.truck": (0.08, (2.3, 2.6), (6.5, 10.0), (2.8, 3.6), (7.0, 13.0)),
     "vehicle.bus.rigid": (0.05, (2.8, 3.0), (10.5, 12.5), (3.2, 3.6), (7.0, 12.0)),
     "vehicle.motorcycle": (0.04, (0.75, 0.9), (2.0, 2.3), (1.4, 1.6), (9.0, 17.0)),
@@ -139,7 +139,7 @@ class SynthConfig:
     keyframes_min: int = 39
     keyframes_max: int = 41
     jitter_ms: float = 20.0
-    vehicles_per_lane: float = 0.55
+    vehicles_per_lane: float = 0.65
     pedestrians: tuple[int, int] = (5, 14)
     parked: tuple[int, int] = (8, 20)
     cyclists: tuple[int, int] = (0, 2)

@@ -30,52 +30,26 @@ from converters.synthetic.traffic import (
     CYCLIST_CURB_OFFSET,
     SIM_DT,
     SIM_LEAD,
+    SPEED_DRIFT_SIGMA,
+    SPEED_DRIFT_TAU_S,
+    TURN_WEIGHT,
     Agent,
+    Candidate,
     SceneResult,
     _allowed_speed,
     _box_conflicts,
     _build_route,
     _choose,
+    _describe,
     _drive,
     _longest_run,
     _pedestrian_path,
     _road_pose,
     _Route,
     _signal_green,
+    _standing,
     speed_drift,
 )
-
-SPEED_DRIFT_SIGMA = 0.08  # spread of a driver's desired speed around the allowed one (log)
-SPEED_DRIFT_TAU_S = 4.0  # s, how long a driver keeps a faster or slower pace
-TURN_WEIGHT = 1.2  # weight of a turning connector against 1 for straight on
-
-# A candidate agent: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
-Candidate = tuple[
-    str, tuple[float, float, float], np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, str
-]
-
-
-def _standing(
-    category: str,
-    size: tuple[float, float, float],
-    xy: tuple[float, float],
-    heading: float,
-    valid: np.ndarray,
-    radius: float,
-    kind: str,
-) -> Candidate:
-    """A candidate that stands at ``xy`` with ``heading`` at every keyframe (speed 0)."""
-    n_kf = len(valid)
-    return (
-        category,
-        size,
-        np.tile(list(xy), (n_kf, 1)),
-        np.full(n_kf, heading),
-        np.zeros(n_kf),
-        valid,
-        radius,
-        kind,
-    )
 
 
 def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> SceneResult:
@@ -187,11 +161,12 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
                 "cruise": cruise,
                 "kind": kind,
                 "platoon": platoon,
-                "a_max": float(rng.uniform(1.5, 3.0)),
-                "b": float(rng.uniform(1.8, 3.0)),
+                "a_max": float(rng.uniform(1.0, 2.2)),
+                "b": float(rng.uniform(1.5, 2.5)),
                 "headway": float(rng.uniform(1.0, 1.8)),
-                "lat_acc": float(rng.uniform(2.2, 3.5)),
-                "radius": float(rng.uniform(60, 95)),
+                "lat_acc": float(rng.uniform(1.5, 2.5)),
+                # sensing radius: vehicles are seen farther than cyclists
+                "radius": float(rng.uniform(*((45, 75) if kind == "cyclist" else (60, 95)))),
             }
         )
 
@@ -210,7 +185,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             continue
         shared = ego_route if ego_here else route_from(lid, "none")[0]
         members: list[int] = [0] if ego_here else []
-        pos = float(rng.uniform(-120, 120)) + shared.s_stop
+        pos = float(rng.uniform(-80, 160)) + shared.s_stop
         upstream = shared.legs[: shared.legs.index((lid, lid))]
         for _ in range(count):
             if ego_here and abs(pos - ego_s0) < 14.0:
@@ -295,9 +270,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     )
     # Yield events: brake to a stop for a while (a pedestrian, a car pulling out);
     # slow-downs: cruise at a fraction of the allowed speed for a while.
-    yield_t = np.where(rng.random(n_veh) < 0.06, rng.uniform(-3, 16, n_veh), np.inf)
+    yield_t = np.where(rng.random(n_veh) < 0.03, rng.uniform(-3, 16, n_veh), np.inf)
     yield_dur = rng.uniform(2, 6, n_veh)
-    slow_t = np.where(rng.random(n_veh) < 0.1, rng.uniform(-3, 16, n_veh), np.inf)
+    slow_t = np.where(rng.random(n_veh) < 0.05, rng.uniform(-3, 16, n_veh), np.inf)
     slow_dur = rng.uniform(2, 5, n_veh)
     slow_factor = rng.uniform(0.35, 0.7, n_veh)
     s_hist, v_hist = _drive(
@@ -534,21 +509,8 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             )
         )
 
-    kinds = {a.kind for a in agents}
     turns = {smap.lanes[leg[0]].turn for leg in ego_route.legs if smap.lanes[leg[0]].is_connector}
-    description = ", ".join(
-        part
-        for part in (
-            f"synthetic {smap.location}",
-            "signalised intersection",
-            f"ego {'goes straight' if turns <= {'straight'} else 'turns ' + '/'.join(sorted(turns - {'straight'}))}",
-            f"{sum(a.kind == 'vehicle' for a in agents)} moving vehicles",
-            "parked cars" if "parked" in kinds else "",
-            "peds" if "pedestrian" in kinds else "",
-            "cyclist" if "cyclist" in kinds else "",
-        )
-        if part
-    )
+    description = _describe(smap.location, turns, agents)
     return SceneResult(
         location=smap.location, times=times_us, agents=agents, description=description
     )

@@ -45,6 +45,39 @@ class SceneResult:
     description: str
 
 
+SPEED_DRIFT_SIGMA = 0.05  # spread of a driver's desired speed around the allowed one (log)
+SPEED_DRIFT_TAU_S = 4.0  # s, how long a driver keeps a faster or slower pace
+TURN_WEIGHT = 0.8  # weight of a turning connector against 1 for straight on
+
+# A candidate agent: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
+Candidate = tuple[
+    str, tuple[float, float, float], np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, str
+]
+
+
+def _standing(
+    category: str,
+    size: tuple[float, float, float],
+    xy: tuple[float, float],
+    heading: float,
+    valid: np.ndarray,
+    radius: float,
+    kind: str,
+) -> Candidate:
+    """A candidate that stands at ``xy`` with ``heading`` at every keyframe (speed 0)."""
+    n_kf = len(valid)
+    return (
+        category,
+        size,
+        np.tile(list(xy), (n_kf, 1)),
+        np.full(n_kf, heading),
+        np.zeros(n_kf),
+        valid,
+        radius,
+        kind,
+    )
+
+
 @dataclass
 class _Route:
     legs: list[tuple[int, int]]  # (lane id, lane id after a lane change or same)
@@ -345,3 +378,23 @@ def _pedestrian_path(smap: SynthMap, xi: int, rng: np.random.Generator) -> np.nd
     if rng.random() < 0.5:
         pts = pts[::-1]
     return np.array(pts)
+
+
+def _describe(location: str, ego_turns: set[str], agents: list[Agent]) -> str:
+    """The scene description: location, what the ego does, which kinds of agents it sees."""
+    turns = ego_turns
+    kinds = {a.kind for a in agents}
+    description = ", ".join(
+        part
+        for part in (
+            f"synthetic {location}",
+            "signalised intersection",
+            f"ego {'goes straight' if turns <= {'straight'} else 'turns ' + '/'.join(sorted(turns - {'straight'}))}",
+            f"{sum(a.kind == 'vehicle' for a in agents)} moving vehicles",
+            "parked cars" if "parked" in kinds else "",
+            "peds" if "pedestrian" in kinds else "",
+            "cyclist" if "cyclist" in kinds else "",
+        )
+        if part
+    )
+    return description
