@@ -33,14 +33,17 @@ cyclists (``vehicle.bicycle``) ride near the curb. Agents are taken in priority 
 box would overlap an agent already kept, at any keyframe, is dropped: no two annotated
 boxes overlap. An agent is annotated at the keyframes where it is within its sensing
 radius of the ego (its longest such run), so agents enter and leave mid-scene and some
-histories are shorter than 2 s. Keyframes are
+histories are shorter than 2 s. Boxes are placed as an annotator
+would (:mod:`~converters.synthetic.annotation`): hand-placed anchor keyframes with
+decimetre error along the track, linear interpolation between them, one box for most
+standing objects. Drivers' desired speeds drift slowly around the allowed one. Keyframes are
 2 Hz with jitter: timestamp_k = start + k * 0.5 s + e_k, |e_k| <= 20 ms, so 12 steps
 span at most 6.04 s (< 6 s + 0.15 s) and 4 steps at most 2.04 s (< 2 s + 0.15 s).
 
 Density
 -------
 ``light`` (the default, :class:`SynthConfig`'s values) keeps dataroots small and fast:
-about 7 annotations per keyframe on a 5 x 5 block of intersections in the middle of each
+about 11 annotations per keyframe on a 5 x 5 block of intersections in the middle of each
 canvas. ``realistic`` (:func:`density_config`) matches real v1.0-trainval: about 35
 annotations per keyframe in its category mix (cars, trucks, buses, trailers, motorcycles,
 bicycles, pedestrians, and barriers / cones / other static objects with no attribute),
@@ -77,6 +80,16 @@ prediction splits, and N = 850 uses every train and val scene. v1.0-mini uses th
 mini scenes (0061, 0103, 0655 first). A scene's agents and tokens depend only on the seed
 and its place in that list (its log and start time also on N).
 
+Motion
+------
+:mod:`~converters.synthetic.motion` measures how agents move on converted shards (speed,
+|longitudinal acceleration|, |yaw rate|, stopped and turning-at-junction fractions, the
+constant-velocity 6 s error), the same way for a synthetic dataroot and for the real
+nuScenes-mini scenes (``real_motion_stats.json``); ``trajbench synth`` stores both and
+their comparison in ``SYNTHETIC_STATS.json`` (``motion``), and
+``benchmarks/motion_stats.py`` prints them. The driver and annotation parameters were
+chosen on these statistics alone.
+
 Modules
 -------
 :mod:`~converters.synthetic.names` (versions, tables, files, locations, vocabulary,
@@ -86,6 +99,8 @@ figures), :mod:`~converters.synthetic.paths` (straights and arcs),
 :mod:`~converters.synthetic.road_map` (building a location's network),
 :mod:`~converters.synthetic.map_json` (map expansion JSON),
 :mod:`~converters.synthetic.traffic` (routes, driver model, walks),
+:mod:`~converters.synthetic.annotation` (boxes as annotated),
+:mod:`~converters.synthetic.motion` (motion statistics),
 :mod:`~converters.synthetic.scene` (one scene), :mod:`~converters.synthetic.records`
 (table records), :mod:`~converters.synthetic.stats` (``SYNTHETIC_STATS.json``) and
 :mod:`~converters.synthetic.writer` (the dataroot). This package re-exports their public
