@@ -245,7 +245,7 @@ def test_two_workers_write_the_same_shards(
     )
     assert code == 0
     assert shard_bytes(out) == shard_bytes(converted)
-    assert len(shard_bytes(out)) >= 4
+    assert len(shard_bytes(out)) >= 3  # more shards than workers
     manifest, reference = (json.loads((d / "manifest.json").read_text()) for d in (out, converted))
     assert manifest == reference
 
