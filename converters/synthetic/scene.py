@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from converters.synthetic.annotation import annotate
 from converters.synthetic.config import (
     EXTRA_SIZES,
     REALISTIC_MOVING_SHARES,
@@ -27,51 +28,28 @@ from converters.synthetic.config import (
 from converters.synthetic.network import SHOULDER, SIDEWALK, SynthMap
 from converters.synthetic.traffic import (
     CYCLIST_CURB_OFFSET,
-    POSITION_NOISE_M,
     SIM_DT,
     SIM_LEAD,
-    YAW_NOISE_RAD,
+    SPEED_DRIFT_SIGMA,
+    SPEED_DRIFT_TAU_S,
+    TURN_WEIGHT,
     Agent,
+    Candidate,
     SceneResult,
     _allowed_speed,
     _box_conflicts,
     _build_route,
     _choose,
+    _describe,
     _drive,
     _longest_run,
     _pedestrian_path,
     _road_pose,
     _Route,
     _signal_green,
+    _standing,
+    speed_drift,
 )
-
-# A candidate agent: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
-Candidate = tuple[
-    str, tuple[float, float, float], np.ndarray, np.ndarray, np.ndarray, np.ndarray, float, str
-]
-
-
-def _standing(
-    category: str,
-    size: tuple[float, float, float],
-    xy: tuple[float, float],
-    heading: float,
-    valid: np.ndarray,
-    radius: float,
-    kind: str,
-) -> Candidate:
-    """A candidate that stands at ``xy`` with ``heading`` at every keyframe (speed 0)."""
-    n_kf = len(valid)
-    return (
-        category,
-        size,
-        np.tile(list(xy), (n_kf, 1)),
-        np.full(n_kf, heading),
-        np.zeros(n_kf),
-        valid,
-        radius,
-        kind,
-    )
 
 
 def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> SceneResult:
@@ -129,7 +107,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         if force_turn is not None:
             exits = [c for c in exits if smap.lanes[c].turn == force_turn] or exits
         if exits:
-            weights = np.array([1.0 if smap.lanes[c].turn == "straight" else 0.8 for c in exits])
+            weights = np.array(
+                [1.0 if smap.lanes[c].turn == "straight" else TURN_WEIGHT for c in exits]
+            )
             conn = exits[int(rng.choice(len(exits), p=weights / weights.sum()))]
             legs.append((conn, conn))
             out_lane = smap.lanes[conn].outgoing[0]
@@ -181,11 +161,12 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
                 "cruise": cruise,
                 "kind": kind,
                 "platoon": platoon,
-                "a_max": float(rng.uniform(1.2, 2.5)),
-                "b": float(rng.uniform(1.8, 3.0)),
+                "a_max": float(rng.uniform(1.0, 2.2)),
+                "b": float(rng.uniform(1.5, 2.5)),
                 "headway": float(rng.uniform(1.0, 1.8)),
-                "lat_acc": float(rng.uniform(1.8, 3.0)),
-                "radius": float(rng.uniform(45, 75)),
+                "lat_acc": float(rng.uniform(1.5, 2.5)),
+                # sensing radius: vehicles are seen farther than cyclists
+                "radius": float(rng.uniform(*((45, 75) if kind == "cyclist" else (60, 95)))),
             }
         )
 
@@ -195,7 +176,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     ego_route, _ = route_from(ego_lane, "none")
     ego_s0 = ego_route.s_stop - float(rng.uniform(15, 90))
     add_vehicle(ego_route, "vehicle.car", ego_s0, "ego", 0)
-    specs[0]["cruise"] = float(rng.uniform(6, 11))
+    specs[0]["cruise"] = float(rng.uniform(8, 14))
     platoon_members: dict[int, list[int]] = {}
     for pi, (_, lid) in enumerate(approaches):
         count = int(rng.poisson(config.vehicles_per_lane))
@@ -204,7 +185,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             continue
         shared = ego_route if ego_here else route_from(lid, "none")[0]
         members: list[int] = [0] if ego_here else []
-        pos = float(rng.uniform(-150, 60)) + shared.s_stop
+        pos = float(rng.uniform(-80, 160)) + shared.s_stop
         upstream = shared.legs[: shared.legs.index((lid, lid))]
         for _ in range(count):
             if ego_here and abs(pos - ego_s0) < 14.0:
@@ -266,7 +247,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     yaw_all = np.concatenate([r.yaw for r in routes])
     v_all = np.concatenate(
         [
-            _allowed_speed(r, sp["cruise"], sp["lat_acc"], 1.5)
+            _allowed_speed(r, sp["cruise"], sp["lat_acc"], 2.5)
             for r, sp in zip(routes, specs, strict=True)
         ]
     )
@@ -289,9 +270,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     )
     # Yield events: brake to a stop for a while (a pedestrian, a car pulling out);
     # slow-downs: cruise at a fraction of the allowed speed for a while.
-    yield_t = np.where(rng.random(n_veh) < 0.12, rng.uniform(-3, 16, n_veh), np.inf)
+    yield_t = np.where(rng.random(n_veh) < 0.03, rng.uniform(-3, 16, n_veh), np.inf)
     yield_dur = rng.uniform(2, 6, n_veh)
-    slow_t = np.where(rng.random(n_veh) < 0.2, rng.uniform(-3, 16, n_veh), np.inf)
+    slow_t = np.where(rng.random(n_veh) < 0.05, rng.uniform(-3, 16, n_veh), np.inf)
     slow_dur = rng.uniform(2, 5, n_veh)
     slow_factor = rng.uniform(0.35, 0.7, n_veh)
     s_hist, v_hist = _drive(
@@ -313,6 +294,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         cycle,
         (yield_t, yield_dur),
         (slow_t, slow_dur, slow_factor),
+        speed_drift(len(t_grid), n_veh, SPEED_DRIFT_SIGMA, SPEED_DRIFT_TAU_S, rng),
     )
 
     # keyframes
@@ -513,34 +495,22 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         if run <= 0:
             continue
         sl = slice(start, start + run)
+        seen_xy, seen_yaw = annotate(xy[sl], yaw[sl], kind, rng)
         agents.append(
             Agent(
                 category=category,
                 size=size,
                 first=start,
-                xy=xy[sl] + rng.normal(0.0, POSITION_NOISE_M, (run, 2)),
-                yaw=yaw[sl] + rng.normal(0.0, YAW_NOISE_RAD, run),
+                xy=seen_xy,
+                yaw=seen_yaw,
                 speed=speed[sl],
                 distance=dist[sl],
                 kind=kind,
             )
         )
 
-    kinds = {a.kind for a in agents}
     turns = {smap.lanes[leg[0]].turn for leg in ego_route.legs if smap.lanes[leg[0]].is_connector}
-    description = ", ".join(
-        part
-        for part in (
-            f"synthetic {smap.location}",
-            "signalised intersection",
-            f"ego {'goes straight' if turns <= {'straight'} else 'turns ' + '/'.join(sorted(turns - {'straight'}))}",
-            f"{sum(a.kind == 'vehicle' for a in agents)} moving vehicles",
-            "parked cars" if "parked" in kinds else "",
-            "peds" if "pedestrian" in kinds else "",
-            "cyclist" if "cyclist" in kinds else "",
-        )
-        if part
-    )
+    description = _describe(smap.location, turns, agents)
     return SceneResult(
         location=smap.location, times=times_us, agents=agents, description=description
     )
