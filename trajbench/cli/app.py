@@ -30,6 +30,7 @@ COMMAND_MODULES = (
     "score",
     "ablate",
     "fewshot",
+    "tables",
     "plot",
     "curves",
     "regress",
@@ -62,6 +63,7 @@ EXAMPLES = {
     "ablate": "trajbench ablate --shards shards/mini --out results/ablation --k 5 --seeds 0 1 2 "
     "--steps 400 --model mypackage.model:build",
     "fewshot": "trajbench fewshot --shards shards/mini --out results/fewshot --k 5 --steps 400",
+    "tables": "trajbench tables results/ablation --columns paper",
     "plot": "trajbench plot --run runs/tiny --out figures/run --samples 4 --checkpoint best",
     "curves": "trajbench curves runs/tiny runs/small --out figures/curves",
     "regress": "trajbench regress --quiet",

@@ -24,16 +24,17 @@ import csv
 import io
 import re
 from collections.abc import Iterable, Sequence
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from trajbench.core.errors import ConfigError
-from trajbench.core.io import atomic_write_bytes, atomic_write_json
+from trajbench.core.errors import ConfigError, DataError
+from trajbench.core.io import atomic_write_bytes, atomic_write_json, read_json
 from trajbench.eval.bootstrap import Interval, format_interval
-from trajbench.report.table import Column, Stat, Table, format_params, has_intervals
+from trajbench.eval.provenance import Provenance
+from trajbench.report.table import Column, Row, Stat, Table, format_params, has_intervals
 
 TABLE_FORMATS = ("md", "csv", "json", "tex")
 COLUMN_CHOICES = ("paper", "full")
@@ -262,9 +263,18 @@ def to_json(table: Table) -> dict[str, Any]:
         "title": table.title,
         "lower_is_better": True,
         "columns": [
-            {"key": c.key, "header": c.header, "kind": c.kind, "group": c.group, "ranked": c.ranked}
+            {
+                "key": c.key,
+                "header": c.header,
+                "latex": c.latex,
+                "kind": c.kind,
+                "group": c.group,
+                "decimals": c.decimals,
+                "rank": c.rank,
+                "ranked": c.ranked,
+            }
             for c in table.columns
-        ],
+        ],  # fmt: skip
         "groups": dict(table.groups),
         "rows": [
             {**{c.key: _json_value(r.cells.get(c.key)) for c in table.columns}, "ranked": r.rank}
@@ -272,8 +282,59 @@ def to_json(table: Table) -> dict[str, Any]:
         ],
         "highlights": {key: {str(i): m for i, m in v.items()} for key, v in marks.items()},
         "notes": list(table.notes),
+        "label": table.label,
         "provenance": table.provenance.to_dict(),
     }
+
+
+def _cell_from_json(value: Any) -> Any:
+    """The inverse of :func:`_json_value`: an interval or a seed statistic back from its dict."""
+    if isinstance(value, dict) and {"estimate", "low", "high"} <= set(value):
+        known = {f.name for f in fields(Interval)}
+        return Interval(**{k: v for k, v in value.items() if k in known})
+    if isinstance(value, dict) and {"mean", "std", "n"} <= set(value):
+        return Stat(mean=value["mean"], std=value["std"], n=int(value["n"]))
+    return value
+
+
+def from_json(data: dict[str, Any], where: str = "table JSON") -> Table:
+    """The :class:`Table` that :func:`to_json` wrote, so that Markdown, CSV and LaTeX can
+    be regenerated from the JSON alone (``trajbench tables``). A file without the column
+    details :func:`to_json` writes (``decimals``, ``rank``) is refused naming ``where``."""
+    try:
+        columns = [
+            Column(
+                key=c["key"], header=c["header"], latex=c.get("latex"), kind=c["kind"],
+                group=c["group"], decimals=int(c["decimals"]), rank=bool(c["rank"]),
+            )
+            for c in data["columns"]
+        ]  # fmt: skip
+        rows = [
+            Row(
+                cells={c.key: _cell_from_json(r.get(c.key)) for c in columns},
+                rank=bool(r.get("ranked", True)),
+            )
+            for r in data["rows"]
+        ]
+        provenance = Provenance(**data["provenance"])
+        return Table(
+            name=str(data["name"]), title=str(data["title"]), columns=columns, rows=rows,
+            provenance=provenance, notes=list(data.get("notes", [])),
+            label=str(data.get("label", "")), groups=dict(data.get("groups", {})),
+        )  # fmt: skip
+    except (KeyError, TypeError, ValueError) as error:
+        raise DataError(
+            f"{where}: not a table written by trajbench ({type(error).__name__}: {error}); "
+            "tables written before the column details were stored cannot be re-rendered"
+        ) from None
+
+
+def render_from_json(path: Path | str, columns: str = "full") -> dict[str, Path]:
+    """Rewrite ``<stem>.{md,csv,tex}`` and the provenance sidecar beside the table JSON
+    at ``path`` (the JSON itself is left as it is)."""
+    path = Path(path)
+    table = from_json(read_json(path), str(path))
+    return write_table(table, path.parent, formats=("md", "csv", "tex"), columns=columns)
 
 
 def to_latex(table: Table) -> str:
