@@ -18,15 +18,14 @@ ground truth).
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable
-from importlib import metadata
 from typing import Any
 
 from baselines.lane_following import LaneFollowing, LaneFollowingConfig
 from baselines.learned import LSTMEncoderDecoder, build_learned_baseline
 from baselines.physics import ConstantVelocity, ConstantVelocityHeading, PhysicsOracle
 from trajbench.core.errors import ConfigError
+from trajbench.core.plugins import load_factory
 
 BASELINES: dict[str, Callable[..., Any]] = {
     "constant_velocity": ConstantVelocity,
@@ -47,24 +46,7 @@ def plugin_baseline(name: str) -> Callable[..., Any] | None:
     """The factory of a plug-in baseline: ``package.module:factory`` or an entry point of
     :data:`PLUGIN_GROUP` named ``name`` (None: neither; a module that does not import is
     a ConfigError)."""
-    if ":" in name:
-        module_name, _, attribute = name.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as error:
-            raise ConfigError(
-                f"baseline {name}: cannot import {module_name!r} ({error}); put its package on "
-                "PYTHONPATH or pip install it (docs/extending.md)"
-            ) from error
-        factory = getattr(module, attribute, None)
-        if not callable(factory):
-            raise ConfigError(f"baseline {name}: {module_name} has no callable {attribute!r}")
-        return factory  # type: ignore[no-any-return]
-    for entry in metadata.entry_points(group=PLUGIN_GROUP):
-        if entry.name == name:
-            loaded = entry.load()
-            return loaded  # type: ignore[no-any-return]
-    return None
+    return load_factory(name, PLUGIN_GROUP, f"baseline {name}")
 
 
 def get_baseline(name: str, **kwargs: Any) -> Any:

@@ -12,10 +12,8 @@ returns an ``nn.Module`` with ``loss(batch) -> {"total": tensor, ...}`` and
 
 from __future__ import annotations
 
-import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, fields, replace
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +22,7 @@ from torch import nn
 from baselines.learned import build_learned_baseline
 from trajbench import schema
 from trajbench.core.errors import ConfigError
+from trajbench.core.plugins import load_factory
 from trajbench.harness.experiment.config import RunConfig
 from trajbench.schema.manifest import Manifest
 from trajllm.config import TrajLLMConfig
@@ -204,24 +203,7 @@ PLUGIN_BACKBONE = "none (plug-in model)"
 def _load_plugin(name: str) -> Callable[..., Any] | None:
     """The factory callable named ``module:attribute`` or by a :data:`PLUGIN_GROUP` entry
     point (None: neither form)."""
-    if ":" in name:
-        module_name, _, attribute = name.partition(":")
-        try:
-            module = importlib.import_module(module_name)
-        except ImportError as error:
-            raise ConfigError(
-                f"--model {name}: cannot import {module_name!r} ({error}); put its package on "
-                "PYTHONPATH or pip install it (docs/extending.md)"
-            ) from error
-        factory = getattr(module, attribute, None)
-        if not callable(factory):
-            raise ConfigError(f"--model {name}: {module_name} has no callable {attribute!r}")
-        return factory  # type: ignore[no-any-return]
-    for entry in metadata.entry_points(group=PLUGIN_GROUP):
-        if entry.name == name:
-            loaded = entry.load()
-            return loaded  # type: ignore[no-any-return]
-    return None
+    return load_factory(name, PLUGIN_GROUP, f"--model {name}")
 
 
 def _checked_module(name: str, factory: Callable[..., Any], k: int) -> nn.Module:
