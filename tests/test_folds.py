@@ -203,7 +203,8 @@ def test_every_scene_is_reported_once_by_a_fold_that_never_saw_it(
     assert scene_width > 1.5 * sample_width
     text = outcome.tables["ablation_k5"]["md"].read_text()
     assert "resamples of the 6 scenes" in text
-    assert "3 folds of the 6 scenes" in text and "fold 2: reports" in text
+    provenance = outcome.tables["ablation_k5"]["provenance"].read_text()
+    assert "3 folds of the 6 scenes" in provenance and "fold 2: reports" in provenance
     # fold membership in the runs CSV
     with (tmp_path / "ablation_runs.csv").open() as handle:
         rows = list(csv.DictReader(handle))
