@@ -45,7 +45,8 @@ _MINUS = re.compile(r"(?<![A-Za-z0-9])-(?=[0-9])")
 DAGGER = "†"
 INTERVAL_LEGEND = (
     "† the 95 % paired-bootstrap interval of the difference excludes zero "
-    "(resampling seeds and samples; see trajbench.eval.bootstrap)."
+    "(what each interval resamples, scenes or samples, is in the notes; "
+    "see trajbench.eval.bootstrap)."
 )
 
 
