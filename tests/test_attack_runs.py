@@ -260,3 +260,21 @@ def test_config_of_the_wrong_type_is_one_line(
     run = _copy(trained, tmp_path)
     _edit_config(run, edit)
     _refused_untouched(run, tmp_path, monkeypatch, capsys, "config.json", needle)
+
+
+def test_regress_workdir_reused_by_a_second_run(tmp_path: Path) -> None:
+    """The second ``regress --workdir W`` finds W's data and reuses it (it never asks for a
+    flag regress does not have); data of other settings in W is refused naming the fix."""
+    from trajbench.core.errors import ConfigError
+    from trajbench.harness import regress
+
+    config = regress.RegressConfig()
+    first = regress.make_data(config, tmp_path, reuse=True)
+    shards = sorted(p.relative_to(first) for p in first.rglob("shard-*.parquet"))
+    again = regress.make_data(config, tmp_path, reuse=True)
+    assert again == first
+    assert sorted(p.relative_to(again) for p in again.rglob("shard-*.parquet")) == shards
+    other = regress.RegressConfig(synth_seed=1)
+    with pytest.raises(ConfigError) as error:
+        regress.make_data(other, tmp_path, reuse=True)
+    assert "--overwrite" not in str(error.value)
