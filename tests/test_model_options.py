@@ -399,13 +399,14 @@ def test_the_tables_say_which_model_options_were_set(
         )
         outcome = sweep.run_ablation(config, runner=runner)
         markdown = outcome.tables["ablation_k5"]["md"].read_text()
+        sidecar = outcome.tables["ablation_k5"]["provenance"].read_text()
         provenance = json.loads(outcome.tables["ablation_k5"]["json"].read_text())["provenance"]
         trajllm = [n for n in runner.trained if n.startswith("trajllm-")]
         assert len(trajllm) == 2
         assert all(runner.trained[n] == options for n in trajllm)
         assert "lstm-full-k5-f1-s0" in runner.trained  # the LSTM's folder is unchanged
         if label == "base":
-            assert "- model options: none\n" in markdown and "Model options" not in markdown
+            assert "model options: none" in sidecar and "Model options" not in markdown
             assert provenance["extra"]["model options"] == "none"
             assert sorted(trajllm) == ["trajllm-full-k5-f1-s0", "trajllm-no_llm-k5-f1-s0"]
             continue
@@ -415,7 +416,7 @@ def test_the_tables_say_which_model_options_were_set(
             else "mode_prior=constant_velocity, mode_target=soft, "
             "trajectory_anchor=constant_velocity"
         )
-        assert f"- model options: {shown} {preset_note}\n" in markdown
+        assert f"model options: {shown} {preset_note}" in sidecar
         assert f"Model options beyond the paper ({shown} {preset_note}): on every" in markdown
         assert provenance["extra"]["model options"] == f"{shown} {preset_note}"
         assert all("-mo" in n for n in trajllm)

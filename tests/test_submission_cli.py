@@ -24,6 +24,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from trajbench.cli.app import app
+from trajbench.eval.submission.export import run_files
 
 submission_module = pytest.importorskip("av2.datasets.motion_forecasting.eval.submission")
 av2_metrics = pytest.importorskip("av2.datasets.motion_forecasting.eval.metrics")
@@ -142,7 +143,7 @@ def _export_and_score(work: Path, run: Path, targets: str) -> tuple[dict, dict, 
     submission = run.with_suffix(".parquet")
     ok("export", "--run", str(run), "--split", "val", "--format", "av2", "--out", str(submission))
     scores = json.loads(ok("score", str(submission), "--shards", str(shards), "--split", "val"))
-    evaluated = json.loads((run / "metrics_val.json").read_text())
+    evaluated = json.loads(run_files(run, "val")[1].read_text())
     return scores, evaluated, submission
 
 
