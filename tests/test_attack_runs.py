@@ -133,7 +133,7 @@ def test_an_untouched_run_evaluates(
 
 
 MISMATCHES = {
-    # the issue's example: the full tiny model labelled w/o LLM / paper
+    # an edited variant and preset would label the full tiny model w/o LLM / paper
     "variant-and-preset": (
         _both(_set("run.variant", "no_llm"), _set("run.training.preset", "paper")),
         ("run.variant", "run.training.preset"),
@@ -164,7 +164,7 @@ def test_config_that_disagrees_with_the_checkpoint_is_refused(
 
 
 OUT_OF_SCHEMA = {
-    # the issue's example: a negative cap written into the metrics' caps
+    # a negative cap would be written into the metrics' caps
     "negative-max-agents": (_set("run.training.max_agents", -5), "run.training.max_agents"),
     "zero-max-lanes": (_set("run.training.max_lanes", 0), "run.training.max_lanes"),
     "text-max-lanes": (_set("run.training.max_lanes", "16"), "run.training.max_lanes"),
@@ -221,7 +221,7 @@ def _without(key: str) -> Callable[[dict[str, Any]], dict[str, Any]]:
 
 
 CHECKPOINTS: dict[str, tuple[Callable[[dict[str, Any]], Any], tuple[str, ...]]] = {
-    # the issue's examples: a list, and all-NaN weights
+    # a checkpoint that is a list, and one whose weights are all NaN
     "a-list": (lambda payload: [payload], ("best.pt", "list")),
     "all-nan": (_nan_weights, ("best.pt", "not finite")),
     "one-infinite": (_one_infinite, ("best.pt", "not finite", "1 of")),
@@ -243,7 +243,7 @@ def test_checkpoint_that_cannot_be_right_is_refused(
 
 
 CONFIG_TYPES = {
-    # the issue's examples: a string seed and threads = 0
+    # a string seed and threads = 0 in config.json
     "string-seed": (_set("run.seed", "0"), "run.seed"),
     "zero-threads": (_set("run.training.threads", 0), "run.training.threads"),
     "negative-seed": (_set("run.seed", -1), "run.seed"),
