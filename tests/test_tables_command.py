@@ -3,6 +3,7 @@ study wrote, byte for byte."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,17 @@ from trajbench.core.errors import DataError
 from trajbench.report.render import from_json, to_json
 
 
-@pytest.mark.parametrize("make", [_table, _interval_table])
+def _table_with_study_extras() -> report.Table:
+    """A study adds its provenance facts in the order it learns them, not sorted."""
+    table = _table()
+    table.provenance = replace(
+        table.provenance,
+        extra={"training budget": "800 steps", "caps": "16 agents", "folds": "fold 0: a | b"},
+    )
+    return table
+
+
+@pytest.mark.parametrize("make", [_table, _interval_table, _table_with_study_extras])
 def test_formats_regenerate_from_the_json(tmp_path: Path, make: object) -> None:
     table = make()  # type: ignore[operator]
     folder = tmp_path / "study" / "tables"

@@ -183,7 +183,9 @@ class Provenance:
     extra: dict[str, str] = field(default_factory=dict)
 
     def lines(self) -> list[str]:
-        """One ``key: value`` line per fact, in a fixed order."""
+        """One ``key: value`` line per fact: the fixed facts in this order, then the extra ones
+        sorted by key (the order a table's JSON keeps, so a sidecar rewritten from it is the
+        same file)."""
         out = [
             f"data source: {self.data_source}",
             f"backbone: {self.backbone}",
@@ -193,7 +195,7 @@ class Provenance:
             f"date: {self.date}",
             f"command: {self.command}",
         ]
-        out.extend(f"{k}: {v}" for k, v in self.extra.items())
+        out.extend(f"{k}: {v}" for k, v in sorted(self.extra.items()))
         return out
 
     def to_dict(self) -> dict[str, Any]:
