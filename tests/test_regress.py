@@ -93,7 +93,7 @@ def planted_run(
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(regress, "measure", measure)
-        patch.setattr(regress, "get_baseline", turned_baseline)
+        patch.setattr(regress.measurement, "get_baseline", turned_baseline)
         args = ["--baseline", str(COMMITTED), "--steps", str(PLANTED_STEPS)]
         result = CliRunner().invoke(_app, ["regress", *args, "--workdir", str(workdir)])
     assert len(seen) == 1, result.output
