@@ -27,10 +27,14 @@ from typing import Any
 
 import numpy as np
 
+from converters.synthetic import SynthConfig
+
 MEMORY_LIMIT = 3 << 30  # bytes of address space for the fuzzing process
 SCENARIONET_CASES = 200
 NUSCENES_CASES = 100
 SEED = 20240611
+# the nuScenes dataroot the nuScenes cases mutate (see _fuzz_main)
+TEMPLATE = SynthConfig(scenes=1, seed=11, grid=2, keyframes_min=20, keyframes_max=20)
 
 
 def _values(rng: random.Random) -> list[Any]:
@@ -174,7 +178,9 @@ def _fuzz_main(work: str) -> None:
 
     from scenarionet_fixtures import nuscenes_like
 
-    from converters.synthetic import SynthConfig, write_dataroot
+    from converters.common import ConvertConfig
+    from converters.nuscenes import convert_nuscenes
+    from converters.synthetic import write_dataroot
     from trajbench.core.errors import TrajbenchError
 
     rng = random.Random(SEED)
@@ -213,7 +219,15 @@ def _fuzz_main(work: str) -> None:
         run(f"scenarionet {what}", case, sandbox)
 
     template = base / "template"
-    write_dataroot(template, SynthConfig(scenes=1, seed=11))
+    # one scene on a 2 x 2 grid of intersections, 20 keyframes: every table and map layer
+    # the converter reads, with a map a fifth the size of the default 5 x 5 grid's, so
+    # that each case's full conversion (copy, parse, build the map) stays cheap
+    write_dataroot(template, TEMPLATE)
+    manifest = convert_nuscenes(
+        template, base / "template-out", splits=("train_val",), config=ConvertConfig(), progress=False
+    )
+    counts["template_samples"] = int(manifest["splits"]["train_val"]["samples"])
+    shutil.rmtree(base / "template-out")
     tables = ["sample", "scene", "log", "instance", "category", "sample_annotation"]
     maps = sorted(p.name for p in (template / "maps" / "expansion").glob("*.json"))
     for i in range(NUSCENES_CASES):
@@ -262,5 +276,6 @@ def test_fuzzed_records_are_refused_or_right(tmp_path: Path) -> None:
     print(json.dumps(summary["counts"]))  # shown with pytest -s
     counts = summary["counts"]
     assert counts["cases"] == SCENARIONET_CASES + NUSCENES_CASES
+    assert counts["template_samples"] > 0  # the unmutated nuScenes template gives samples
     assert counts["refused"] > 0 and counts["accepted"] > 0  # both outcomes are exercised
     assert not summary["failures"], "\n".join(summary["failures"][:20])
