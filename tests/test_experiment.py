@@ -299,25 +299,31 @@ def test_lstm_beats_constant_velocity(larger_shards: Path, tmp_path: Path, model
 
 @pytest.mark.slow
 def test_trajllm_beats_constant_velocity(larger_shards: Path, tmp_path: Path) -> None:
-    """Traj-LLM (tiny, pretrained MiniLM) learns the fixture: its best selection
-    minADE_5 (the step best.pt keeps) beats constant velocity within 96 steps (12
-    epochs, about 20 s) at a constant lr without gradient clipping (the protocol this
-    check was written for). With the defaults (warmup + cosine, clip 1.0) 96 steps are
-    too few while the decoder emits raw metres: 8.7 m clipped, 7.4 m unclipped, against
-    4.6 m for constant velocity (the decoder works in the encoder's units)."""
+    """Traj-LLM (tiny, pretrained MiniLM) learns the fixture within 24 steps (3 epochs) at
+    a constant lr without gradient clipping: the training loss falls, and its best
+    selection minADE_5 (the step best.pt keeps) is below its first evaluation's and below
+    constant velocity's."""
     run = train(
         RunConfig(
             shards=str(larger_shards),
             out=str(tmp_path / "trajllm"),
             training=TrainingOptions(
-                steps=96, batch_size=8, lr=3e-3, lr_schedule="constant", grad_clip=0.0, threads=1
+                steps=24,
+                batch_size=8,
+                lr=3e-3,
+                lr_schedule="constant",
+                grad_clip=0.0,
+                eval_every=4,
+                threads=1,
             ),
         ),
         progress=False,
     )
     history = _history(run)
+    assert [r["step"] for r in history] == [4, 8, 12, 16, 20, 24]
     assert history[-1]["train"]["total"] < history[0]["train"]["total"]
     best = min(r["select"]["minADE_5"] for r in history)
+    assert best < history[0]["select"]["minADE_5"]  # learning, not only the anchor
     cv = _constant_velocity_ade(larger_shards)
     assert best < cv, (best, cv)
 
