@@ -224,7 +224,11 @@ def _fuzz_main(work: str) -> None:
     # that each case's full conversion (copy, parse, build the map) stays cheap
     write_dataroot(template, TEMPLATE)
     manifest = convert_nuscenes(
-        template, base / "template-out", splits=("train_val",), config=ConvertConfig(), progress=False
+        template,
+        base / "template-out",
+        splits=("train_val",),
+        config=ConvertConfig(),
+        progress=False,
     )
     counts["template_samples"] = int(manifest["splits"]["train_val"]["samples"])
     shutil.rmtree(base / "template-out")
