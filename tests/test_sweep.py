@@ -638,7 +638,7 @@ def test_demo_orchestration_with_a_stand_in_trainer(tmp_path: Path) -> None:
     """synth -> convert -> ablation -> few-shot -> summary (runs faked; data, baselines,
     tables and curves real); a rerun reuses the data and every run."""
     FakeRunner.calls = []
-    config = sweep.DemoConfig(out=tmp_path, scenes=3, ks=(5,), jobs=1, plots=0, progress=False)
+    config = sweep.DemoConfig(out=tmp_path, ks=(5,), jobs=1, plots=0, progress=False)
     outcome = sweep.run_demo(config, runner=FakeRunner())
     assert (tmp_path / "data" / "shards" / "manifest.json").is_file()
     # 4 variants + LSTM at 100 %, then 2 few-shot ratios (100 % reused from the ablation)
