@@ -256,7 +256,9 @@ def main() -> None:
     )
     parser.add_argument("--av2-scenarios", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument("--before", type=Path, default=None, help="versions: the old checkout")
+    parser.add_argument(
+        "--before", type=Path, default=None, help="versions, av2: the old checkout"
+    )
     add_trajdata_arguments(parser)  # the trajdata case: benchmarks/convert_trajdata.py
     args = parser.parse_args()
     if run_trajdata_entries(args):
@@ -268,7 +270,10 @@ def main() -> None:
         from convert_av2 import av2_case
 
         default = RESULTS.with_name("convert-av2.json")
-        av2_case(args.work, args.av2_scenarios, args.repeats, args.seed, args.results or default)
+        av2_case(
+            args.work, args.av2_scenarios, args.repeats, args.seed, args.results or default,
+            before=args.before,
+        )  # fmt: skip
         return
     if args.case == "versions":
         from convert_versions import versions_case

@@ -22,6 +22,11 @@ the ``av2`` package's bare load of the same scenarios, and its memory at two siz
    ``(cpu_large - cpu_small) / (n_large - n_small)`` (the interpreter start and the
    imports cancel), beside the bare load loop's ``loop_cpu_s / n``.
 
+4. With ``--before CHECKOUT`` (another trajbench tree, e.g. ``main``), the same conversion
+   by that checkout (``PYTHONPATH`` and working folder set to it), interleaved with the
+   other two in every repeat: its wall and CPU time, and both outputs' shard bytes (the
+   sum the manifest lists), as ratios ``before / this``.
+
 Writes ``benchmarks/results/convert-av2.json`` with the load average at the start and the
 end of every run.
 """
@@ -94,13 +99,22 @@ def av2_bare_load_main(root: Path) -> None:
     )
 
 
-def _ours(root: Path, out: Path) -> dict[str, Any]:
+def _ours(root: Path, out: Path, checkout: Path | None = None) -> dict[str, Any]:
+    """The conversion by this tree, or by ``checkout`` (its PYTHONPATH and folder)."""
     if out.exists():
         shutil.rmtree(out)
     command = [sys.executable, "-m", "trajbench", "convert", "--source", "av2", str(root)]
-    run = run_measured([*command, "--out", str(out), "--workers", "1", "--no-progress"])
+    command += ["--out", str(out), "--workers", "1", "--no-progress"]
+    if checkout is None:
+        run = run_measured(command)
+    else:
+        environment = {**os.environ, "PYTHONPATH": str(checkout)}
+        run = run_measured(command, env=environment, cwd=checkout)
     splits = json.loads(run.pop("stdout"))["splits"]
     run["samples"] = sum(v["samples"] for v in splits.values())
+    manifest = json.loads((out / "manifest.json").read_text())
+    run["shard_bytes"] = sum(e["bytes"] for v in manifest["shards"].values() for e in v)
+    run["float_type"] = manifest.get("float_type", "float32")
     return run
 
 
@@ -112,14 +126,18 @@ def _reference(root: Path) -> dict[str, Any]:
     return run
 
 
-def av2_case(work: Path, scenarios: int, repeats: int, seed: int, results: Path) -> None:
-    """Module docstring, steps 1-3."""
+def av2_case(
+    work: Path, scenarios: int, repeats: int, seed: int, results: Path, before: Path | None = None
+) -> None:
+    """Module docstring, steps 1-4."""
     work.mkdir(parents=True, exist_ok=True)
     load_start = os.getloadavg()
     large, large_s = ensure_av2_dataset(work, scenarios, seed)
     small, small_s = ensure_av2_dataset(work, max(1, scenarios // 4), seed)
-    ours_runs, reference_runs = [], []
+    ours_runs, reference_runs, before_runs = [], [], []
     for repeat in range(repeats):
+        if before is not None:
+            before_runs.append(_ours(large, work / "av2-shards-before", before.resolve()))
         ours_runs.append(_ours(large, work / "av2-shards"))
         reference_runs.append(_reference(large))
         o, r = ours_runs[-1], reference_runs[-1]
@@ -188,6 +206,18 @@ def av2_case(work: Path, scenarios: int, repeats: int, seed: int, results: Path)
             "peak_tree_pss_mb_every_large_repeat": [r["peak_tree_pss_mb"] for r in ours_runs],
         },
     }
+    if before is not None:
+        best_before = min(before_runs, key=lambda run: run["wall_s"])
+        result["before"] = {
+            "checkout": str(before),
+            "best": {**rates(best_before["wall_s"], best_before["cpu_s"]), **best_before},
+            "repeats": before_runs,
+            "ratio_wall_before_over_this": best_before["wall_s"] / best_ours["wall_s"],
+            "ratio_cpu_before_over_this": min(r["cpu_s"] for r in before_runs)
+            / min(r["cpu_s"] for r in ours_runs),
+            "ratio_shard_bytes_this_over_before": best_ours["shard_bytes"]
+            / best_before["shard_bytes"],
+        }
     results.parent.mkdir(parents=True, exist_ok=True)
     results.write_text(json.dumps(result, indent=2) + "\n")
     print(

@@ -4,7 +4,10 @@ Scenarios are ``av2.datasets.motion_forecasting.data_schema.ArgoverseScenario`` 
 written by ``serialize_argoverse_scenario_parquet``; map archives are JSON in the fields
 ``ArgoverseStaticMap.from_json`` reads (av2 has no map writer), loaded back by it.
 Lanes include boundaries of different point counts with heights (av2 interpolates in
-3-D) and a one-point boundary (av2's pivot case).
+3-D) and a one-point boundary (av2's pivot case). Far points are part of every scenario
+(where float32 would round by up to 4e-6 m): a fast scored track 40 m ahead of the focal
+one at the current step whose future reaches about 125 m from the focal track, and a
+lane 55-95 m ahead and 30 m to the side.
 """
 
 from __future__ import annotations
@@ -54,8 +57,9 @@ def _track(
 
 
 def make_scenario(scenario_id: str, seed: int, test: bool = False, focal_steps: int = STEPS) -> Any:
-    """A scenario near (2500, -1300) in the city frame: focal, scored, unscored with a gap,
-    a fragment, a pedestrian and a static object; ``test`` keeps observed states only."""
+    """A scenario near (2500, -1300) in the city frame: focal, two scored (one fast and
+    far ahead), unscored with a gap, a fragment, a pedestrian and a static object;
+    ``test`` keeps observed states only."""
     rng = np.random.default_rng(seed)
     last = 50 if test else STEPS
     base = np.array([2500.0, -1300.0]) + rng.uniform(-50, 50, 2)
@@ -67,6 +71,16 @@ def make_scenario(scenario_id: str, seed: int, test: bool = False, focal_steps: 
             "focal", "vehicle", 3, np.arange(min(focal_steps, last)), base, 9.0 * direction, rng
         ),
         _track("17", "vehicle", 2, np.arange(last), base + 12 * direction, 7.0 * direction, rng),
+        # 40 m ahead of the focal track at step 49, 84 m further at step 109
+        _track(
+            "far",
+            "vehicle",
+            2,
+            np.arange(last),
+            base + 15.4 * direction + 3.5 * normal,
+            14.0 * direction,
+            rng,
+        ),
         _track(
             "23",
             "bus",
@@ -133,6 +147,7 @@ def make_map(center: np.ndarray, heading: float, seed: int) -> dict[str, Any]:
     lane(103, 35.0, 70.0, 0.0, 3, 3, pred=[102])
     lane(104, 35.0, 60.0, 0.0, 6, 7, pred=[102], intersection=True, bend=1.0)
     lane(105, -10.0, 40.0, -3.6, 4, 4, lane_type="BUS")
+    lane(107, 55.0, 95.0, 30.0, 7, 5)  # far ahead and to the side: 60-100 m away
     # a cul-de-sac: the left boundary is one point
     tip = center + 50.0 * direction + 3.6 * normal
     right = center + np.outer(np.linspace(20.0, 45.0, 6), direction) + 5.4 * normal

@@ -3,9 +3,10 @@
 On scenarios written by av2's serialiser, every converted history, future, heading and
 velocity value equals ``load_argoverse_scenario_parquet``'s turned into the agent frame
 (by hand here: x' = c dx - s dy, y' = s dx + c dy with theta = pi/2 - yaw_49), and every
-lane point the centreline ``ArgoverseStaticMap.get_lane_segment_centerline`` computes.
-The shards store float32, so "equal" is within 1e-6 m or half a float32 step of the
-value, whichever is larger (at most 1e-6 m within 8 m of the agent).
+lane point the centreline ``ArgoverseStaticMap.get_lane_segment_centerline`` computes,
+to 1e-6 m (m/s, rad) at every point, the far ones included: the fixtures put
+futures and lane points 50-125 m from the agent, where float32 would round by up to
+4e-6 m (AV2 shards store float64).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import pytest
 
 from converters.av2 import convert_av2
@@ -23,13 +25,17 @@ map_api = pytest.importorskip("av2.map.map_api")
 serialization = pytest.importorskip("av2.datasets.motion_forecasting.scenario_serialization")
 
 
-def _close(stored: np.ndarray, expected: np.ndarray, what: str) -> None:
+TOLERANCE = 1e-6  # metres (m/s, rad), at every point
+# the fixtures' far points: each check below must have seen a point this far away
+FAR = 50.0
+
+
+def _close(stored: np.ndarray, expected: np.ndarray, what: str) -> float:
+    """Assert |stored - expected| <= 1e-6 everywhere; the largest |expected| (how far)."""
     expected = np.asarray(expected, np.float64)
-    tolerance = np.maximum(
-        1e-6, np.spacing(np.abs(expected).astype(np.float32)).astype(np.float64) / 2
-    )
     error = np.abs(np.asarray(stored, np.float64) - expected)
-    assert (error <= tolerance + 1e-12).all(), f"{what}: max error {error.max()} m"
+    assert error.size == 0 or error.max() <= TOLERANCE, f"{what}: max error {error.max()}"
+    return float(np.linalg.norm(expected, axis=-1).max()) if expected.size else 0.0
 
 
 def _local(points: np.ndarray, origin: np.ndarray, theta: float) -> np.ndarray:
@@ -52,12 +58,19 @@ def test_manifest_records_the_av2_grid(converted: tuple[Path, Path]) -> None:
     assert manifest.grid == schema.AV2_GRID == schema.TimeGrid(0.1, 50, 60)
     assert manifest.schema_version == "2.0"
     assert manifest.extra["av2"]["future_masked_splits"] == ["test"]
-    assert schema.time_grid_of(schema.read_split(out, "train")) == schema.AV2_GRID
+    table = schema.read_split(out, "train")
+    assert schema.time_grid_of(table) == schema.AV2_GRID
+    # double-precision coordinates, recorded in the manifest and in every shard
+    assert manifest.floats == manifest.float_type == "float64"
+    assert schema.float_type_of(table) == "float64"
+    for name in ("target_history", "lane_points", "target_velocity", "neighbor_future"):
+        assert table.schema.field(name).type == pa.list_(pa.float64()), name
+    assert "target_size" not in table.column_names  # AV2 gives no object sizes
 
 
 def test_tracks_equal_av2_loader_in_agent_frame(converted: tuple[Path, Path]) -> None:
     root, out = converted
-    checked = 0
+    checked, farthest = 0, 0.0
     for split in ("train", "val"):
         for row in schema.iter_samples(schema.read_split(out, split)):
             folder = root / split / row["scene_name"]
@@ -80,19 +93,20 @@ def test_tracks_equal_av2_loader_in_agent_frame(converted: tuple[Path, Path]) ->
                 expected = _local(
                     [by_step[t].position for t in steps if t in by_step], origin, theta
                 )
-                _close(positions[mask], expected, "position")
+                farthest = max(farthest, _close(positions[mask], expected, "position"))
                 assert not positions[~mask].any()
             both = np.concatenate([row["target_history_mask"], row["target_future_mask"]])
             steps_present = [t for t in range(110) if t in by_step]
             heading = np.array([by_step[t].heading + theta for t in steps_present])
             turned = np.angle(np.exp(1j * (row["target_heading"][both] - heading)))
-            assert np.abs(turned).max() <= 1e-6
+            assert np.abs(turned).max() <= TOLERANCE
             velocity = _local([by_step[t].velocity for t in steps_present], np.zeros(2), theta)
             _close(row["target_velocity"][both], velocity, "velocity")
             category = {"FOCAL_TRACK": 3, "SCORED_TRACK": 2}[track.category.name]
             assert row["target_category"] == category
             checked += 1
-    assert checked == 6  # 3 scenarios x (focal + one scored track)
+    assert checked == 9  # 3 scenarios x (focal + two scored tracks)
+    assert farthest > FAR
 
 
 def test_neighbour_futures_and_categories(converted: tuple[Path, Path]) -> None:
@@ -102,6 +116,7 @@ def test_neighbour_futures_and_categories(converted: tuple[Path, Path]) -> None:
         root / "val" / row["scene_name"] / f"scenario_{row['scene_name']}.parquet"
     )
     tracks = {t.track_id: t for t in scenario.tracks}
+    farthest = 0.0
     origin, theta = np.array([row["origin_x"], row["origin_y"]]), float(row["rotation"])
     assert "cone" not in row["neighbor_id"]  # a static object is no agent
     for j, track_id in enumerate(row["neighbor_id"]):
@@ -111,13 +126,15 @@ def test_neighbour_futures_and_categories(converted: tuple[Path, Path]) -> None:
         expected = _local(
             [by_step[t].position for t in range(50, 110) if t in by_step], origin, theta
         )
-        _close(row["neighbor_future"][j][valid], expected, "neighbour future")
+        seen = _close(row["neighbor_future"][j][valid], expected, "neighbour future")
+        farthest = max(farthest, seen)
         assert row["neighbor_category"][j] == tracks[track_id].category.value
+    assert farthest > 2 * FAR
 
 
 def test_lane_points_equal_av2_centerlines(converted: tuple[Path, Path]) -> None:
     root, out = converted
-    seen_lanes = 0
+    seen_lanes, farthest = 0, 0.0
     for row in schema.iter_samples(schema.read_split(out, "train")):
         folder = root / "train" / row["scene_name"]
         static_map = map_api.ArgoverseStaticMap.from_json(
@@ -134,7 +151,8 @@ def test_lane_points_equal_av2_centerlines(converted: tuple[Path, Path]) -> None
                     for k, i in enumerate(pieces)
                 ]
             )
-            _close(joined, _local(line, origin, theta), f"lane {token}")
+            seen = _close(joined, _local(line, origin, theta), f"lane {token}")
+            farthest = max(farthest, seen)
             lane = static_map.vector_lane_segments[int(token)]
             first = pieces[0]
             assert bool(row["lane_is_connector"][first]) == lane.is_intersection
@@ -146,6 +164,7 @@ def test_lane_points_equal_av2_centerlines(converted: tuple[Path, Path]) -> None
             assert row["lane_predecessor"][where["102"]] == where["101"]
             assert row["lane_successor"][where["102"]] == where["103"]
     assert seen_lanes >= 12
+    assert farthest > FAR
 
 
 def test_test_split_has_future_masked(converted: tuple[Path, Path]) -> None:

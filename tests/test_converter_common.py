@@ -442,7 +442,7 @@ def _row_by_row_error(rows: list[dict]) -> str:
 
 
 def test_validate_rows_names_the_first_bad_row_as_validate_row_does(tmp_path) -> None:
-    from trajbench.schema.columns import validate_rows
+    from trajbench.schema.validation import validate_rows
 
     rows = _dense_rows()
     validate_rows(rows, 10, "shard.parquet")  # good rows pass
@@ -461,7 +461,7 @@ def test_validate_rows_names_the_first_bad_row_as_validate_row_does(tmp_path) ->
 
 @pytest.mark.filterwarnings("ignore:overflow encountered in cast")
 def test_validate_rows_checks_the_rows_own_values_not_their_float32_cast() -> None:
-    from trajbench.schema.columns import validate_rows
+    from trajbench.schema.validation import validate_rows
 
     rows = _dense_rows()
     lanes = rows[0]["lane_points"].astype(np.float64)

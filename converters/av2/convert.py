@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from converters.av2.map import read_map
-from converters.av2.samples import SOURCE, TARGETS, scenario_rows
+from converters.av2.samples import FLOAT_TYPE, SOURCE, TARGETS, scenario_rows
 from converters.av2.scenario import read_scenario
 from converters.common import (
     ConvertConfig,
@@ -174,6 +174,7 @@ def convert_av2(
             },
             progress=progress,
             time_grid=schema.AV2_GRID,
+            float_type=FLOAT_TYPE,
         )
     except (DataError, ConfigError):
         if fresh and out.is_dir() and not (out / "manifest.json").exists():

@@ -12,7 +12,13 @@ Beyond the core columns each row holds the optional ones (:mod:`trajbench.schema
 velocity, turned into the sample frame: ``heading + rotation``, ``R(rotation) v``),
 ``target_category`` and ``neighbor_category`` (AV2's track category codes),
 ``neighbor_future`` [N, 60, 2] with its mask (the neighbours' futures, for multi-agent
-scoring) and the lanes' ``lane_successor`` and ``lane_type``.
+scoring) and the lanes' ``lane_successor`` and ``lane_type``. AV2 gives no object sizes:
+the rows have no ``target_size`` / ``neighbor_size`` (unknown for every AV2 sample).
+
+Every float list column is stored as ``float64`` (:data:`FLOAT_TYPE`): computed in
+double precision from av2's own float64 values, the positions, lane points, headings
+and velocities stay within 1e-6 m (m/s, rad) of av2's loader anywhere in a scenario,
+where float32 would lose up to 4e-6 m at 64 m from the agent.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ from trajbench.core.geometry import wrap_angle
 
 SOURCE = "av2"
 TARGETS = ("focal", "scored")
+FLOAT_TYPE = "float64"  # the shards' float type (trajbench.schema.precision)
 
 # AV2 object types -> the schema's agent types; static objects, background,
 # construction and unknown objects are no agents (neither targets nor neighbours)
@@ -103,6 +110,7 @@ def scenario_rows(
             config=config,
             where=where,
             lane_extras=True,
+            float_type=FLOAT_TYPE,
         )
         _add_state(row, scenario, target, future_mask[target], history_mask[target])
         _add_neighbours(row, scenario, future, future_mask)
@@ -122,8 +130,8 @@ def _add_state(
     mask = np.concatenate([history_mask, future_mask])
     heading = np.where(mask, wrap_angle(scenario.heading[target] + rotation), 0.0)
     velocity = schema.rotation_matrix(rotation) @ scenario.velocity[target].T
-    row["target_heading"] = heading.astype(np.float32)
-    row["target_velocity"] = np.where(mask[:, None], velocity.T, 0.0).astype(np.float32)
+    row["target_heading"] = heading.astype(np.float64)
+    row["target_velocity"] = np.where(mask[:, None], velocity.T, 0.0).astype(np.float64)
     row["target_category"] = int(scenario.categories[target])
 
 
@@ -138,9 +146,9 @@ def _add_neighbours(
     if len(kept):
         mask = future_mask[kept]
         local = schema.to_local(future[kept], origin, float(row["rotation"]))
-        row["neighbor_future"] = np.where(mask[..., None], local, 0.0).astype(np.float32)
+        row["neighbor_future"] = np.where(mask[..., None], local, 0.0).astype(np.float64)
         row["neighbor_future_mask"] = mask
     else:
-        row["neighbor_future"] = np.zeros((0, steps, 2), np.float32)
+        row["neighbor_future"] = np.zeros((0, steps, 2), np.float64)
         row["neighbor_future_mask"] = np.zeros((0, steps), bool)
     row["neighbor_category"] = scenario.categories[kept].astype(np.int8)

@@ -57,6 +57,7 @@ def _write_job(job: ShardJob) -> tuple[ShardJob, int, str]:
         lane_segment_points=_SHARD_CONTEXT["lane_segment_points"],
         where=f"{_SHARD_CONTEXT['source_label']} ({job.split}, scenes {job.scenes[0]}..{job.scenes[-1]})",
         grid=_SHARD_CONTEXT["grid"],
+        float_type=_SHARD_CONTEXT["float_type"],
         extra_metadata={
             SHARD_SOURCE_KEY: _SHARD_CONTEXT["source"],
             SHARD_FINGERPRINT_KEY: _SHARD_CONTEXT["fingerprint"],
@@ -136,7 +137,9 @@ class ConversionRequest:
     the converter config and ``fingerprint`` the sha256 of the source files (both pinned
     in every shard); ``extra_manifest`` the converter's own manifest fields;
     ``drivable_areas`` location -> geometry for ``maps/``; ``progress`` a progress bar;
-    ``time_grid`` the samples' grid (recorded in the manifest and every shard).
+    ``time_grid`` the samples' grid (recorded in the manifest and every shard);
+    ``float_type`` the type of the shards' float list columns (recorded where it is not
+    ``float32``, :mod:`trajbench.schema.precision`).
     """
 
     out: Path
@@ -150,6 +153,7 @@ class ConversionRequest:
     progress: bool = True
     drivable_areas: Mapping[str, shapely.Geometry] | None = None
     time_grid: schema.TimeGrid = schema.NUSCENES_GRID
+    float_type: str = schema.DEFAULT_FLOAT_TYPE
 
 
 def run_conversion(
@@ -165,6 +169,7 @@ def run_conversion(
     progress: bool = True,
     drivable_areas: Mapping[str, shapely.Geometry] | None = None,
     time_grid: schema.TimeGrid = schema.NUSCENES_GRID,
+    float_type: str = schema.DEFAULT_FLOAT_TYPE,
 ) -> dict[str, Any]:
     """Write every planned shard (skipping finished ones), the maps, and then the manifest.
 
@@ -194,6 +199,7 @@ def run_conversion(
             progress=progress,
             drivable_areas=drivable_areas,
             time_grid=time_grid,
+            float_type=float_type,
         )
     )
 
@@ -230,6 +236,8 @@ def _run_locked(request: ConversionRequest, out: Path, created: bool) -> dict[st
         "schema_version": schema.SCHEMA_VERSION,
         "time_grid": request.time_grid.to_json(),
     }
+    if request.float_type != schema.DEFAULT_FLOAT_TYPE:
+        settings["float_type"] = request.float_type
     pin = out / PIN_FILE
     manifest_path = out / MANIFEST_FILE
     mixing = "use a new --out folder or delete this one, so that two datasets never mix"
@@ -328,6 +336,7 @@ def _convert_and_commit(
         fingerprint=request.fingerprint,
         config_text=cfg_text,
         grid=request.time_grid,
+        float_type=request.float_type,
     )
     columns = [
         TextColumn("[bold]convert"),
@@ -401,6 +410,7 @@ def _convert_and_commit(
         future_steps=request.time_grid.future_steps,
         sample_rate_hz=request.time_grid.rate_hz,
         time_grid=request.time_grid,
+        float_type=None if request.float_type == schema.DEFAULT_FLOAT_TYPE else request.float_type,
         lane_segment_points=config.lane_segment_points,
     ).with_fields(request.extra_manifest or {}, out / MANIFEST_FILE)
     manifest.write(out)

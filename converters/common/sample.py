@@ -91,6 +91,7 @@ def build_sample(
     config: ConvertConfig,
     where: str,
     lane_extras: bool = False,
+    float_type: str = schema.DEFAULT_FLOAT_TYPE,
 ) -> dict[str, Any]:
     """Assemble one schema row: normalise to the target frame, crop lanes, label steps.
 
@@ -101,8 +102,10 @@ def build_sample(
     ``d = ||p_now - origin|| <= neighbor_radius`` are kept, nearest first (ties in input
     order), at most ``max_neighbors``; lane segments in the crop box, nearest first.
     ``lane_extras`` adds the optional ``lane_successor`` (index in the sample, -1 none)
-    and ``lane_type`` columns.
+    and ``lane_type`` columns. The coordinates are computed in float64 and stored as
+    ``float_type`` (the shard's, :mod:`trajbench.schema.precision`).
     """
+    dtype = np.float64 if float_type == "float64" else np.float32
     history_mask = np.asarray(target_history_mask, bool)
     if not history_mask[-1]:
         raise DataError(f"{where}: sample {sample_id}: target has no current position")
@@ -143,7 +146,7 @@ def build_sample(
     chosen, distance = chosen[near], distance[near]
     kept = chosen[np.argsort(distance, kind="stable")][: config.max_neighbors]
     h = len(history_mask)
-    n_hist = np.zeros((len(kept), h, 2), np.float32)
+    n_hist = np.zeros((len(kept), h, 2), dtype)
     n_mask = np.zeros((len(kept), h), bool)
     if len(kept):
         n_mask[:] = nb_mask[kept]
@@ -186,9 +189,9 @@ def build_sample(
         "origin_y": float(origin[1]),
         "origin_yaw": float(target_yaw),
         "rotation": rotation,
-        "target_history": local(target_history, history_mask).astype(np.float32),
+        "target_history": local(target_history, history_mask).astype(dtype),
         "target_history_mask": history_mask,
-        "target_future": future_local.astype(np.float32),
+        "target_future": future_local.astype(dtype),
         "target_future_mask": future_mask,
         "target_type": int(target_type),
         "neighbor_count": len(kept),
@@ -197,7 +200,7 @@ def build_sample(
         "neighbor_history": n_hist,
         "neighbor_history_mask": n_mask,
         "lane_count": len(candidates),
-        "lane_points": seg_local.astype(np.float32),
+        "lane_points": seg_local.astype(dtype),
         "lane_point_mask": seg_mask,
         "lane_token": [lane_tokens[g] for g in candidates.tolist()],
         "lane_is_connector": lane_map.is_connector[candidates]

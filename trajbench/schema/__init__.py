@@ -5,11 +5,18 @@ A package of single-purpose modules, every public name re-exported here
 
 - :mod:`trajbench.schema.grid`: the :class:`TimeGrid` (step, history and future
   steps) of a dataset, and the nuScenes, AV2 and Waymo grids;
-- :mod:`trajbench.schema.optional`: the optional columns (heading, velocity, size,
+- :mod:`trajbench.schema.constants`: the version, the nuScenes grid's lengths, the agent
+  types, the split names, the loading caps;
+- :mod:`trajbench.schema.precision`: the float type of a shard's coordinate columns
+  (``float32``, or ``float64`` for sources compared to 1e-6 m: AV2);
+- :mod:`trajbench.schema.optional`: the optional columns (heading, velocity, sizes,
   track categories, neighbours' futures, lane successors and types);
-- :mod:`trajbench.schema.columns`: the columns, their Arrow types, the shapes, and the
-  row <-> table conversions (:func:`validate_row`, :func:`rows_to_table`,
-  :func:`reshape_row`, :func:`iter_samples`);
+- :mod:`trajbench.schema.columns`: the columns and their Arrow and NumPy types;
+- :mod:`trajbench.schema.flat`, :mod:`trajbench.schema.validation`,
+  :mod:`trajbench.schema.tables`: rows -> flat buffers -> checks (:func:`validate_row`)
+  -> an Arrow table (:func:`rows_to_table`);
+- :mod:`trajbench.schema.rows`: the file metadata, and rows back as shaped arrays
+  (:func:`reshape_row`, :func:`iter_samples`);
 - :mod:`trajbench.schema.manifest`: ``manifest.json`` as the typed
   :class:`~trajbench.schema.manifest.Manifest` (also importable as ``trajbench.schema.manifest``)
   and its checked raw read :func:`read_manifest`;
@@ -79,6 +86,10 @@ file metadata and the manifest. Masked positions hold 0. The optional columns of
 schema 2.0 (:mod:`trajbench.schema.optional`) follow these, in a shard whose source
 has them.
 
+The ``list<f32>`` columns hold ``float64`` in a folder whose manifest records
+``float_type: float64`` (:mod:`trajbench.schema.precision`: AV2, compared to 1e-6 m
+anywhere in a scene); readers keep the stored type, the loader hands models float32.
+
 Global coordinates are recovered with ``global = R(-rotation) @ local + origin``
 (see :func:`to_global`).
 
@@ -115,11 +126,15 @@ from trajbench.core.io import (
     read_json,
 )
 from trajbench.schema.columns import (
-    AGENT_TYPE_NAMES,
-    AGENT_TYPES,
     ARROW_SCHEMA,
     COLUMNS,
     FLOAT_COLUMNS,
+    arrow_schema,
+    schema_with,
+)
+from trajbench.schema.constants import (
+    AGENT_TYPE_NAMES,
+    AGENT_TYPES,
     FUTURE_STEPS,
     HISTORY_STEPS,
     MAX_AGENTS,
@@ -128,14 +143,6 @@ from trajbench.schema.columns import (
     READABLE_SCHEMA_VERSIONS,
     SAMPLE_RATE_HZ,
     SCHEMA_VERSION,
-    file_metadata,
-    iter_samples,
-    lane_segment_points_of,
-    reshape_row,
-    rows_to_table,
-    schema_with,
-    time_grid_of,
-    validate_row,
 )
 from trajbench.schema.grid import AV2_GRID, NUSCENES_GRID, WAYMO_GRID, TimeGrid
 from trajbench.schema.manifest import read_manifest
@@ -144,6 +151,15 @@ from trajbench.schema.optional import (
     OPTIONAL_COLUMNS,
     OPTIONAL_SCHEMA,
     TRACK_CATEGORIES,
+)
+from trajbench.schema.precision import DEFAULT_FLOAT_TYPE, FLOAT_TYPES
+from trajbench.schema.rows import (
+    file_metadata,
+    float_type_of,
+    iter_samples,
+    lane_segment_points_of,
+    reshape_row,
+    time_grid_of,
 )
 from trajbench.schema.shards import (
     check_finite,
@@ -158,9 +174,16 @@ from trajbench.schema.shards import (
     verify_split,
     write_shard,
 )
+from trajbench.schema.tables import rows_to_table
+from trajbench.schema.validation import validate_row, validate_rows
 
 __all__ = [
     "AV2_GRID",
+    "DEFAULT_FLOAT_TYPE",
+    "FLOAT_TYPES",
+    "arrow_schema",
+    "float_type_of",
+    "validate_rows",
     "LANE_TYPES",
     "NUSCENES_GRID",
     "OPTIONAL_COLUMNS",

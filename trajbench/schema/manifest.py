@@ -24,6 +24,9 @@ test manifests carry fewer; ``None`` means absent):
 - ``time_grid`` (schema 2.0): ``{"step_s", "history_steps", "future_steps"}``, the
   :class:`~trajbench.schema.grid.TimeGrid` of every sample (:attr:`Manifest.grid`; a
   1.0 manifest, which has none, is on the nuScenes grid);
+- ``float_type``: ``float64`` where the shards store their float list columns in double
+  precision (:mod:`trajbench.schema.precision`; AV2), absent for ``float32``
+  (:attr:`Manifest.floats`);
 - ``nuscenes_version`` and ``locations`` where the converter knows them;
 - ``extra``: every other field, verbatim (the converters' own sections: nuScenes'
   ``scenes``, ``scenes_outside_version``, ``category_map``; ScenarioNet's
@@ -43,8 +46,9 @@ from typing import Any
 
 from trajbench.core.errors import DataError
 from trajbench.core.io import atomic_write_json, read_json
-from trajbench.schema.columns import READABLE_SCHEMA_VERSIONS
+from trajbench.schema.constants import READABLE_SCHEMA_VERSIONS
 from trajbench.schema.grid import NUSCENES_GRID, TimeGrid
+from trajbench.schema.precision import DEFAULT_FLOAT_TYPE, check_float_type
 
 MANIFEST_FILE = "manifest.json"
 
@@ -59,6 +63,7 @@ _TYPED = (
     *_INT_FIELDS,
     "sample_rate_hz",
     "time_grid",
+    "float_type",
     "nuscenes_version",
     "locations",
 )
@@ -173,6 +178,7 @@ class Manifest:
     sample_rate_hz: float | None = None
     lane_segment_points: int | None = None
     time_grid: TimeGrid | None = None
+    float_type: str | None = None
     nuscenes_version: str | None = None
     locations: tuple[str, ...] | None = None
     extra: dict[str, Any] = field(default_factory=dict)
@@ -218,6 +224,8 @@ class Manifest:
         values["sample_rate_hz"] = rate
         if "time_grid" in data:
             values["time_grid"] = TimeGrid.from_json(data["time_grid"], place)
+        if "float_type" in data:
+            values["float_type"] = check_float_type(data["float_type"], place)
         if "config" in data and not isinstance(data["config"], dict):
             raise _wrong(place, "config", "an object", data["config"])
         values["config"] = data.get("config")
@@ -283,6 +291,11 @@ class Manifest:
         """The samples' time grid: ``time_grid``; without one (schema 1.0, hand-written
         manifests) the nuScenes grid, whose lengths a 1.0 converter wrote."""
         return self.time_grid if self.time_grid is not None else NUSCENES_GRID
+
+    @property
+    def floats(self) -> str:
+        """The shards' float type: ``float_type``, ``float32`` where none is recorded."""
+        return self.float_type if self.float_type is not None else DEFAULT_FLOAT_TYPE
 
     def split_names(self, root: Path | str) -> list[str]:
         """The splits the manifest lists, in its order; when it lists none, the split

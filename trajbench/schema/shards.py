@@ -24,18 +24,14 @@ import pyarrow.parquet as pq
 
 from trajbench.core.errors import DataError
 from trajbench.core.io import atomic_path, file_sha256
-from trajbench.schema.columns import (
-    _DICTIONARY_COLUMNS,
-    COLUMNS,
-    FLOAT_COLUMNS,
-    READABLE_SCHEMA_VERSIONS,
-    checked_table,
-    file_metadata,
-    schema_with,
-)
+from trajbench.schema.columns import COLUMNS, DICTIONARY_COLUMNS, FLOAT_COLUMNS, schema_with
+from trajbench.schema.constants import READABLE_SCHEMA_VERSIONS
 from trajbench.schema.grid import NUSCENES_GRID, TimeGrid
 from trajbench.schema.manifest import MANIFEST_FILE, Manifest, ShardEntry
 from trajbench.schema.optional import OPTIONAL_COLUMNS, OPTIONAL_FLOAT_COLUMNS
+from trajbench.schema.precision import DEFAULT_FLOAT_TYPE, float_type_of_metadata
+from trajbench.schema.rows import file_metadata
+from trajbench.schema.tables import checked_table
 
 
 def write_shard(
@@ -45,22 +41,27 @@ def write_shard(
     where: str = "",
     extra_metadata: Mapping[str, str] | None = None,
     grid: TimeGrid = NUSCENES_GRID,
+    float_type: str = DEFAULT_FLOAT_TYPE,
 ) -> int:
     """Validate ``rows`` (lengths of ``grid``) and write them as one zstd Parquet shard,
-    atomically; the file metadata records the grid.
+    atomically, the float list columns as ``float_type``
+    (:mod:`trajbench.schema.precision`); the file metadata records the grid and the
+    float type.
 
     The shard appears under its final name only once it is complete: it is written
     to a hidden temporary file in the same directory and renamed. Returns the row count.
     """
     # validate_row of every row, checked column by column (validate_rows), then
     # rows_to_table, from one flattening of the columns
-    table = checked_table(rows, lane_segment_points, where or str(path), grid)
-    table = table.replace_schema_metadata(file_metadata(lane_segment_points, extra_metadata, grid))
+    table = checked_table(rows, lane_segment_points, where or str(path), grid, float_type)
+    table = table.replace_schema_metadata(
+        file_metadata(lane_segment_points, extra_metadata, grid, float_type)
+    )
     # dictionary-encode only the (repetitive) string columns: numeric lists gain
     # nothing from it and it doubles the write time
     try:
         with atomic_path(path) as tmp:
-            pq.write_table(table, tmp, compression="zstd", use_dictionary=_DICTIONARY_COLUMNS)
+            pq.write_table(table, tmp, compression="zstd", use_dictionary=DICTIONARY_COLUMNS)
     except OSError as error:  # pyarrow's messages do not name the file
         raise OSError(
             error.errno, f"cannot write the shard ({error.strerror or error})", str(path)
@@ -235,16 +236,26 @@ def read_split_columns(root: Path, split: str, columns: Sequence[str] | None = N
         table = read_shard(path, columns, entry)
         if columns is None:
             meta = table.schema.metadata or {}
+            float_type = float_type_of_metadata(meta, str(path))
+            if manifest is not None and manifest.floats != float_type:
+                raise DataError(
+                    f"{path}: {float_type} floats, {root / MANIFEST_FILE} says {manifest.floats}"
+                )
             try:
                 optional = [c for c in table.column_names if c in OPTIONAL_COLUMNS]
                 table = table.select([*COLUMNS, *optional])
-                table = table.cast(schema_with(optional).with_metadata(meta))
+                table = table.cast(schema_with(optional, float_type).with_metadata(meta))
             except (pa.ArrowException, ValueError) as error:
                 raise DataError(
                     f"{path}: columns do not match the trajbench schema ({error})"
                 ) from None
         tables.append(table)
-    result = pa.concat_tables(tables, promote_options="none")
+    try:
+        result = pa.concat_tables(tables, promote_options="none")
+    except (pa.ArrowException, ValueError) as error:
+        raise DataError(
+            f"{root / split}: the shards' columns differ (float type or optional columns; {error})"
+        ) from None
     samples = _manifest_count(manifest, split, "samples")
     if samples is not None and samples != result.num_rows:
         raise DataError(
