@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow as pa
 import pytest
+import torch
 
 from converters.av2 import convert_av2
 from tests.av2_fixtures import write_dataset
@@ -172,3 +173,19 @@ def test_test_split_has_future_masked(converted: tuple[Path, Path]) -> None:
     rows = list(schema.iter_samples(schema.read_split(out, "test")))
     assert rows and all(not r["target_future_mask"].any() for r in rows)
     assert all(r["target_history_mask"].all() for r in rows if r["target_category"] == 3)
+
+
+def test_loader_hands_float32(converted: tuple[Path, Path]) -> None:
+    """The loader rounds the float64 shards to float32 for the models, value for value."""
+    from trajbench.data import ShardDataset
+
+    _, out = converted
+    stored = list(schema.iter_samples(schema.read_split(out, "train")))
+    dataset = ShardDataset(out, "train")
+    for name in ("target_history", "target_future", "lane_points", "neighbor_future"):
+        assert stored[0][name].dtype == np.float64
+        assert dataset[0][name].dtype == np.float32
+        np.testing.assert_array_equal(dataset[0][name], stored[0][name].astype(np.float32))
+    batch = dataset.collate(dataset.samples[:2])
+    assert batch.agent_history.dtype == batch.lane_points.dtype == batch.future.dtype
+    assert batch.future.dtype == torch.float32

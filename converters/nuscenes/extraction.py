@@ -79,7 +79,7 @@ class _Extraction:
             nb_mask,
         )
         location = t.scene_location[t.scene_index[scene_name]]
-        return build_sample(
+        row = build_sample(
             sample_id=sample_id,
             split=split,
             source=SOURCE,
@@ -99,6 +99,17 @@ class _Extraction:
             config=self.config,
             where=f"{self.source_label}: {scene_name}",
         )
+        if t.ann_size is not None:
+            # the boxes at the keyframe: length, width of the target and of each neighbour
+            annotation_of = dict(zip(neighbors.instance_token, others.tolist(), strict=True))
+            kept = [annotation_of[token] for token in row["neighbor_id"]]
+            row["target_size"] = t.ann_size[ann].astype(np.float32)
+            row["neighbor_size"] = t.ann_size[kept].astype(np.float32).reshape(len(kept), 2)
+        return row
+
+
+def _size_of(tables: NuScenesTables, a: int) -> list[float] | None:
+    return None if tables.ann_size is None else tables.ann_size[a].tolist()
 
 
 QUATERNION_TOLERANCE = 1e-2  # |norm - 1| a rotation quaternion may have (rounded files)
@@ -112,6 +123,8 @@ def _check_finite(tables: NuScenesTables, used: np.ndarray) -> None:
     """
     norm = tables.ann_quat_norm
     finite = np.isfinite(tables.ann_xy[used]).all(axis=1) & np.isfinite(tables.ann_yaw[used])
+    if tables.ann_size is not None:
+        finite &= (np.isfinite(tables.ann_size[used]) & (tables.ann_size[used] >= 0)).all(axis=1)
     if norm is not None:
         finite &= np.isfinite(norm[used])
     bad = used[~finite]
@@ -120,7 +133,9 @@ def _check_finite(tables: NuScenesTables, used: np.ndarray) -> None:
         a = int(bad[0])
         raise DataError(
             f"{where}: record {a} (token {tables.ann_token[a]!r}): "
-            f"non-finite translation or rotation (x, y = {tables.ann_xy[a].tolist()}, yaw = {tables.ann_yaw[a]})"
+            f"non-finite translation or rotation, or a size that is not finite and >= 0 "
+            f"(x, y = {tables.ann_xy[a].tolist()}, yaw = {tables.ann_yaw[a]}, "
+            f"length, width = {_size_of(tables, a)})"
         )
     far = used[np.abs(tables.ann_xy[used]).max(axis=1, initial=0.0) > COORDINATE_LIMIT]
     if len(far):

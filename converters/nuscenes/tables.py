@@ -259,6 +259,8 @@ class NuScenesTables:
     ann_prev: np.ndarray  # [N] int64
     ann_next: np.ndarray  # [N] int64
     ann_quat_norm: np.ndarray | None = None  # [N] float64 norm of the rotation quaternion
+    # [N, 2] float64 length, width (m): the annotation's size [width, length, height] swapped
+    ann_size: np.ndarray | None = None
     scene_index: dict[str, int] = field(default_factory=dict)  # name -> index
     sample_index: dict[str, int] = field(default_factory=dict)
     instance_index: dict[str, int] = field(default_factory=dict)
@@ -326,6 +328,7 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
             "sample_token": "ref",
             "instance_token": "ref",
             "translation": "vec3",
+            "size": "vec3",
             "rotation": "vec4",
             "prev": "ptr",
             "next": "ptr",
@@ -361,6 +364,7 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
     scene_log = np.frombuffer(scene.ints["log_token"], dtype=np.int64)
     translation = np.frombuffer(ann.numbers["translation"], dtype=np.float64).reshape(-1, 3)
     rotation = np.frombuffer(ann.numbers["rotation"], dtype=np.float64).reshape(-1, 4)
+    size = np.frombuffer(ann.numbers["size"], dtype=np.float64).reshape(-1, 3)
     with np.errstate(invalid="ignore", over="ignore"):
         yaw = yaw_from_quaternion(rotation)
         quat_norm = np.sqrt(np.sum(rotation * rotation, axis=1))
@@ -389,6 +393,7 @@ def read_tables(dataroot: Path, version: str) -> NuScenesTables:
         ann_prev=pointers["prev"],
         ann_next=pointers["next"],
         ann_quat_norm=quat_norm,
+        ann_size=size[:, [1, 0]].copy(),
         scene_index=name_index,
         sample_index=sample_index,
         instance_index=instance_index,

@@ -48,6 +48,8 @@ class Track:
     position: np.ndarray  # [T, 2], zero where invalid
     heading: np.ndarray  # [T], zero where invalid
     valid: np.ndarray  # [T] bool
+    # [T, 2] length, width (m) of the box, zero where invalid or where the record has none
+    size: np.ndarray | None = None
 
 
 @dataclass
@@ -321,6 +323,7 @@ def _track(record: Any, oid: str, length: int, here: str) -> Track:
         bad = int(np.flatnonzero(valid & ~usable)[0])
         raise DataError(f"{here}: non-finite position or heading at valid step {bad}")
     check_coordinates(position[valid], f"{here}: position")
+    size = _size(state, valid, length, here)
     raw_type = _name(record.get("type", ""), f"{here}: type")
     return Track(
         object_id=oid,
@@ -329,4 +332,32 @@ def _track(record: Any, oid: str, length: int, here: str) -> Track:
         position=np.where(valid[:, None], position, 0.0),
         heading=np.where(valid, heading, 0.0),
         valid=valid,
+        size=size,
     )
+
+
+def _size(state: dict[str, Any], valid: np.ndarray, length: int, here: str) -> np.ndarray:
+    """The box's [T, 2] length and width from ``state["length"]`` / ``["width"]`` ([T] or
+    [T, 1] metres), zero where invalid; zeros (unknown) when the state has neither.
+
+    A valid step's length and width must be finite and >= 0 (DataError naming the step).
+    """
+    if "length" not in state and "width" not in state:
+        return np.zeros((length, 2))
+    sides = []
+    for key in ("length", "width"):
+        if key not in state:
+            raise DataError(f"{here}: state has a length or a width but no {key!r}")
+        values = _array(state[key], f"{here}: {key}", 1)  # [T] or [T, 1]
+        if len(values) != length:
+            raise DataError(f"{here}: {key} has {len(values)} steps, the scenario has {length}")
+        sides.append(values)
+    size = np.stack(sides, axis=1).astype(np.float64)
+    bad = valid & ~(np.isfinite(size).all(axis=1) & (size >= 0).all(axis=1))
+    if bad.any():
+        step = int(np.flatnonzero(bad)[0])
+        raise DataError(
+            f"{here}: length, width {size[step].tolist()} at valid step {step}: "
+            "expected finite sizes >= 0 m"
+        )
+    return np.where(valid[:, None], size, 0.0)

@@ -161,4 +161,17 @@ def scenario_samples(
                 where=where,
             )
         )
+        _add_sizes(rows[-1], scenario, track, step)
     return rows
+
+
+def _box(track: Track, step: int) -> np.ndarray:
+    """The track's [2] length and width at ``step`` (0, 0: unknown)."""
+    return track.size[step] if track.size is not None else np.zeros(2)
+
+
+def _add_sizes(row: dict[str, Any], scenario: Scenario, track: Track, step: int) -> None:
+    """``target_size`` and ``neighbor_size`` (length, width at the current step, m)."""
+    row["target_size"] = _box(track, step).astype(np.float32)
+    boxes = [_box(scenario.tracks[object_id], step) for object_id in row["neighbor_id"]]
+    row["neighbor_size"] = np.array(boxes, np.float32).reshape(len(boxes), 2)

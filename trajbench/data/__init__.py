@@ -17,6 +17,10 @@ P points per lane segment):
 - ``origin`` [B, 2] (float64), ``rotation`` [B] (float64), ``sample_id`` list[str]
 - ``step_s``: seconds between two history / future points (the shards' time grid)
 
+Every float array of a sample and a batch is float32 but ``origin``, ``rotation`` and
+``heading`` (float64), whatever float type the shards store (``float64`` for AV2, see
+:mod:`trajbench.schema.precision`).
+
 H and F are the lengths of the shards' time grid (:class:`trajbench.schema.TimeGrid`,
 :attr:`ShardDataset.grid`), read from the shards; a batch holds samples of one grid.
 """
@@ -108,7 +112,9 @@ class ShardDataset(torch.utils.data.Dataset):
         self.grid = schema.time_grid_of(table)
         self.max_agents = max_agents
         self.max_lanes = max_lanes
-        samples = list(schema.iter_samples(table))
+        # float32 arrays whatever the shards store (a float64 shard, AV2's, is rounded
+        # to the nearest float32 here: models train in float32)
+        samples = [schema.reshape_row(row, self.lane_segment_points) for row in table.to_pylist()]
         if indices is not None:
             samples = [samples[i] for i in indices]
         if not samples:
