@@ -108,7 +108,8 @@ def optional_schema(float_type: str = DEFAULT_FLOAT_TYPE) -> pa.Schema:
     return with_float_type(OPTIONAL_SCHEMA, OPTIONAL_FLOAT_COLUMNS, float_type)
 
 
-def _dtype(name: str, float_type: str) -> Any:
+def optional_dtype(name: str, float_type: str = DEFAULT_FLOAT_TYPE) -> Any:
+    """The NumPy dtype of optional column ``name`` in a shard of ``float_type``."""
     return numpy_float(float_type) if name in OPTIONAL_FLOAT_COLUMNS else _DTYPES[name]
 
 
@@ -157,14 +158,16 @@ def optional_columns(
     rows: Sequence[Mapping[str, Any]], float_type: str = DEFAULT_FLOAT_TYPE
 ) -> dict[str, pa.Array]:
     """The optional columns the rows hold, as Arrow arrays (flattened row-major), the
-    float ones of ``float_type``."""
+    float ones of ``float_type``, value by value (the general path of
+    :func:`trajbench.schema.tables.rows_to_table`, which builds the plain forms from
+    flat buffers)."""
     if not rows:
         return {}
     out: dict[str, pa.Array] = {}
     schema = optional_schema(float_type)
     for name in present_optional(rows[0]):
         field_type = schema.field(name).type
-        dtype = _dtype(name, float_type)
+        dtype = optional_dtype(name, float_type)
         if name == "target_category":
             values = np.fromiter((int(row[name]) for row in rows), dtype=dtype, count=len(rows))
             out[name] = pa.array(values, type=field_type)
@@ -194,6 +197,6 @@ def reshape_optional(
         if name == "target_category":
             out[name] = int(row[name])
             continue
-        out[name] = np.asarray(row[name], dtype=_dtype(name, float_type)).reshape(
+        out[name] = np.asarray(row[name], dtype=optional_dtype(name, float_type)).reshape(
             _SHAPES[name](n, lanes, h, f)
         )
