@@ -33,12 +33,17 @@ ANCHOR_NOISE_M: dict[str, tuple[float, float]] = {
 }
 YAW_NOISE_RAD = 0.01
 FIXED_BOX_PROBABILITY = 0.8
-WOBBLE_M = 0.001  # along-track error of every box of a moving agent, interpolated ones too
+WOBBLE_M = 0.0007  # along-track error of every box of a moving agent, interpolated ones too
 STANDING_KINDS = ("parked", "static")
+HOLD_SPEED_MPS = 0.2  # a moving agent slower than this keeps its box (see annotate)
 
 
 def annotate(
-    xy: np.ndarray, yaw: np.ndarray, kind: str, rng: np.random.Generator
+    xy: np.ndarray,
+    yaw: np.ndarray,
+    kind: str,
+    rng: np.random.Generator,
+    speed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Annotated positions (n, 2) and headings (n,) of a track (see the module docstring)."""
     n = len(xy)
@@ -67,4 +72,17 @@ def annotate(
     out_yaw = np.interp(k, idx, noisy_yaw)
     wobble = rng.normal(0.0, WOBBLE_M, n)
     out_xy += wobble[:, None] * np.stack([np.cos(out_yaw), np.sin(out_yaw)], axis=1)
+    if speed is not None:
+        held = _held_from(np.asarray(speed, dtype=float) < HOLD_SPEED_MPS)
+        out_xy, out_yaw = out_xy[held], out_yaw[held]
     return out_xy, out_yaw
+
+
+def _held_from(standing: np.ndarray) -> np.ndarray:
+    """(n,) index of the box each keyframe shows: inside a run of standing keyframes the
+    run's first box, else its own (an annotator leaves a waiting car's box where it is)."""
+    out = np.arange(len(standing))
+    for i in range(1, len(standing)):
+        if standing[i] and standing[i - 1]:
+            out[i] = out[i - 1]
+    return out

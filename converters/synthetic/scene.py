@@ -9,30 +9,30 @@ docstring of :mod:`converters.synthetic`).
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 from converters.synthetic.annotation import annotate
 from converters.synthetic.config import (
-    EXTRA_SIZES,
     REALISTIC_MOVING_SHARES,
-    REALISTIC_PARKED_SHARES,
-    REALISTIC_PEDESTRIAN_SHARES,
-    STATIC_OBJECTS,
     VEHICLE_TYPES,
     SynthConfig,
     _pick,
 )
-from converters.synthetic.network import SHOULDER, SIDEWALK, SynthMap
+from converters.synthetic.network import SynthMap
+from converters.synthetic.roadside import roadside_candidates
 from converters.synthetic.traffic import (
+    ALL_RED_S,
     CYCLIST_CURB_OFFSET,
+    GREEN_S,
     SIM_DT,
     SIM_LEAD,
+    SLOW_PROBABILITY,
     SPEED_DRIFT_SIGMA,
     SPEED_DRIFT_TAU_S,
     TURN_WEIGHT,
+    YIELD_PROBABILITY,
     Agent,
     Candidate,
     SceneResult,
@@ -43,11 +43,8 @@ from converters.synthetic.traffic import (
     _describe,
     _drive,
     _longest_run,
-    _pedestrian_path,
-    _road_pose,
     _Route,
     _signal_green,
-    _standing,
     speed_drift,
 )
 
@@ -63,7 +60,12 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     times = times_us / 1e6
     xi = int(rng.integers(len(smap.intersections)))
     x = smap.intersections[xi]
-    cycle = (float(rng.uniform(10, 22)), float(rng.uniform(10, 22)), 3.0, float(rng.uniform(0, 60)))
+    cycle = (
+        float(rng.uniform(*GREEN_S)),
+        float(rng.uniform(*GREEN_S)),
+        ALL_RED_S,
+        float(rng.uniform(0, 60)),
+    )
     side = smap.traffic_side
     t_grid = np.arange(-SIM_LEAD, times[-1] + 2 * SIM_DT, SIM_DT)
     realistic = config.density == "realistic"
@@ -270,9 +272,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     )
     # Yield events: brake to a stop for a while (a pedestrian, a car pulling out);
     # slow-downs: cruise at a fraction of the allowed speed for a while.
-    yield_t = np.where(rng.random(n_veh) < 0.03, rng.uniform(-3, 16, n_veh), np.inf)
+    yield_t = np.where(rng.random(n_veh) < YIELD_PROBABILITY, rng.uniform(-3, 16, n_veh), np.inf)
     yield_dur = rng.uniform(2, 6, n_veh)
-    slow_t = np.where(rng.random(n_veh) < 0.05, rng.uniform(-3, 16, n_veh), np.inf)
+    slow_t = np.where(rng.random(n_veh) < SLOW_PROBABILITY, rng.uniform(-3, 16, n_veh), np.inf)
     slow_dur = rng.uniform(2, 5, n_veh)
     slow_factor = rng.uniform(0.35, 0.7, n_veh)
     s_hist, v_hist = _drive(
@@ -333,140 +335,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             )
         )
 
-    # ---- parked vehicles on the shoulders of the intersection's streets ----------------
-    always = np.ones(n_kf, dtype=bool)
-    for _ in range(int(rng.integers(config.parked[0], config.parked[1] + 1))):
-        arm = _choose(rng, sorted(x.arms))
-        road = smap.roads[x.arms[arm]]
-        along = float(rng.uniform(10, 90))
-        if road.length < along + 10:
-            continue
-        if realistic:
-            category = _pick(rng, REALISTIC_PARKED_SHARES)
-        else:
-            category = "vehicle.car" if rng.random() < 0.92 else "vehicle.truck"
-        if category in EXTRA_SIZES:
-            wr, lr, hr = EXTRA_SIZES[category]
-        else:
-            _, wr, lr, hr, _ = VEHICLE_TYPES[category]
-        size = (float(rng.uniform(*wr)), float(rng.uniform(*lr)), float(rng.uniform(*hr)))
-        sign = int(rng.choice([-1, 1]))
-        # centre 0.2 m inside the curb, so the car stays 0.4+ m off the curbside lane
-        eta = sign * (road.n_lanes * road.lane_width + SHOULDER - size[0] / 2 - 0.2)
-        px, py, outward = _road_pose(smap, xi, arm, along, eta)
-        heading = outward + (0.0 if sign == side else math.pi) + float(rng.normal(0, 0.03))
-        candidates.append(
-            _standing(
-                category, size, (px, py), heading, always, float(rng.uniform(45, 70)), "parked"
-            )
-        )
-
-    # ---- a car park beside one street: rows of cars, 2.8 m apart, nose to the street ----
-    if config.carpark_cars[1] > 0:
-        n_lot = int(rng.integers(config.carpark_cars[0], config.carpark_cars[1] + 1))
-        arm = _choose(rng, sorted(x.arms))
-        road = smap.roads[x.arms[arm]]
-        sign = int(rng.choice([-1, 1]))
-        lot_edge = road.n_lanes * road.lane_width + SHOULDER + SIDEWALK + 3.5
-        first_d = float(rng.uniform(5, 20))
-        per_row = max(1, int((min(road.length, 100.0) - first_d - 5) // 2.8))
-        for c_i in range(n_lot):
-            row_i, slot = divmod(c_i, per_row)
-            if rng.random() < 0.2:  # an empty bay
-                continue
-            category = "vehicle.car" if rng.random() < 0.95 else "vehicle.truck"
-            _, wr, lr, hr, _ = VEHICLE_TYPES[category]
-            size = (float(rng.uniform(*wr)), float(rng.uniform(*lr)), float(rng.uniform(*hr)))
-            eta = sign * (lot_edge + size[1] / 2 + row_i * 6.5)
-            px, py, outward = _road_pose(smap, xi, arm, first_d + slot * 2.8, eta)
-            heading = outward + sign * math.pi / 2 + float(rng.normal(0, 0.05))
-            candidates.append(
-                _standing(
-                    category, size, (px, py), heading, always, float(rng.uniform(45, 70)), "parked"
-                )
-            )
-
-    # ---- pedestrians ------------------------------------------------------------------
-    for _ in range(int(rng.integers(config.pedestrians[0], config.pedestrians[1] + 1))):
-        path = _pedestrian_path(smap, xi, rng)
-        if realistic:
-            category = _pick(rng, REALISTIC_PEDESTRIAN_SHARES)
-        else:
-            category = "human.pedestrian.adult" if rng.random() < 0.9 else "human.pedestrian.child"
-        if not category.endswith("child"):
-            size = (
-                float(rng.uniform(0.55, 0.75)),
-                float(rng.uniform(0.6, 0.85)),
-                float(rng.uniform(1.6, 1.9)),
-            )
-        else:
-            size = (0.5, 0.5, float(rng.uniform(1.0, 1.4)))
-        seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
-        cum = np.concatenate([[0.0], np.cumsum(seg)])
-        if rng.random() < 0.15:  # standing
-            speed_p = np.zeros(n_kf)
-            s_p = np.full(n_kf, float(rng.uniform(0, cum[-1])))
-        else:
-            pace = float(rng.uniform(0.9, 1.7))
-            wait_at = float(rng.uniform(0, cum[-1]))
-            wait = float(rng.uniform(0, 8)) if rng.random() < 0.4 else 0.0
-            t0 = float(rng.uniform(-8, 10))
-            walked = np.clip(times - t0, 0, None) * pace
-            walked = np.where(walked > wait_at, np.maximum(wait_at, walked - wait * pace), walked)
-            s_p = np.clip(walked, 0, cum[-1])
-            speed_p = np.gradient(s_p, times)
-        ped_x = np.interp(s_p, cum, path[:, 0])
-        ped_y = np.interp(s_p, cum, path[:, 1])
-        seg_yaw = np.arctan2(np.diff(path[:, 1]), np.diff(path[:, 0]))
-        which = np.clip(np.searchsorted(cum, s_p, side="right") - 1, 0, len(seg_yaw) - 1)
-        candidates.append(
-            (
-                category,
-                size,
-                np.stack([ped_x, ped_y], axis=1),
-                seg_yaw[which],
-                speed_p,
-                always,
-                float(rng.uniform(35, 55)),
-                "pedestrian",
-            )
-        )
-
-    # ---- static objects: barriers and cones on the shoulders, racks on the sidewalks ----
-    if config.static_objects[1] > 0:
-        static_shares = tuple((name, v[0]) for name, v in STATIC_OBJECTS.items())
-        n_static = int(rng.integers(config.static_objects[0], config.static_objects[1] + 1))
-        placed = 0
-        while placed < n_static:
-            category = _pick(rng, static_shares)
-            _, size, on_sidewalk = STATIC_OBJECTS[category]
-            arm = _choose(rng, sorted(x.arms))
-            road = smap.roads[x.arms[arm]]
-            first_d = float(rng.uniform(6, 90))
-            sign = int(rng.choice([-1, 1]))
-            curb_m = road.n_lanes * road.lane_width + SHOULDER
-            # a row of 1-4 objects (barriers and cones come in rows), 1.2 x length apart
-            in_row = int(rng.integers(1, 5)) if not on_sidewalk else 1
-            for ri in range(min(in_row, n_static - placed)):
-                placed += 1
-                d = first_d + ri * 1.2 * max(size[1], size[0])
-                if road.length < d + 5:
-                    continue
-                # shoulder objects just outside the curb (parked cars hold the shoulder)
-                eta = sign * (curb_m + SIDEWALK / 2 if on_sidewalk else curb_m + size[0] / 2 + 0.15)
-                px, py, outward = _road_pose(smap, xi, arm, d, eta)
-                heading = outward + float(rng.normal(0, 0.05))
-                candidates.append(
-                    _standing(
-                        category,
-                        size,
-                        (px, py),
-                        heading,
-                        always,
-                        float(rng.uniform(35, 55)),
-                        "static",
-                    )
-                )
+    candidates += roadside_candidates(smap, xi, rng, config, times)
 
     # ---- drop agents whose boxes would overlap an agent kept before them ---------------
     cxy = np.stack([c[2] for c in candidates], axis=1)
@@ -495,7 +364,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         if run <= 0:
             continue
         sl = slice(start, start + run)
-        seen_xy, seen_yaw = annotate(xy[sl], yaw[sl], kind, rng)
+        seen_xy, seen_yaw = annotate(xy[sl], yaw[sl], kind, rng, speed[sl])
         agents.append(
             Agent(
                 category=category,
