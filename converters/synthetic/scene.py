@@ -23,9 +23,12 @@ from converters.synthetic.config import (
 from converters.synthetic.network import SynthMap
 from converters.synthetic.roadside import roadside_candidates
 from converters.synthetic.traffic import (
+    ACCEL_RANGE_MPS2,
     ALL_RED_S,
+    BRAKE_RANGE_MPS2,
     CYCLIST_CURB_OFFSET,
     GREEN_S,
+    LATERAL_ACC_RANGE_MPS2,
     SIM_DT,
     SIM_LEAD,
     SLOW_PROBABILITY,
@@ -163,10 +166,10 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
                 "cruise": cruise,
                 "kind": kind,
                 "platoon": platoon,
-                "a_max": float(rng.uniform(1.0, 2.2)),
-                "b": float(rng.uniform(1.5, 2.5)),
+                "a_max": float(rng.uniform(*ACCEL_RANGE_MPS2)),
+                "b": float(rng.uniform(*BRAKE_RANGE_MPS2)),
                 "headway": float(rng.uniform(1.0, 1.8)),
-                "lat_acc": float(rng.uniform(1.5, 2.5)),
+                "lat_acc": float(rng.uniform(*LATERAL_ACC_RANGE_MPS2)),
                 # sensing radius: vehicles are seen farther than cyclists
                 "radius": float(rng.uniform(*((45, 75) if kind == "cyclist" else (60, 95)))),
             }

@@ -47,11 +47,16 @@ class SceneResult:
 
 SPEED_DRIFT_SIGMA = 0.12  # spread of a driver's desired speed around the allowed one (log)
 SPEED_DRIFT_TAU_S = 4.0  # s, how long a driver keeps a faster or slower pace
-TURN_WEIGHT = 0.8  # weight of a turning connector against 1 for straight on
+TURN_WEIGHT = 0.65  # weight of a turning connector against 1 for straight on
 GREEN_S = (10.0, 22.0)  # range of a signal group's green time, s
 ALL_RED_S = 3.0  # all-red time between the groups' greens, s
 YIELD_PROBABILITY = 0.0  # share of vehicles that brake to a stop once (see _drive)
 SLOW_PROBABILITY = 0.0  # share of vehicles that slow down once for a while
+# ranges of a driver's IDM maximum acceleration, comfortable braking (m/s^2) and the
+# lateral acceleration it takes curves with (v <= sqrt(a_lat / curvature))
+ACCEL_RANGE_MPS2 = (0.8, 1.6)
+BRAKE_RANGE_MPS2 = (1.2, 2.0)
+LATERAL_ACC_RANGE_MPS2 = (1.2, 2.0)
 
 # A candidate agent: (category, size, xy (K, 2), yaw (K,), speed (K,), valid (K,), radius, kind).
 Candidate = tuple[
