@@ -4,6 +4,13 @@
     python benchmarks/motion_stats.py --seeds 0 1 2 3  # several default dataroots, one row each
     python benchmarks/motion_stats.py --write-real     # also rewrite the committed real figures
 
+With several seeds it also prints the seeds pooled (every dataroot's samples together:
+what the generator gives on average) and each figure's spread over the seeds (smallest
+and largest relative difference). ``--bootstrap N`` resamples the real scenes N times
+(8 of the 8, with replacement, generator seed 0) and prints the 10th and 90th
+percentiles of the resampled figures' relative difference from the real ones: how much
+the real figures themselves move with the choice of scenes.
+
 Both sides go through the same code (:func:`converters.synthetic.motion.shard_motion_stats`
 on converted shards): the eight real nuScenes-mini scenes in ``../shared/data``
 (ScenarioNet pickles, converted as ``trajbench convert --source scenarionet``) and a
@@ -27,15 +34,18 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from converters.common import ConvertConfig
+from converters.nuscenes import convert_nuscenes
 from converters.scenarionet import convert_scenarionet
 from converters.synthetic import SynthConfig, write_dataroot
 from converters.synthetic.motion import (
     REAL_MOTION_FILE,
     REL_TOLERANCE,
     compare_motion,
-    dataroot_motion_stats,
-    shard_motion_stats,
+    motion_of_rows,
+    shard_rows,
 )
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -50,18 +60,61 @@ def _commit() -> str:
     return out.stdout.strip() or "unknown"
 
 
-def real_stats(scenes: Path, work: Path) -> dict[str, Any]:
-    """Motion statistics of the real ScenarioNet scenes (every scene, one split)."""
+Rows = list[dict[str, Any]]
+
+
+def real_rows(scenes: Path, work: Path) -> Rows:
+    """Shard rows of the real ScenarioNet scenes (every scene, one split)."""
     out = work / "real"
     convert_scenarionet(scenes, out, ConvertConfig(), progress=False)
-    return shard_motion_stats(out)
+    return list(shard_rows(out))
 
 
-def synthetic_stats(seed: int, work: Path) -> dict[str, Any]:
-    """Motion statistics of a default ``trajbench synth`` dataroot of ``seed``."""
+def synthetic_rows(seed: int, work: Path) -> Rows:
+    """Shard rows of a default ``trajbench synth`` dataroot of ``seed`` (scene names and
+    sample ids prefixed by the seed, so that seeds pool without collisions)."""
     config = SynthConfig(seed=seed)
     root = write_dataroot(work / f"synth-{seed}", config)
-    return dataroot_motion_stats(root, config.version)
+    shards = work / f"synth-{seed}-shards"
+    convert_nuscenes(root, shards, version=config.version, progress=False)
+    return [
+        {**r, "scene_name": f"{seed}/{r['scene_name']}", "sample_id": f"{seed}/{r['sample_id']}"}
+        for r in shard_rows(shards)
+    ]
+
+
+def scene_bootstrap(rows: Rows, resamples: int) -> list[dict[str, Any]]:
+    """Per compared figure: the 10th and 90th percentiles of (resampled - real) / |real|
+    over ``resamples`` draws of as many scenes as there are, with replacement (seed 0)."""
+    scenes = sorted({r["scene_name"] for r in rows})
+    by_scene = {name: [r for r in rows if r["scene_name"] == name] for name in scenes}
+    real = motion_of_rows(rows)
+    rng = np.random.default_rng(0)
+    draws = []
+    for _ in range(resamples):
+        picked: Rows = []
+        for k, i in enumerate(rng.integers(len(scenes), size=len(scenes))):
+            picked += [
+                {**r, "scene_name": f"{k}/{r['scene_name']}", "sample_id": f"{k}/{r['sample_id']}"}
+                for r in by_scene[scenes[int(i)]]
+            ]
+        draws.append(
+            [c["relative_difference"] for c in compare_motion(motion_of_rows(picked), real)]
+        )
+    spread = np.array(draws)
+    out = []
+    for j, row in enumerate(compare_motion(real, real)):
+        finite = spread[:, j][np.isfinite(spread[:, j])]
+        out.append(
+            {
+                "group": row["group"],
+                "statistic": row["statistic"],
+                "key": row["key"],
+                "p10": float(np.percentile(finite, 10)),
+                "p90": float(np.percentile(finite, 90)),
+            }
+        )
+    return out
 
 
 def _table(rows: list[dict[str, Any]], label: str) -> str:
@@ -70,7 +123,13 @@ def _table(rows: list[dict[str, Any]], label: str) -> str:
         "|---|---|---|---:|---:|---:|",
     ]
     for r in rows:
-        mark = "" if r["within"] else " **x**"
+        mark = (
+            ""
+            if r["within"]
+            else " (within the mm resolution)"
+            if r["within_resolution"]
+            else " **x**"
+        )
         lines.append(
             f"| {r['group']} | {r['statistic']} | {r['key']} | {r['synthetic']:.4g} | "
             f"{r['real']:.4g} | {100 * r['relative_difference']:+.0f} %{mark} |"
@@ -84,16 +143,20 @@ def main() -> None:
     parser.add_argument("--real", type=Path, default=REAL_SCENES)
     parser.add_argument("--write-real", action="store_true")
     parser.add_argument("--out", type=Path, default=RESULT)
+    parser.add_argument("--bootstrap", type=int, default=0, metavar="N")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="motion-stats-") as tmp:
         work = Path(tmp)
-        real = real_stats(args.real, work)
-        synthetic = {seed: synthetic_stats(seed, work) for seed in args.seeds}
+        rows = real_rows(args.real, work)
+        real = motion_of_rows(rows)
+        seed_rows = {seed: synthetic_rows(seed, work) for seed in args.seeds}
+    synthetic = {seed: motion_of_rows(r) for seed, r in seed_rows.items()}
     result: dict[str, Any] = {
         "what": "motion statistics of converted shards, default `trajbench synth` dataroots "
         "against the 8 real nuScenes-mini scenes (converters.synthetic.motion)",
         "command": "python benchmarks/motion_stats.py --seeds "
-        + " ".join(str(s) for s in args.seeds),
+        + " ".join(str(s) for s in args.seeds)
+        + (f" --bootstrap {args.bootstrap}" if args.bootstrap else ""),
         "date": datetime.date.today().isoformat(),
         "commit": _commit(),
         "platform": platform.platform(),
@@ -112,6 +175,37 @@ def main() -> None:
         }
         print(f"\nseed {seed}: {within} of {len(rows)} figures within {REL_TOLERANCE:.0%}")
         print(_table(rows, f"synthetic (seed {seed})"))
+    if len(args.seeds) > 1:
+        pooled_stats = motion_of_rows([r for rs in seed_rows.values() for r in rs])
+        pooled = compare_motion(pooled_stats, real)
+        per_seed = [result["synthetic"][str(seed)]["comparison"] for seed in args.seeds]
+        for j, row in enumerate(pooled):
+            diffs = [rows_[j]["relative_difference"] for rows_ in per_seed]
+            row["seed_min"], row["seed_max"] = min(diffs), max(diffs)
+            row["seeds_within"] = sum(rows_[j]["within"] for rows_ in per_seed)
+        within = sum(r["within"] for r in pooled)
+        result["pooled"] = {"stats": pooled_stats, "comparison": pooled, "within": within}
+        print(f"\nseeds {args.seeds} pooled: {within} of {len(pooled)} figures within")
+        print(
+            "| group | statistic | key | pooled | real | difference | seed spread | seeds within |"
+        )
+        print("|---|---|---|---:|---:|---:|---:|---:|")
+        for r in pooled:
+            print(
+                f"| {r['group']} | {r['statistic']} | {r['key']} | {r['synthetic']:.4g} | "
+                f"{r['real']:.4g} | {100 * r['relative_difference']:+.0f} % | "
+                f"{100 * r['seed_min']:+.0f} to {100 * r['seed_max']:+.0f} % | "
+                f"{r['seeds_within']} of {len(args.seeds)} |"
+            )
+    if args.bootstrap:
+        boot = scene_bootstrap(rows, args.bootstrap)
+        result["real_scene_bootstrap"] = {"resamples": args.bootstrap, "figures": boot}
+        print(f"\nreal scenes resampled {args.bootstrap} times: 10th-90th percentile of the change")
+        for b in boot:
+            print(
+                f"| {b['group']} | {b['statistic']} | {b['key']} | "
+                f"{100 * b['p10']:+.0f} to {100 * b['p90']:+.0f} % |"
+            )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"\nwrote {args.out}")

@@ -10,8 +10,10 @@ import numpy as np
 import pytest
 
 from converters.synthetic import SynthConfig, write_dataroot
+from converters.synthetic.annotation import annotate
 from converters.synthetic.motion import (
     REL_TOLERANCE,
+    RESOLUTION,
     compare_motion,
     dataroot_motion_stats,
     motion_of_rows,
@@ -123,20 +125,20 @@ def test_the_committed_real_figures_are_the_eight_real_scenes() -> None:
     assert 0 < targets["speed_mps"]["p10"] < targets["speed_mps"]["mean"] < 20
 
 
-# Figures of the default dataroot that are not within the tolerance of the real scenes
-# (benchmarks/results/motion-stats.json has their values): the near-zero 10th percentiles
-# of |acceleration| and |yaw rate| (millimetre rounding of real boxes), the spread of the
-# constant-velocity error (its 10th and 90th percentiles) and the 90th percentiles of the
-# yaw rate and of all agents' |acceleration|.
-NOT_MATCHED = {
+# Figures of the default dataroot (seed 0) that are not within the tolerance of the real
+# scenes (benchmarks/results/motion-stats.json has their values and the spread over
+# seeds): the near-zero 10th percentiles of |acceleration| and |yaw rate|, which lie
+# below the millimetre resolution of the boxes (checked against it below), the 10th
+# percentile of the constant-velocity error and the 90th percentile of all agents'
+# |acceleration|.
+NEAR_ZERO = {
     ("targets", "longitudinal_acceleration_mps2", "p10"),
     ("targets", "yaw_rate_radps", "p10"),
-    ("targets", "yaw_rate_radps", "p90"),
-    ("targets", "constant_velocity_fde_6s_m", "p10"),
-    ("targets", "constant_velocity_fde_6s_m", "p90"),
-    ("all_agents", "longitudinal_acceleration_mps2", "p90"),
     ("all_agents", "yaw_rate_radps", "p10"),
-    ("all_agents", "yaw_rate_radps", "p90"),
+}
+NOT_MATCHED = {
+    ("targets", "constant_velocity_fde_6s_m", "p10"),
+    ("all_agents", "longitudinal_acceleration_mps2", "p90"),
 }
 
 
@@ -144,8 +146,40 @@ def test_a_default_dataroot_moves_like_the_real_scenes(synthetic_motion: dict[st
     rows = compare_motion(synthetic_motion, real_motion_stats()["motion"])
     assert len(rows) == 24
     by_key = {(r["group"], r["statistic"], r["key"]): r for r in rows}
-    assert NOT_MATCHED <= set(by_key)
+    assert (NEAR_ZERO | NOT_MATCHED) <= set(by_key)
     # the constant-velocity baseline's minFDE_1 (the mean 6 s error) above all
     assert by_key[("targets", "constant_velocity_fde_6s_m", "mean")]["within"]
+    for key in NEAR_ZERO:  # real figure and synthetic one both below the resolution
+        row = by_key[key]
+        assert row["real"] < RESOLUTION[key[1]] and row["within_resolution"], (key, row)
     off = [(k, round(r["relative_difference"], 2)) for k, r in by_key.items() if not r["within"]]
-    assert {k for k, _ in off} <= NOT_MATCHED, off
+    assert {k for k, _ in off} <= NEAR_ZERO | NOT_MATCHED, off
+
+
+def test_the_resolution_is_one_millimetre_per_step() -> None:
+    # 1 mm in 0.5 s; 1 mm in 0.5 s per 0.5 s; 1 mm across a 1 m chord (2 m/s) per 0.5 s
+    assert RESOLUTION["speed_mps"] == pytest.approx(0.002)
+    assert RESOLUTION["longitudinal_acceleration_mps2"] == pytest.approx(0.004)
+    assert RESOLUTION["yaw_rate_radps"] == pytest.approx(0.002)
+    real = real_motion_stats()["motion"]
+    rows = compare_motion(real, real)
+    assert all(r["within_resolution"] == (r["statistic"] in RESOLUTION) for r in rows)
+
+
+def test_a_waiting_car_keeps_its_box_and_a_moving_one_is_interpolated() -> None:
+    # braking at 2 m/s^2 from 5 m/s, 2.5 s standing, pulling away at 2 m/s^2 (every 0.5 s)
+    speed = np.array([5.0, 5.0, 4.0, 3.0, 2.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 2.0, 3.0, 4.0])
+    x = np.concatenate([[0.0], np.cumsum(0.25 * (speed[:-1] + speed[1:]))])
+    xy = np.stack([x, np.zeros_like(x)], axis=1)
+    yaw = np.zeros(len(x))
+    out_xy, out_yaw = annotate(xy, yaw, "vehicle", np.random.default_rng(0), speed)
+    standing = slice(6, 11)
+    assert np.all(out_xy[standing] == out_xy[6]) and np.all(out_yaw[standing] == out_yaw[6])
+    # the held box is where the car stands, up to anchor noise (0.15 m along, 0.04 across)
+    assert np.abs(out_xy[6] - xy[6]).max() < 0.5
+    assert (
+        np.all(np.diff(out_xy[:4, 0]) > 1.0) and out_xy[-1, 0] - out_xy[10, 0] > 3.0
+    )  # 4 m driven
+    # without speeds nothing is held: the standing keyframes move by annotation noise
+    free_xy, _ = annotate(xy, yaw, "vehicle", np.random.default_rng(0))
+    assert np.ptp(free_xy[standing, 0]) > 0.0

@@ -62,6 +62,17 @@ QUANTILES = (10, 50, 90)
 # the fractions
 REL_TOLERANCE = 0.2
 COMPARED_KEYS = ("mean", "p10", "p90")
+# The resolution of each statistic under millimetre boxes (annotations are rounded to
+# 1 mm): speed 1 mm / DT; |acceleration| 1 mm / DT^2; |yaw rate| 1 mm across the
+# shortest chord with a direction (MOVING_MPS * DT = 1 m), per DT. compare_motion reports
+# whether synthetic and real differ by less than it (``within_resolution``), beside the
+# relative test; near zero (the 10th percentiles of |acceleration| and |yaw rate|) a
+# relative band is narrower than this resolution.
+RESOLUTION = {
+    "speed_mps": 0.001 / DT,
+    "longitudinal_acceleration_mps2": 0.001 / DT**2,
+    "yaw_rate_radps": 0.001 / (MOVING_MPS * DT) / DT,
+}
 REAL_MOTION_FILE = Path(__file__).with_name("real_motion_stats.json")
 _COLUMNS = (
     "sample_id",
@@ -207,16 +218,18 @@ def _group_stats(
     return out
 
 
+def shard_rows(root: Path) -> Iterable[dict[str, Any]]:
+    """The rows of every split of the shard folder ``root``, with the columns
+    :func:`motion_of_rows` reads."""
+    for table in _split_tables(Path(root)):
+        cols = {name: table.column(name).to_pylist() for name in _COLUMNS}
+        for i in range(table.num_rows):
+            yield {name: cols[name][i] for name in _COLUMNS}
+
+
 def shard_motion_stats(root: Path) -> dict[str, Any]:
     """Motion statistics of every split of the shard folder ``root`` (each sample once)."""
-
-    def rows() -> Iterable[dict[str, Any]]:
-        for table in _split_tables(Path(root)):
-            cols = {name: table.column(name).to_pylist() for name in _COLUMNS}
-            for i in range(table.num_rows):
-                yield {name: cols[name][i] for name in _COLUMNS}
-
-    return motion_of_rows(rows())
+    return motion_of_rows(shard_rows(root))
 
 
 def compare_motion(
@@ -224,7 +237,9 @@ def compare_motion(
 ) -> list[dict[str, Any]]:
     """Rows (group, statistic, key, synthetic, real, relative difference, within) of every
     compared figure: each distribution's COMPARED_KEYS and each fraction;
-    relative difference = (synthetic - real) / |real|, within iff |difference| <= tolerance.
+    relative difference = (synthetic - real) / |real|, within iff |difference| <= tolerance;
+    ``within_resolution``: |synthetic - real| <= RESOLUTION of the statistic (false for
+    the fractions and the constant-velocity error, which have none).
     """
     out: list[dict[str, Any]] = []
     for group in ("targets", "all_agents"):
@@ -246,6 +261,9 @@ def compare_motion(
                         "real": r,
                         "relative_difference": rel,
                         "within": bool(abs(rel) <= tolerance),
+                        "within_resolution": bool(
+                            name in RESOLUTION and abs(s - r) <= RESOLUTION[name]
+                        ),
                     }
                 )
     return out
