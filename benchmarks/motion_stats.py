@@ -147,8 +147,8 @@ def main() -> None:
     args = parser.parse_args()
     with tempfile.TemporaryDirectory(prefix="motion-stats-") as tmp:
         work = Path(tmp)
-        rows = real_rows(args.real, work)
-        real = motion_of_rows(rows)
+        real_scene_rows = real_rows(args.real, work)
+        real = motion_of_rows(real_scene_rows)
         seed_rows = {seed: synthetic_rows(seed, work) for seed in args.seeds}
     synthetic = {seed: motion_of_rows(r) for seed, r in seed_rows.items()}
     result: dict[str, Any] = {
@@ -198,7 +198,7 @@ def main() -> None:
                 f"{r['seeds_within']} of {len(args.seeds)} |"
             )
     if args.bootstrap:
-        boot = scene_bootstrap(rows, args.bootstrap)
+        boot = scene_bootstrap(real_scene_rows, args.bootstrap)
         result["real_scene_bootstrap"] = {"resamples": args.bootstrap, "figures": boot}
         print(f"\nreal scenes resampled {args.bootstrap} times: 10th-90th percentile of the change")
         for b in boot:

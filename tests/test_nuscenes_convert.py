@@ -59,7 +59,7 @@ def shard_bytes(out: Path) -> dict[str, bytes]:
 @pytest.fixture(scope="module")
 def dataroot(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return write_dataroot(
-        tmp_path_factory.mktemp("synthetic-trainval"), SynthConfig(scenes=4, seed=3)
+        tmp_path_factory.mktemp("synthetic-trainval"), SynthConfig(scenes=4, seed=1)
     )
 
 

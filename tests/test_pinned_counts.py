@@ -50,13 +50,13 @@ def test_session_dataroot(synthetic_dataroot: Path, tmp_path: Path) -> None:
         "scene-0061", "scene-0103", "scene-0301", "scene-0302", "scene-0303", "scene-0655",
     ]  # fmt: skip
     assert _tables(synthetic_dataroot, version) == {
-        "scene": 6, "sample": 240, "instance": 149, "sample_annotation": 2714,
+        "scene": 6, "sample": 240, "instance": 143, "sample_annotation": 2577,
     }  # fmt: skip
     assert _entries(synthetic_dataroot) == {
-        "mini_train": 118, "mini_val": 31, "train": 244, "train_val": 62, "val": 31,
+        "mini_train": 132, "mini_val": 43, "train": 203, "train_val": 69, "val": 43,
     }  # fmt: skip
     assert _converted(synthetic_dataroot, tmp_path / "out", version, ("train", "val")) == {
-        "train": 244, "val": 31,
+        "train": 203, "val": 43,
     }  # fmt: skip
 
 
@@ -67,7 +67,7 @@ def test_one_scene_dataroot(tmp_path: Path) -> None:
     root = write_dataroot(tmp_path / "root", SynthConfig(scenes=1, seed=11))
     assert _scenes(root, version) == ["scene-0061"]
     assert _tables(root, version) == {
-        "scene": 1, "sample": 39, "instance": 13, "sample_annotation": 365,
+        "scene": 1, "sample": 39, "instance": 16, "sample_annotation": 362,
     }  # fmt: skip
     assert _entries(root) == {
         "mini_train": 30, "mini_val": 0, "train": 0, "train_val": 30, "val": 0,
@@ -79,17 +79,17 @@ def test_one_scene_dataroot(tmp_path: Path) -> None:
     ("config", "scenes", "tables", "entries"),
     [
         pytest.param(
-            SynthConfig(scenes=4, seed=3),
+            SynthConfig(scenes=4, seed=1),
             ["scene-0061", "scene-0103", "scene-0301", "scene-0655"],
-            {"scene": 4, "sample": 162, "instance": 79, "sample_annotation": 1727},
-            {"mini_train": 27, "mini_val": 23, "train": 15, "train_val": 27, "val": 23},
-            id="trainval-4-scenes-seed-3",  # tests/test_nuscenes_convert.py's dataroot
+            {"scene": 4, "sample": 162, "instance": 81, "sample_annotation": 1562},
+            {"mini_train": 99, "mini_val": 27, "train": 52, "train_val": 62, "val": 27},
+            id="trainval-4-scenes-seed-1",  # tests/test_nuscenes_convert.py's dataroot
         ),
         pytest.param(
             SynthConfig(scenes=3, seed=5, version="v1.0-mini"),
             ["scene-0061", "scene-0103", "scene-0655"],
-            {"scene": 3, "sample": 120, "instance": 62, "sample_annotation": 1395},
-            {"mini_train": 70, "mini_val": 42, "train": 31, "train_val": 39, "val": 42},
+            {"scene": 3, "sample": 120, "instance": 62, "sample_annotation": 1436},
+            {"mini_train": 57, "mini_val": 43, "train": 27, "train_val": 30, "val": 43},
             id="mini-3-scenes-seed-5",  # tests/test_nuscenes_convert.py's mini dataroot
         ),
     ],
