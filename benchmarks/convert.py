@@ -256,9 +256,7 @@ def main() -> None:
     )
     parser.add_argument("--av2-scenarios", type=int, default=300)
     parser.add_argument("--repeats", type=int, default=2)
-    parser.add_argument(
-        "--before", type=Path, default=None, help="versions, av2: the old checkout"
-    )
+    parser.add_argument("--before", type=Path, default=None, help="versions, av2: the old checkout")
     add_trajdata_arguments(parser)  # the trajdata case: benchmarks/convert_trajdata.py
     args = parser.parse_args()
     if run_trajdata_entries(args):
