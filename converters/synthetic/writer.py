@@ -29,7 +29,7 @@ from converters.synthetic.names import (
     scene_priority,
 )
 from converters.synthetic.network import _Tokens
-from converters.synthetic.records import _scene_records, _static_tables
+from converters.synthetic.records import _scene_records, _sensor_records, _static_tables
 from converters.synthetic.road_map import build_map
 from converters.synthetic.scene import simulate_scene
 from converters.synthetic.stats import dataroot_stats
@@ -115,6 +115,7 @@ def write_dataroot_summary(
         "category": {r["name"]: r["token"] for r in static["category"]},
         "attribute": {r["name"]: r["token"] for r in static["attribute"]},
     }
+    cam_front = next(r["token"] for r in static["sensor"] if r["channel"] == "CAM_FRONT")
 
     # Logs: scenes of one location, in priority order, SCENES_PER_LOG to a log.
     log_of_scene: dict[int, int] = {}
@@ -162,7 +163,9 @@ def write_dataroot_summary(
     category_name = {r["token"]: r["name"] for r in static["category"]}
     per_category: dict[str, int] = {}
     scene_in_log: dict[int, int] = {}
-    with _table_streams(table_dir, ("scene", "sample", "instance", "sample_annotation")) as streams:
+    streamed = ("scene", "sample", "instance", "sample_annotation")
+    sensor_tables = ("calibrated_sensor", "ego_pose", "sample_data")
+    with _table_streams(table_dir, streamed + sensor_tables) as streams:
         order = sorted(range(len(names)), key=lambda p: names[p])
         for done, p in enumerate(order):
             rng = np.random.default_rng([config.seed, 1, p])
@@ -188,6 +191,13 @@ def write_dataroot_summary(
             streams["sample"].extend(samples)
             streams["instance"].extend(instances)
             streams["sample_annotation"].extend(annotations)
+            # after the scene's records: draws nothing from rng or the token streams
+            calibrated, poses, data = _sensor_records(
+                scene, samples, result, cam_front, logs[li]["logfile"]
+            )
+            streams["calibrated_sensor"].extend([calibrated])
+            streams["ego_pose"].extend(poses)
+            streams["sample_data"].extend(data)
             prediction[names[p]] = entries
             n_samples += len(samples)
             n_annotations += len(annotations)
@@ -204,9 +214,6 @@ def write_dataroot_summary(
         **static,
         "log": logs,
         "map": map_records,
-        "calibrated_sensor": [],
-        "ego_pose": [],
-        "sample_data": [],
     }
     for name, records in tables.items():
         atomic_write_bytes(
