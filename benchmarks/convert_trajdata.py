@@ -9,7 +9,8 @@ trajdata 1.4.0 (NVlabs, ``trajdata[nusc]``) runs from its own venv
 is never a trajbench dependency. Its nuScenes devkit (1.1.9) calls
 ``plt.style.use("seaborn-whitegrid")``, a style current matplotlib calls
 ``seaborn-v0_8-whitegrid``: the trajdata child process registers the old name as an
-alias before it imports trajdata (in that process only). See :func:`trajdata_case` for
+alias before it imports trajdata, and trajdata itself calls ``np.string_``, which numpy 2
+removed: that process also names ``np.bytes_`` so (both in that process only). See :func:`trajdata_case` for
 what is measured; writes ``benchmarks/results/convert-trajdata.json``.
 """
 
@@ -31,6 +32,8 @@ TRAJDATA_RESULTS = Path(__file__).resolve().parent / "results" / "convert-trajda
 TRAJDATA_BATCH = 64
 TRAJDATA_MINI_SCENES = 10  # every scene of v1.0-mini
 HISTORY_S, FUTURE_S, NEIGHBOUR_RADIUS_M = 2.0, 6.0, 50.0
+# every child process runs its numerical libraries on one thread
+ONE_THREAD = {"OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1"}
 
 
 def _own_peak_rss_mb() -> float:
@@ -55,8 +58,15 @@ def trajdata_main(dataroot: Path, cache: Path, workers: int, batch: int) -> None
     if "seaborn-whitegrid" not in mstyle.library:
         mstyle.library["seaborn-whitegrid"] = mstyle.library["seaborn-v0_8-whitegrid"]
         mstyle.available[:] = sorted(mstyle.library)
+    import numpy as np
+
+    if not hasattr(np, "string_"):  # trajdata 1.4.0 names np.string_, gone in numpy 2
+        np.string_ = np.bytes_  # type: ignore[attr-defined]
+    import torch
     from torch.utils.data import DataLoader
     from trajdata import AgentType, UnifiedDataset
+
+    torch.set_num_threads(1)
 
     start = time.perf_counter()
     cpu0 = time.process_time()
@@ -75,13 +85,14 @@ def trajdata_main(dataroot: Path, cache: Path, workers: int, batch: int) -> None
         verbose=False,
     )
     built = time.perf_counter() - start
+    built_cpu = time.process_time() - cpu0
     loader = DataLoader(
         dataset, batch_size=batch, shuffle=False, collate_fn=dataset.get_collate_fn(), num_workers=0
     )
     iterator = iter(loader)
     first = next(iterator)
     first_batch = time.perf_counter() - start
-    samples, t_iter = len(first.agent_name), time.perf_counter()
+    samples, t_iter, cpu_iter = len(first.agent_name), time.perf_counter(), time.process_time()
     for item in iterator:
         samples += len(item.agent_name)
     iterate = time.perf_counter() - t_iter
@@ -91,8 +102,10 @@ def trajdata_main(dataroot: Path, cache: Path, workers: int, batch: int) -> None
                 "samples": samples,
                 "dataset_len": len(dataset),
                 "cache_build_s": built,
+                "cache_build_cpu_s": built_cpu,
                 "first_batch_s": first_batch,
                 "pass_s": iterate + (first_batch - built),
+                "pass_cpu_s": time.process_time() - cpu_iter + (cpu_iter - cpu0 - built_cpu),
                 "cpu_s_in_process": time.process_time() - cpu0,
                 "peak_rss_mb": _own_peak_rss_mb(),
             }
@@ -103,10 +116,13 @@ def trajdata_main(dataroot: Path, cache: Path, workers: int, batch: int) -> None
 def trajbench_iterate_main(shards: Path, batch: int) -> None:
     """trajbench's side of the pass: every sample of every split through ``make_loader``
     (collated in this process, as trajdata's DataLoader with 0 workers). Prints one JSON line."""
+    import torch
+
     from trajbench.data import ShardDataset, make_loader
     from trajbench.schema.manifest import Manifest
 
-    start = time.perf_counter()
+    torch.set_num_threads(1)
+    start, cpu0 = time.perf_counter(), time.process_time()
     samples, first_batch = 0, None
     for split in Manifest.read(shards).split_names(shards):
         dataset = ShardDataset(shards, split)
@@ -121,6 +137,7 @@ def trajbench_iterate_main(shards: Path, batch: int) -> None:
                 "samples": samples,
                 "first_batch_s": first_batch,
                 "pass_s": total,
+                "pass_cpu_s": time.process_time() - cpu0,
                 "peak_rss_mb": _own_peak_rss_mb(),
             }
         )
@@ -131,8 +148,9 @@ def ensure_mini_dataroot(work: Path, seed: int) -> tuple[Path, dict[str, Any]]:
     """A realistic-density v1.0-mini synthetic dataroot (all 10 mini scenes) under ``work``."""
     root = work / f"synthetic-realistic-mini-seed{seed}"
     marker = root / "SYNTHETIC.json"
-    if marker.is_file():
-        summary = json.loads(marker.read_text())
+    sample_data = root / "v1.0-mini" / "sample_data.json"
+    if marker.is_file() and sample_data.is_file() and sample_data.stat().st_size > 3:
+        summary = json.loads(marker.read_text())  # (a dataroot without sensor records is rewritten)
         if summary.get("seed") == seed and summary.get("version") == "v1.0-mini":
             return root, summary
     if root.exists():
@@ -174,6 +192,7 @@ def trajdata_case(args: argparse.Namespace) -> None:
         if folder.exists():
             shutil.rmtree(folder)
     me = str(Path(__file__).resolve().with_name("convert.py"))
+    env = {**os.environ, **ONE_THREAD}
     convert = run_measured(
         [
             sys.executable,
@@ -190,11 +209,12 @@ def trajdata_case(args: argparse.Namespace) -> None:
             "--workers",
             str(w),
             "--no-progress",
-        ]
+        ],
+        env,
     )
     converted = sum(v["samples"] for v in json.loads(convert["stdout"])["splits"].values())
     ours_iter = run_measured(
-        [sys.executable, me, "--_trajbench-iterate", str(shards), "--workers", str(w)]
+        [sys.executable, me, "--_trajbench-iterate", str(shards), "--workers", str(w)], env
     )
     ours = json.loads(ours_iter["stdout"].strip().splitlines()[-1])
     theirs_run = run_measured(
@@ -207,7 +227,8 @@ def trajdata_case(args: argparse.Namespace) -> None:
             str(cache),
             "--workers",
             str(w),
-        ]
+        ],
+        env,
     )
     theirs = json.loads(theirs_run["stdout"].strip().splitlines()[-1])
 
@@ -218,6 +239,11 @@ def trajdata_case(args: argparse.Namespace) -> None:
     their_prep_rate = theirs["samples"] / their_prep_s / w
     ours_iter_rate = ours["samples"] / ours["pass_s"]
     their_iter_rate = theirs["samples"] / theirs["pass_s"]
+    # per CPU second: what one core does, whatever else shares the machine
+    ours_prep_cpu_rate = converted / convert["cpu_s"]
+    their_prep_cpu_rate = theirs["samples"] / theirs["cache_build_cpu_s"]
+    ours_iter_cpu_rate = ours["samples"] / ours["pass_cpu_s"]
+    their_iter_cpu_rate = theirs["samples"] / theirs["pass_cpu_s"]
     result = {
         "what": "trajbench against trajdata 1.4.0 on one synthetic realistic-density v1.0-mini "
         "dataroot, one run, same cores; rates are per sample (the two count samples differently)",
@@ -234,6 +260,8 @@ def trajdata_case(args: argparse.Namespace) -> None:
             "seed": args.seed,
         },
         "workers": w,
+        "threads_per_process": 1,
+        "nice": os.nice(0),
         "batch_size": batch,
         "sample_definitions": {
             "trajbench": "prediction_scenes.json entries (moving vehicles with 6 s of future; "
@@ -248,9 +276,12 @@ def trajdata_case(args: argparse.Namespace) -> None:
             "convert_cpu_s": convert["cpu_s"],
             "time_to_first_batch_s": ours_first_s,
             "convert_samples_per_s_per_core": ours_prep_rate,
+            "convert_samples_per_cpu_s": ours_prep_cpu_rate,
             "pass_s": ours["pass_s"],
             "pass_samples": ours["samples"],
             "pass_samples_per_s": ours_iter_rate,
+            "pass_cpu_s": ours["pass_cpu_s"],
+            "pass_samples_per_cpu_s": ours_iter_cpu_rate,
             "peak_rss_mb": {"convert": None, "pass": ours["peak_rss_mb"]},
             "peak_tree_pss_mb": {
                 "convert": convert["peak_tree_pss_mb"],
@@ -262,9 +293,13 @@ def trajdata_case(args: argparse.Namespace) -> None:
             "dataset_len": theirs["dataset_len"],
             "cache_build_s": their_prep_s,
             "time_to_first_batch_s": theirs["first_batch_s"],
+            "cache_build_cpu_s": theirs["cache_build_cpu_s"],
             "cache_samples_per_s_per_core": their_prep_rate,
+            "cache_samples_per_cpu_s": their_prep_cpu_rate,
             "pass_s": theirs["pass_s"],
             "pass_samples_per_s": their_iter_rate,
+            "pass_cpu_s": theirs["pass_cpu_s"],
+            "pass_samples_per_cpu_s": their_iter_cpu_rate,
             "peak_rss_mb": theirs["peak_rss_mb"],
             "peak_tree_pss_mb": theirs_run["peak_tree_pss_mb"],
             "wall_s_whole_process": theirs_run["wall_s"],
@@ -272,6 +307,8 @@ def trajdata_case(args: argparse.Namespace) -> None:
         "ratios": {
             "conversion_per_sample": ours_prep_rate / their_prep_rate,
             "iteration_per_sample": ours_iter_rate / their_iter_rate,
+            "conversion_per_sample_cpu": ours_prep_cpu_rate / their_prep_cpu_rate,
+            "iteration_per_sample_cpu": ours_iter_cpu_rate / their_iter_cpu_rate,
             "time_to_first_batch": theirs["first_batch_s"] / ours_first_s,
             "peak_tree_pss": theirs_run["peak_tree_pss_mb"]
             / max(convert["peak_tree_pss_mb"], ours_iter["peak_tree_pss_mb"]),
