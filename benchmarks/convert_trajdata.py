@@ -1,17 +1,19 @@
 """The trajdata case of ``benchmarks/convert.py`` (``--trajdata``): trajbench against trajdata.
 
-    python benchmarks/convert.py --trajdata              # 2 workers, seed 0
-    python benchmarks/convert.py --trajdata --workers 1
+    nice -n 5 python benchmarks/convert.py --trajdata --workers 1   # seed 0
+    python benchmarks/convert.py --trajdata                         # 2 workers
 
 trajdata 1.4.0 (NVlabs, ``trajdata[nusc]``) runs from its own venv
 (``--trajdata-python``, default /work/venvs/trajdata/bin/python: ``python3 -m venv``,
 ``pip install torch==2.13.0`` first, then ``pip install "trajdata[nusc]==1.4.0"``); it
-is never a trajbench dependency. Its nuScenes devkit (1.1.9) calls
-``plt.style.use("seaborn-whitegrid")``, a style current matplotlib calls
-``seaborn-v0_8-whitegrid``: the trajdata child process registers the old name as an
-alias before it imports trajdata, and trajdata itself calls ``np.string_``, which numpy 2
-removed: that process also names ``np.bytes_`` so (both in that process only). See :func:`trajdata_case` for
-what is measured; writes ``benchmarks/results/convert-trajdata.json``.
+is never a trajbench dependency. Two shims, in the trajdata child process only, before
+it imports trajdata: its nuScenes devkit (1.1.9) calls
+``plt.style.use("seaborn-whitegrid")``, a style current matplotlib names
+``seaborn-v0_8-whitegrid``, so the old name is registered as an alias; and trajdata
+calls ``np.string_``, which numpy 2 removed, so ``np.bytes_`` is bound to that name.
+Every child process runs its numerical libraries on one thread (:data:`ONE_THREAD`,
+``torch.set_num_threads(1)``). See :func:`trajdata_case` for what is measured; writes
+``benchmarks/results/convert-trajdata.json``.
 """
 
 from __future__ import annotations
