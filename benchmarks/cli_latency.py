@@ -1,16 +1,21 @@
-"""Latency of the short commands: ``trajbench evaluate`` of a tiny run and
-``trajbench params --preset tiny``, against the fixed cost of their imports.
+"""Latency of the short commands: ``trajbench evaluate`` of a tiny run,
+``trajbench params --preset tiny``, ``--help`` and ``--version``, against the fixed cost
+of their imports.
 
-    python benchmarks/cli_latency.py --run RUN --split val [--compare-with /work/main]
+    python benchmarks/cli_latency.py --run RUN --shards SHARDS --split val \
+        [--compare-with /work/main]
 
 Each command runs ``--repeats`` times as a fresh ``python -m trajbench`` subprocess
 (what a user waits for), alternating with the references measured in the same run:
 ``python -c "import torch"`` and ``python -c "import torch, transformers.modeling_utils"``
-(the imports every Traj-LLM model needs; the tiny preset's MiniLM backbone is a
-transformers BertModel). ``--compare-with DIR`` also times the same commands with
-``PYTHONPATH=DIR`` (another checkout: the code before a change), so before and after
-share the machine's load. The median of each is reported, and its ratio to the
-import reference. Writes ``benchmarks/results/cli-latency.json``.
+(what loading the MiniLM backbone of the tiny preset imports: it is a transformers
+BertModel). ``--compare-with DIR`` also times the same commands with ``PYTHONPATH=DIR``
+(another checkout: the code before a change), so before and after share the machine's
+load. Two clocks per subprocess: wall seconds, and CPU seconds (user + sys of the child,
+from ``resource.getrusage(RUSAGE_CHILDREN)``), which a loaded machine inflates much less.
+The median of each is reported, with its ratio to the median of the same clock of
+``import torch``. ``evaluate`` writes into RUN, so pass a copy. Writes
+``benchmarks/results/cli-latency.json``.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import statistics
 import subprocess
 import sys
@@ -28,17 +34,25 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _wall(command: list[str], pythonpath: Path) -> float:
+def _cpu_of_children() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def _timed(command: list[str], pythonpath: Path) -> tuple[float, float]:
+    """(wall seconds, CPU seconds) of one subprocess."""
     env = {**os.environ, "PYTHONPATH": str(pythonpath), "HF_HUB_OFFLINE": "1"}
     env["TRANSFORMERS_OFFLINE"] = "1"
+    cpu = _cpu_of_children()
     started = time.perf_counter()
     subprocess.run(command, check=True, env=env, capture_output=True, cwd=ROOT)
-    return time.perf_counter() - started
+    return time.perf_counter() - started, _cpu_of_children() - cpu
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--run", type=Path, required=True, help="A finished tiny run.")
+    parser.add_argument("--run", type=Path, required=True, help="A finished tiny run (a copy).")
+    parser.add_argument("--shards", type=Path, default=None, help="Its shards (default: its own).")
     parser.add_argument("--split", default="val")
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--compare-with", type=Path, default=None)
@@ -59,26 +73,34 @@ def main() -> None:
             args.split,
             "--threads",
             "1",
+            *(["--shards", str(args.shards)] if args.shards else []),
         ],  # fmt: skip
         "params --preset tiny": [python, "-m", "trajbench", "params", "--preset", "tiny"],
+        "--help": [python, "-m", "trajbench", "--help"],
+        "--version": [python, "-m", "trajbench", "--version"],
     }
     trees = {"this checkout": ROOT}
     if args.compare_with is not None:
         trees["compared checkout"] = args.compare_with.resolve()
     load_start = os.getloadavg()
-    samples: dict[str, list[float]] = {}
+    wall: dict[str, list[float]] = {}
+    cpu: dict[str, list[float]] = {}
     for _ in range(args.repeats):
         for name, command in commands.items():
             for tree, path in trees.items():
                 if name.startswith("import") and tree != "this checkout":
                     continue
                 key = name if name.startswith("import") else f"{name} ({tree})"
-                samples.setdefault(key, []).append(_wall(command, path))
-    medians = {key: statistics.median(values) for key, values in samples.items()}
-    reference = medians["import torch + transformers"]
+                seconds, cpu_seconds = _timed(command, path)
+                wall.setdefault(key, []).append(seconds)
+                cpu.setdefault(key, []).append(cpu_seconds)
+    medians = {key: statistics.median(values) for key, values in wall.items()}
+    cpu_medians = {key: statistics.median(values) for key, values in cpu.items()}
+    reference, cpu_reference = medians["import torch"], cpu_medians["import torch"]
     results = {
-        "what": "wall seconds of a fresh `python -m trajbench ...` subprocess, median of "
-        f"{args.repeats}; ratio = median / median of `import torch, transformers.modeling_utils`",
+        "what": "wall and CPU (user + sys) seconds of a fresh `python -m trajbench ...` "
+        f"subprocess, median of {args.repeats}; ratio = median / median of the same clock "
+        "of `python -c 'import torch'` in the same run",
         "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
         "machine": {
             "platform": platform.platform(),
@@ -89,14 +111,21 @@ def main() -> None:
         "run": str(args.run),
         "split": args.split,
         "trees": {k: str(v) for k, v in trees.items()},
-        "seconds": samples,
-        "median_seconds": medians,
-        "ratio_to_import_reference": {k: v / reference for k, v in medians.items()},
+        "shards": None if args.shards is None else str(args.shards),
+        "wall_seconds": wall,
+        "cpu_seconds": cpu,
+        "median_wall_seconds": medians,
+        "median_cpu_seconds": cpu_medians,
+        "wall_ratio_to_import_torch": {k: v / reference for k, v in medians.items()},
+        "cpu_ratio_to_import_torch": {k: v / cpu_reference for k, v in cpu_medians.items()},
     }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(results, indent=2) + "\n")
     for key, value in medians.items():
-        print(f"{key:45s} {value:6.2f} s  ({value / reference:.2f} x import reference)")
+        print(
+            f"{key:42s} wall {value:6.2f} s ({value / reference:4.2f} x)  "
+            f"CPU {cpu_medians[key]:6.2f} s ({cpu_medians[key] / cpu_reference:4.2f} x import torch)"
+        )
 
 
 if __name__ == "__main__":

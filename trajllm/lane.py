@@ -21,7 +21,10 @@ fused ``mamba_ssm`` kernel when importable. The two scans agree to float round-o
 :meth:`LaneAwareModule.set_scan_kernel` forces one (``mambapy`` / ``mamba_ssm``; the
 tests compare them on the same weights). The scan is never traced by ``torch.compile``
 (``--compile``): its S-step loop would specialise on S and recompile for every lane
-count, so it runs eager between the compiled graphs.
+count, so it runs eager between the compiled graphs. :func:`keep_scan_eager` marks it so
+(``torch.compiler.disable``); ``compile_model`` calls it before compiling. It is not done
+at import: ``torch.compiler.disable`` imports ``torch._dynamo``, seconds of CPU that
+building or evaluating a model in eager mode never needs.
 
 Sequence and step conditioning (design choice, see ``TrajLLMConfig.lane_scan``):
 
@@ -126,7 +129,6 @@ class SequentialScanMambaBlock(MambaBlock):  # type: ignore[misc]
 
     parallel_scan = False
 
-    @torch.compiler.disable  # type: ignore[misc]  # eager under torch.compile (module doc)
     def selective_scan(
         self,
         x: torch.Tensor,
@@ -145,6 +147,16 @@ class SequentialScanMambaBlock(MambaBlock):  # type: ignore[misc]
         drive = delta.unsqueeze(-1) * B.unsqueeze(2) * x.unsqueeze(-1)  # [M, S, ED, N]
         hs = linear_recurrence(decay, drive)
         return (hs @ C.unsqueeze(-1)).squeeze(3) + D * x
+
+
+def keep_scan_eager() -> None:
+    """Make :meth:`SequentialScanMambaBlock.selective_scan` run eager under
+    ``torch.compile`` (``torch.compiler.disable``, module doc); calling it again is a no-op."""
+    scan = SequentialScanMambaBlock.__dict__["selective_scan"]
+    if not getattr(scan, "_trajllm_eager", False):
+        eager = torch.compiler.disable(scan)
+        eager._trajllm_eager = True
+        SequentialScanMambaBlock.selective_scan = eager  # type: ignore[method-assign]
 
 
 def _dropout(module: nn.Module, x: torch.Tensor, full_length: int | None) -> torch.Tensor:

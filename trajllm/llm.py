@@ -165,8 +165,8 @@ def gpt2_source(config: TrajLLMConfig) -> str:
 
 @functools.lru_cache(maxsize=4)
 def load_pretrained(kind: str, source: str) -> nn.Module:
-    """Load once per process (the result is deep-copied by :func:`load_backbone`)."""
-    from transformers import BertModel, GPT2Model
+    """Load once per process (the result is deep-copied by :func:`load_backbone`). Only
+    the one model class asked for is imported from ``transformers``."""
     from transformers.utils import logging as hf_logging
 
     os.environ.setdefault("HF_HUB_OFFLINE", "1")
@@ -174,10 +174,14 @@ def load_pretrained(kind: str, source: str) -> nn.Module:
     hf_logging.set_verbosity_error()  # the "unexpected pooler keys" load report is expected
     hf_logging.disable_progress_bar()
     if kind == "minilm":
+        from transformers import BertModel
+
         model: nn.Module = BertModel.from_pretrained(
             source, local_files_only=True, add_pooling_layer=False
         )
         return model
+    from transformers import GPT2Model
+
     try:
         model = GPT2Model.from_pretrained(source, local_files_only=True)
     except (OSError, ValueError) as error:

@@ -1,14 +1,17 @@
 """The `trajbench` command line: thin commands that wire the library together.
 
 Each command lives in its own module under :mod:`trajbench.cli.commands` and registers
-itself with :func:`register`; this file only assembles them and turns a
+itself with :func:`register`; this file only assembles them (at startup, only the
+module of the command that runs: :func:`commands_needed`) and turns a
 :class:`~trajbench.core.errors.TrajbenchError` into a one-line message and exit code 2.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib
 import sys
+from collections.abc import Sequence
 from importlib import metadata
 from typing import Any
 
@@ -35,17 +38,6 @@ COMMAND_MODULES = (
     "curves",
     "regress",
     "demo",
-)
-
-_app = typer.Typer(
-    name="trajbench",
-    help="Trajectory prediction toolkit and benchmark harness around Traj-LLM.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-    # plain click help: wraps at the terminal's width with the flags in full, and the
-    # metavars click derives (INTEGER, PATH, TEXT) instead of type tags
-    rich_markup_mode=None,
 )
 
 # one example per command, shown under its --help (the data paths are the README's)
@@ -84,23 +76,67 @@ def _show_version(value: bool) -> None:
         raise typer.Exit()
 
 
-@_app.callback()
-def _main(
-    version: bool = typer.Option(
-        False,
-        "--version",
-        help="Print trajbench's version and exit.",
-        callback=_show_version,
-        is_eager=True,
-    ),
-) -> None:
-    """Trajectory prediction toolkit and benchmark harness around Traj-LLM.
+def _new_app() -> typer.Typer:
+    """The app with its --version and help, and no command yet."""
+    new = typer.Typer(
+        name="trajbench",
+        help="Trajectory prediction toolkit and benchmark harness around Traj-LLM.",
+        no_args_is_help=True,
+        add_completion=False,
+        pretty_exceptions_enable=False,
+        # plain click help: wraps at the terminal's width with the flags in full, and the
+        # metavars click derives (INTEGER, PATH, TEXT) instead of type tags
+        rich_markup_mode=None,
+    )
 
-    Every command has --help with an example; docs/cli.md describes them all."""
+    @new.callback()
+    def _main(
+        version: bool = typer.Option(
+            False,
+            "--version",
+            help="Print trajbench's version and exit.",
+            callback=_show_version,
+            is_eager=True,
+        ),
+    ) -> None:
+        """Trajectory prediction toolkit and benchmark harness around Traj-LLM.
+
+        Every command has --help with an example; docs/cli.md describes them all."""
+
+    return new
 
 
-for _name in COMMAND_MODULES:
-    importlib.import_module(f"trajbench.cli.commands.{_name}").register(_app)
+def build_app(names: Sequence[str] = COMMAND_MODULES) -> typer.Typer:
+    """The app with the commands ``names`` (modules of :mod:`trajbench.cli.commands`),
+    each imported and registered here."""
+    new = _new_app()
+    for name in names:
+        importlib.import_module(f"trajbench.cli.commands.{name}").register(new)
+    return new
+
+
+@functools.cache
+def full_app() -> typer.Typer:
+    """The app with every command (built once; ``trajbench.cli._app``)."""
+    return build_app()
+
+
+def __getattr__(name: str) -> Any:
+    if name == "_app":  # the whole app, built on first use rather than at import
+        return full_app()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def commands_needed(argv: Sequence[str]) -> tuple[str, ...]:
+    """The command modules a command line needs: the command it names (its first word
+    that is not an option) alone, none for ``--version`` alone, and otherwise every one
+    (the top-level help lists them all; an unknown name gets click's own error)."""
+    words = [arg for arg in argv if not arg.startswith("-")]
+    if words and words[0] in COMMAND_MODULES:
+        return (words[0],)
+    if not words and "--version" in argv and not {"--help", "-h"} & set(argv):
+        return ()
+    return COMMAND_MODULES
 
 
 def _no_type(ctx: Any) -> None:
@@ -123,9 +159,11 @@ def _tidy(command: Any) -> Any:
     return command
 
 
-def command() -> Any:
-    """The whole CLI as one click command (the typer app, tidied; typer's own click)."""
-    return _tidy(typer.main.get_command(_app))
+def command(names: Sequence[str] | None = None) -> Any:
+    """The CLI as one click command (the typer app, tidied; typer's own click): every
+    command, or only ``names``."""
+    chosen = full_app() if names is None else build_app(names)
+    return _tidy(typer.main.get_command(chosen))
 
 
 def print_error(message: str) -> None:
@@ -154,8 +192,9 @@ def app() -> None:
     that is a file, a read-only folder, a full disk or a file-size limit) prints one
     line and exits with code 2.
     """
-    try:
-        command()(prog_name="trajbench")
+    needed = commands_needed(sys.argv[1:])
+    try:  # only the command that runs is imported (its imports are its own cost)
+        command(None if needed == COMMAND_MODULES else needed)(prog_name="trajbench")
     except TrajbenchError as error:
         print_error(str(error))
         sys.exit(2)

@@ -38,13 +38,16 @@ def register(app: typer.Typer) -> None:
             None, "--baseline", help="Evaluate this registered baseline instead of a run."
         ),
         out: Path | None = typer.Option(
-            None, "--out", help="With --baseline: folder for its predictions and metrics."
+            None,
+            "--out",
+            help="Folder for the predictions and metrics (default: RUN; with --baseline: "
+            "required).",
         ),
         k: int = typer.Option(5, "--k", help="With --baseline: modes (AV2: 6)."),
     ) -> None:
-        """Write RUN/predictions_<split>_<checkpoint>.parquet,
-        RUN/per_sample_<split>_<checkpoint>.parquet and RUN/metrics_<split>_<checkpoint>.json
-        (checkpoint: best, last, or the checkpoint file's stem), so the evaluations of two
+        """Write predictions_<split>_<checkpoint>.parquet,
+        per_sample_<split>_<checkpoint>.parquet and metrics_<split>_<checkpoint>.json in RUN
+        (or --out) (checkpoint: best, last, or the checkpoint file's stem), so the evaluations of two
         checkpoints never replace each other; print the checkpoint and its step, the
         metrics (k = 1 and K), the off-road rate and the ground truth's own off-road rate
         per location (the off-road floor).
@@ -69,14 +72,16 @@ def register(app: typer.Typer) -> None:
             checkpoint=checkpoint,
             device=device,
             threads=threads,
+            out_dir=out,
             per_checkpoint=True,
         )
         provenance = result.get("provenance", {})
         step = provenance.get("checkpoint_step", provenance.get("checkpoint_epoch"))
         unit = "step" if "checkpoint_step" in provenance else "epoch"
         suffix = checkpoint_suffix(checkpoint)
+        where = run if out is None else out
         Console(stderr=True).print(
-            f"{run}: checkpoint {checkpoint} ({unit} {step}) on {split}, "
+            f"{where}: checkpoint {checkpoint} ({unit} {step}) on {split}, "
             f"{result.get('num_samples')} samples -> metrics_{split}{suffix}.json, "
             f"predictions_{split}{suffix}.parquet, per_sample_{split}{suffix}.parquet",
             highlight=False,

@@ -1,10 +1,10 @@
 """`trajbench params`: trainable / total parameters of every Traj-LLM variant.
 
-Builds the architecture only (no data, no training) and compares with the paper's
-Table III (7.72M full, 5.01M w/o Lane, 1.69M w/o LLM). For ``--backbone gpt2``
-without local weights the GPT-2 small architecture is built with random init purely
-to count (labelled so); nothing is ever downloaded. Parameter counts do not depend on
-weight values.
+Builds the architecture only (no data, no training, no backbone weights: the frozen
+backbone is counted from its config.json, :mod:`.params_count`) and compares with the
+paper's Table III (7.72M full, 5.01M w/o Lane, 1.69M w/o LLM). For ``--backbone gpt2``
+without local weights the GPT-2 small architecture is counted instead (labelled so);
+nothing is ever downloaded. Parameter counts do not depend on weight values.
 """
 
 from __future__ import annotations
@@ -43,22 +43,17 @@ def module_breakdown(model: Any) -> dict[str, int]:
 def count_variants(config: TrajLLMConfig) -> tuple[list[dict[str, Any]], str]:
     """One row per variant: trainable, total, per-module trainable; and the backbone label.
 
-    A ``gpt2`` backbone without local weights is replaced by the GPT-2 small
-    architecture with random weights (labelled "counting only").
+    The backbone is counted from its config.json (:mod:`.params_count`: no weights, no
+    ``transformers``). A ``gpt2`` backbone whose files are not on this machine is
+    replaced by the GPT-2 small architecture (labelled "counting only").
     """
+    from trajbench.cli.commands.params_count import backbone_config, counting_model
     from trajllm.config import VARIANTS, with_variant
-    from trajllm.llm import gpt2_source, load_pretrained
-    from trajllm.model import (
-        backbone_label,
-        build_model,
-        count_parameters,
-        count_trainable_parameters,
-    )
+    from trajllm.model import backbone_label, count_parameters, count_trainable_parameters
 
     label_note = ""
     try:
-        if config.backbone == "gpt2":
-            load_pretrained("gpt2", gpt2_source(config))
+        backbone_config(config)
     except WeightsUnavailableError:
         if config.backbone_path:
             raise  # an explicit path that holds no weights is the user's error to see
@@ -69,11 +64,11 @@ def count_variants(config: TrajLLMConfig) -> tuple[list[dict[str, Any]], str]:
             random_gpt2_width=768,
             random_gpt2_heads=12,
         )
-        label_note = " - GPT-2 weights not on this machine: GPT-2 small architecture, random init, counting only"
+        label_note = " - GPT-2 weights not on this machine: GPT-2 small architecture, counting only"
     rows = []
     for variant in VARIANTS:
         cfg = with_variant(config, variant)
-        model = build_model(cfg)
+        model = counting_model(cfg)
         rows.append(
             {
                 "variant": variant,

@@ -162,7 +162,10 @@ def compile_model(model: nn.Module, device: torch.device, **overrides: Any) -> N
     they were (no ``_orig_mod.`` prefix), so checkpoints are interchangeable with eager
     runs. Compilation itself happens at the first forward of each kind (training,
     evaluation); its errors are turned into ConfigErrors by :func:`compile_errors`."""
+    from trajllm.lane import keep_scan_eager
+
     check_compiler(device)
+    keep_scan_eager()  # the lane scan stays eager (trajllm.lane's module doc)
     settings = {**COMPILE_SETTINGS, **overrides}
     if isinstance(settings.get("options"), dict):
         settings["options"] = dict(settings["options"])  # torch.compile pops from it
