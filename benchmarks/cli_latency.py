@@ -49,6 +49,45 @@ def _timed(command: list[str], pythonpath: Path) -> tuple[float, float]:
     return time.perf_counter() - started, _cpu_of_children() - cpu
 
 
+def _write(
+    args: argparse.Namespace,
+    trees: dict[str, Path],
+    wall: dict[str, list[float]],
+    cpu: dict[str, list[float]],
+    rounds: int,
+    load_start: tuple[float, float, float],
+) -> tuple[dict[str, float], dict[str, float]]:
+    """Write the results JSON of the rounds so far; returns the wall and CPU medians."""
+    medians = {key: statistics.median(values) for key, values in wall.items()}
+    cpu_medians = {key: statistics.median(values) for key, values in cpu.items()}
+    reference, cpu_reference = medians["import torch"], cpu_medians["import torch"]
+    results = {
+        "what": "wall and CPU (user + sys) seconds of a fresh `python -m trajbench ...` "
+        f"subprocess, median of {rounds} rounds; ratio = median / median of the same clock "
+        "of `python -c 'import torch'` in the same run",
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "load_average_start": load_start,
+            "load_average_end": os.getloadavg(),
+        },  # fmt: skip
+        "run": str(args.run),
+        "split": args.split,
+        "trees": {k: str(v) for k, v in trees.items()},
+        "shards": None if args.shards is None else str(args.shards),
+        "wall_seconds": wall,
+        "cpu_seconds": cpu,
+        "median_wall_seconds": medians,
+        "median_cpu_seconds": cpu_medians,
+        "wall_ratio_to_import_torch": {k: v / reference for k, v in medians.items()},
+        "cpu_ratio_to_import_torch": {k: v / cpu_reference for k, v in cpu_medians.items()},
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(results, indent=2) + "\n")
+    return medians, cpu_medians
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--run", type=Path, required=True, help="A finished tiny run (a copy).")
@@ -85,7 +124,7 @@ def main() -> None:
     load_start = os.getloadavg()
     wall: dict[str, list[float]] = {}
     cpu: dict[str, list[float]] = {}
-    for _ in range(args.repeats):
+    for done in range(1, args.repeats + 1):
         for name, command in commands.items():
             for tree, path in trees.items():
                 if name.startswith("import") and tree != "this checkout":
@@ -94,33 +133,9 @@ def main() -> None:
                 seconds, cpu_seconds = _timed(command, path)
                 wall.setdefault(key, []).append(seconds)
                 cpu.setdefault(key, []).append(cpu_seconds)
-    medians = {key: statistics.median(values) for key, values in wall.items()}
-    cpu_medians = {key: statistics.median(values) for key, values in cpu.items()}
+        # written after every round, so a run stopped early keeps its finished rounds
+        medians, cpu_medians = _write(args, trees, wall, cpu, done, load_start)
     reference, cpu_reference = medians["import torch"], cpu_medians["import torch"]
-    results = {
-        "what": "wall and CPU (user + sys) seconds of a fresh `python -m trajbench ...` "
-        f"subprocess, median of {args.repeats}; ratio = median / median of the same clock "
-        "of `python -c 'import torch'` in the same run",
-        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
-        "machine": {
-            "platform": platform.platform(),
-            "cpus": os.cpu_count(),
-            "load_average_start": load_start,
-            "load_average_end": os.getloadavg(),
-        },  # fmt: skip
-        "run": str(args.run),
-        "split": args.split,
-        "trees": {k: str(v) for k, v in trees.items()},
-        "shards": None if args.shards is None else str(args.shards),
-        "wall_seconds": wall,
-        "cpu_seconds": cpu,
-        "median_wall_seconds": medians,
-        "median_cpu_seconds": cpu_medians,
-        "wall_ratio_to_import_torch": {k: v / reference for k, v in medians.items()},
-        "cpu_ratio_to_import_torch": {k: v / cpu_reference for k, v in cpu_medians.items()},
-    }
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(results, indent=2) + "\n")
     for key, value in medians.items():
         print(
             f"{key:42s} wall {value:6.2f} s ({value / reference:4.2f} x)  "
