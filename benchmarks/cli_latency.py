@@ -45,7 +45,8 @@ def _timed(command: list[str], pythonpath: Path) -> tuple[float, float]:
     env["TRANSFORMERS_OFFLINE"] = "1"
     cpu = _cpu_of_children()
     started = time.perf_counter()
-    subprocess.run(command, check=True, env=env, capture_output=True, cwd=ROOT)
+    # run from the tree itself: ``python -m`` puts the working directory ahead of PYTHONPATH
+    subprocess.run(command, check=True, env=env, capture_output=True, cwd=pythonpath)
     return time.perf_counter() - started, _cpu_of_children() - cpu
 
 
