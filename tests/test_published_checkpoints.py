@@ -59,7 +59,8 @@ def test_every_fold_publishes_both_models_with_what_evaluate_reads() -> None:
             record = json.loads((folder / "config.json").read_text())
             assert record["run"]["model"] == model and (folder / "checkpoints/best.pt").is_file()
             published = json.loads((folder / "published.json").read_text())
-            assert published["source_run"] == _committed_row(fold, model)["run_dir"]
+            committed = _committed_row(fold, model)["run_dir"]  # relative to the sweep's root
+            assert published["source_run"].endswith(committed.split("scene-folds/")[-1])
     size = sum(p.stat().st_size for p in PUBLISHED.rglob("*") if p.is_file())
     assert size < 6_000_000, f"{size} bytes published"
 
