@@ -21,9 +21,9 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any
 
-from baselines.lane_following import LaneFollowing, LaneFollowingConfig
-from baselines.learned import LSTMEncoderDecoder, build_learned_baseline
-from baselines.physics import ConstantVelocity, ConstantVelocityHeading, PhysicsOracle
+from trajbench.baselines.lane_following import LaneFollowing, LaneFollowingConfig
+from trajbench.baselines.learned import LSTMEncoderDecoder, build_learned_baseline
+from trajbench.baselines.physics import ConstantVelocity, ConstantVelocityHeading, PhysicsOracle
 from trajbench.core.errors import ConfigError
 from trajbench.core.plugins import load_factory
 

@@ -1,7 +1,7 @@
 """Lane following: drive along the nearby lane centrelines at the current speed.
 
 Definition, per sample, in the batch's agent frame (current position p0, heading +y,
-speed v = ||p0 - p1|| / dt as in :mod:`baselines.physics`):
+speed v = ||p0 - p1|| / dt as in :mod:`trajbench.baselines.physics`):
 
 1. **Segments.** The batch's lane segments ``lane_points`` [L, P, 2] with their point
    masks (valid points first, in driving direction). Segments with fewer than two valid
@@ -40,7 +40,7 @@ speed v = ||p0 - p1|| / dt as in :mod:`baselines.physics`):
    the more common outcome). Modes closer than ``min_separation`` to a better-scored
    mode at every step are dropped as duplicates. The best ``num_modes`` are kept.
 7. **Padding.** When fewer than ``num_modes`` lane modes exist, the remaining modes are
-   the constant-velocity trajectory (:class:`baselines.physics.ConstantVelocity`), each
+   the constant-velocity trajectory (:class:`trajbench.baselines.physics.ConstantVelocity`), each
    with score ``cv_score``. A sample with no candidate lane therefore gets only
    constant-velocity modes: that is part of this baseline's definition, and
    :meth:`LaneFollowing.lane_mode_counts` reports how many lane modes each sample got.
@@ -56,7 +56,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from baselines.physics import DT, HEADING, batch_kinematics, constant_velocity
+from trajbench.baselines.physics import DT, HEADING, batch_kinematics, constant_velocity
 from trajbench.core.errors import ConfigError
 from trajbench.core.geometry import polyline_length, project_point_to_polylines, wrap_angle
 from trajbench.data import Batch

@@ -4,7 +4,7 @@
     python benchmarks/convert.py --scenes 30        # smaller
     python benchmarks/convert.py --density light --reference-samples 1000
 
-1. A synthetic nuScenes-format dataroot (``converters.synthetic``, the official scene
+1. A synthetic nuScenes-format dataroot (``trajbench.converters.synthetic``, the official scene
    names; ``--scenes 850`` = every train and val scene; ``--density realistic`` (the
    default) = real trainval's ~35 annotations per keyframe on city maps covering the
    real canvases) is generated once under ``--work`` and reused while its
@@ -158,7 +158,7 @@ def ensure_dataroot(
             return root, summary, None
     if root.exists():
         shutil.rmtree(root)
-    from converters.synthetic import density_config, write_dataroot
+    from trajbench.converters.synthetic import density_config, write_dataroot
 
     start = time.perf_counter()
     write_dataroot(root, density_config(density, scenes=scenes, seed=seed))

@@ -4,7 +4,7 @@ the ``av2`` package's bare load of the same scenarios, and its memory at two siz
     python benchmarks/convert.py --case av2 [--av2-scenarios 300] [--repeats 2]
 
 1. ``trajbench synth --format av2`` datasets of ``--av2-scenarios`` train scenarios and of
-   a quarter as many (``converters.av2.synthetic``, reused under ``--work`` while their
+   a quarter as many (``trajbench.converters.av2.synthetic``, reused under ``--work`` while their
    ``SYNTHETIC.json`` matches).
 2. Interleaved, ``--repeats`` times on the large dataset, each in a fresh subprocess of
    one process (so every rate is per core):
@@ -48,7 +48,7 @@ from convert import run_measured  # benchmarks/ is the script's folder
 def ensure_av2_dataset(work: Path, scenarios: int, seed: int) -> tuple[Path, float | None]:
     """The synthetic AV2 dataset of ``scenarios`` train scenarios under ``work``; the
     seconds it took to write (None: reused)."""
-    from converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
+    from trajbench.converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
 
     root = work / f"av2-{scenarios}-seed{seed}"
     marker = root / "SYNTHETIC.json"
@@ -167,7 +167,7 @@ def av2_case(
         "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
         "load_average_run": {"start": load_start, "end": os.getloadavg()},
         "dataset": {
-            "generator": "trajbench synth --format av2 (converters.av2.synthetic)",
+            "generator": "trajbench synth --format av2 (trajbench.converters.av2.synthetic)",
             "scenarios": n,
             "small_scenarios": max(1, scenarios // 4),
             "seed": seed,

@@ -157,7 +157,7 @@ def ensure_mini_dataroot(work: Path, seed: int) -> tuple[Path, dict[str, Any]]:
             return root, summary
     if root.exists():
         shutil.rmtree(root)
-    from converters.synthetic import density_config, write_dataroot
+    from trajbench.converters.synthetic import density_config, write_dataroot
 
     config = density_config(
         "realistic", scenes=TRAJDATA_MINI_SCENES, seed=seed, version="v1.0-mini"

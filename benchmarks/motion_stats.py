@@ -11,7 +11,7 @@ and largest relative difference). ``--bootstrap N`` resamples the real scenes N 
 percentiles of the resampled figures' relative difference from the real ones: how much
 the real figures themselves move with the choice of scenes.
 
-Both sides go through the same code (:func:`converters.synthetic.motion.shard_motion_stats`
+Both sides go through the same code (:func:`trajbench.converters.synthetic.motion.shard_motion_stats`
 on converted shards): the eight real nuScenes-mini scenes in ``../shared/data``
 (ScenarioNet pickles, converted as ``trajbench convert --source scenarionet``) and a
 default ``trajbench synth`` dataroot (6 scenes, light density, converted as
@@ -36,11 +36,11 @@ from typing import Any
 
 import numpy as np
 
-from converters.common import ConvertConfig
-from converters.nuscenes import convert_nuscenes
-from converters.scenarionet import convert_scenarionet
-from converters.synthetic import SynthConfig, write_dataroot
-from converters.synthetic.motion import (
+from trajbench.converters.common import ConvertConfig
+from trajbench.converters.nuscenes import convert_nuscenes
+from trajbench.converters.scenarionet import convert_scenarionet
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
+from trajbench.converters.synthetic.motion import (
     REAL_MOTION_FILE,
     REL_TOLERANCE,
     compare_motion,
@@ -153,7 +153,7 @@ def main() -> None:
     synthetic = {seed: motion_of_rows(r) for seed, r in seed_rows.items()}
     result: dict[str, Any] = {
         "what": "motion statistics of converted shards, default `trajbench synth` dataroots "
-        "against the 8 real nuScenes-mini scenes (converters.synthetic.motion)",
+        "against the 8 real nuScenes-mini scenes (trajbench.converters.synthetic.motion)",
         "command": "python benchmarks/motion_stats.py --seeds "
         + " ".join(str(s) for s in args.seeds)
         + (f" --bootstrap {args.bootstrap}" if args.bootstrap else ""),

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 import shapely
 
-from converters.common import COORDINATE_LIMIT, LaneInput, check_coordinates
+from trajbench.converters.common import COORDINATE_LIMIT, LaneInput, check_coordinates
 from trajbench.core.errors import DataError
 from trajbench.core.io import check_file_name, parse_json_text, printable, read_regular_bytes
 

@@ -2,7 +2,7 @@
 
 This folder is a package only so that an installed trajbench (``pip install .``, not
 editable) ships the files its commands read, as package data located with
-:func:`leaderboards.data_dir`:
+:func:`trajbench.leaderboards.data_dir`:
 
 - ``published/*.json``: the paper's tables (the "paper" columns of ``ablate``/``fewshot``);
 - ``regression.json``: the baseline ``trajbench regress`` checks.

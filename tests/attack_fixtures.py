@@ -20,10 +20,10 @@ from typing import Any
 
 import pytest
 
-from converters.scenarionet.export import nuscenes_dataroot_to_scenarionet
-from converters.scenarionet.unpickler import load_pickle
-from converters.synthetic import SynthConfig, write_dataroot
 from trajbench.cli import app
+from trajbench.converters.scenarionet.export import nuscenes_dataroot_to_scenarionet
+from trajbench.converters.scenarionet.unpickler import load_pickle
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
 
 VERSION = "v1.0-trainval"
 FIRST_SCENE = f"sd_nuscenes_{VERSION}_scene-0061.pkl"

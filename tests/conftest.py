@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from converters.synthetic import SynthConfig, write_dataroot
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
 
 # Tiny models on a 2-core machine: one intra-op thread is faster and deterministic.
 torch.set_num_threads(1)

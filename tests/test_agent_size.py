@@ -19,10 +19,10 @@ import numpy as np
 import pytest
 from scenarionet_fixtures import nuscenes_like, write_scenarios
 
-from converters.common import ConvertConfig
-from converters.nuscenes import convert_nuscenes
-from converters.scenarionet import convert_scenarionet, load_pickle
 from trajbench import schema
+from trajbench.converters.common import ConvertConfig
+from trajbench.converters.nuscenes import convert_nuscenes
+from trajbench.converters.scenarionet import convert_scenarionet, load_pickle
 from trajbench.core.errors import DataError
 
 REAL_SCENES = ("scene-0061", "scene-0655")  # the two smallest of the eight

@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from attack_fixtures import VERSION, Sandbox, make_dataroot, nuscenes_args, refused, run_cli
 
-from converters.nuscenes import read_tables
+from trajbench.converters.nuscenes import read_tables
 
 
 @pytest.fixture(scope="module")

@@ -13,7 +13,7 @@ import pytest
 from attack_fixtures import Sandbox, make_dataroot, nuscenes_args, refused, run_cli
 from split_fixtures import write_split_folder
 
-from converters.common import ConvertConfig, ShardJob, run_conversion
+from trajbench.converters.common import ConvertConfig, ShardJob, run_conversion
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.core.io import output_lock
 from trajbench.harness.experiment import RunConfig, train
@@ -28,7 +28,7 @@ def dataroot(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def converted(dataroot: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A finished conversion of train_val (copied by the tests that change it)."""
     out = tmp_path_factory.mktemp("converted") / "out"
-    from converters.nuscenes import convert_nuscenes
+    from trajbench.converters.nuscenes import convert_nuscenes
 
     convert_nuscenes(dataroot, out, splits=("train_val",), progress=False)
     return out

@@ -31,7 +31,7 @@ from attack_fixtures import (
     run_cli,
 )
 
-from converters.scenarionet.unpickler import load_pickle
+from trajbench.converters.scenarionet.unpickler import load_pickle
 
 
 @pytest.fixture(scope="module")

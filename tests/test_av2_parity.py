@@ -18,9 +18,9 @@ import pyarrow as pa
 import pytest
 import torch
 
-from converters.av2 import convert_av2
 from tests.av2_fixtures import write_dataset
 from trajbench import schema
+from trajbench.converters.av2 import convert_av2
 
 map_api = pytest.importorskip("av2.map.map_api")
 serialization = pytest.importorskip("av2.datasets.motion_forecasting.scenario_serialization")

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from baselines import get_baseline
-from converters.av2 import convert_av2
-from converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
 from trajbench import schema
+from trajbench.baselines import get_baseline
+from trajbench.converters.av2 import convert_av2
+from trajbench.converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
 from trajbench.core.errors import DataError
 from trajbench.data import ShardDataset
 from trajbench.eval.evaluation import evaluate_predictor

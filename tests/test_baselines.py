@@ -6,10 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-import baselines
-from baselines import lane_following, physics
-from baselines.learned import build_learned_baseline
-from trajbench import schema
+from trajbench import baselines, schema
+from trajbench.baselines import lane_following, physics
+from trajbench.baselines.learned import build_learned_baseline
 from trajbench.core.errors import ConfigError
 from trajbench.data import Batch, collate
 from trajbench.eval import metrics

@@ -29,7 +29,7 @@ def test_two_splits_without_the_usual_names_name_the_flag(tmp_path: Path) -> Non
 
 
 def test_a_wrong_version_lists_the_versions_that_exist(tmp_path: Path) -> None:
-    from converters.nuscenes.tables import read_tables
+    from trajbench.converters.nuscenes.tables import read_tables
 
     (tmp_path / "v1.0-mini").mkdir()
     (tmp_path / "v1.0-mini" / "scene.json").write_text("[]")

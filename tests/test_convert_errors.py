@@ -16,10 +16,10 @@ from typing import Any
 
 import pytest
 
-from converters.common import ConvertConfig
-from converters.nuscenes import convert_nuscenes
-from converters.synthetic import SynthConfig, write_dataroot
 from trajbench.cli import app
+from trajbench.converters.common import ConvertConfig
+from trajbench.converters.nuscenes import convert_nuscenes
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
 from trajbench.core.errors import ConfigError, DataError
 
 VERSION = "v1.0-trainval"

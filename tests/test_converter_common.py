@@ -8,7 +8,8 @@ import numpy as np
 import pyarrow as pa
 import pytest
 
-from converters.common import (
+from trajbench import schema
+from trajbench.converters.common import (
     ConvertConfig,
     LaneInput,
     LaneMap,
@@ -19,8 +20,7 @@ from converters.common import (
     plan_shards,
     run_conversion,
 )
-from converters.geometry import nearest_segment_labels, resample_polyline, split_polyline
-from trajbench import schema
+from trajbench.converters.geometry import nearest_segment_labels, resample_polyline, split_polyline
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.data import ShardDataset
 

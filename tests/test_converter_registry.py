@@ -10,8 +10,8 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
-from converters.common import ConvertConfig, Converter, load_converter
 from trajbench.cli import _app
+from trajbench.converters.common import ConvertConfig, Converter, load_converter
 from trajbench.core import sources
 from trajbench.core.errors import ConfigError
 

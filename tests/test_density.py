@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from converters.synthetic import (
+from trajbench.converters.synthetic import (
     LOCATIONS,
     REAL_TRAINVAL,
     STATS_FILE,

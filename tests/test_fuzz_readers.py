@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.synthetic import SynthConfig
+from trajbench.converters.synthetic import SynthConfig
 
 MEMORY_LIMIT = 3 << 30  # bytes of address space for the fuzzing process
 SCENARIONET_CASES = 200
@@ -118,12 +118,12 @@ def _check_rows(rows: list[dict[str, Any]], what: str) -> None:
 def _scenarionet_case(raw: dict[str, Any], work: Path, full: bool) -> str:
     import pickle
 
-    from converters.common import ConvertConfig
-    from converters.scenarionet import convert_scenarionet
-    from converters.scenarionet.drivable import scenario_drivable_area
-    from converters.scenarionet.lanes import build_lane_inputs, lane_records
-    from converters.scenarionet.scenario import parse_scenario
-    from converters.scenarionet.selection import SelectionRules, scenario_samples
+    from trajbench.converters.common import ConvertConfig
+    from trajbench.converters.scenarionet import convert_scenarionet
+    from trajbench.converters.scenarionet.drivable import scenario_drivable_area
+    from trajbench.converters.scenarionet.lanes import build_lane_inputs, lane_records
+    from trajbench.converters.scenarionet.scenario import parse_scenario
+    from trajbench.converters.scenarionet.selection import SelectionRules, scenario_samples
 
     config = ConvertConfig()
     scenario = parse_scenario(raw, "case.pkl", "case.pkl")
@@ -149,8 +149,8 @@ def _scenarionet_case(raw: dict[str, Any], work: Path, full: bool) -> str:
 
 
 def _nuscenes_case(root: Path, table: str, records: Any) -> str:
-    from converters.common import ConvertConfig
-    from converters.nuscenes import convert_nuscenes
+    from trajbench.converters.common import ConvertConfig
+    from trajbench.converters.nuscenes import convert_nuscenes
 
     version = root / "v1.0-trainval"
     path = version / f"{table}.json" if not table.startswith("map:") else None
@@ -178,9 +178,9 @@ def _fuzz_main(work: str) -> None:
 
     from scenarionet_fixtures import nuscenes_like
 
-    from converters.common import ConvertConfig
-    from converters.nuscenes import convert_nuscenes
-    from converters.synthetic import write_dataroot
+    from trajbench.converters.common import ConvertConfig
+    from trajbench.converters.nuscenes import convert_nuscenes
+    from trajbench.converters.synthetic import write_dataroot
     from trajbench.core.errors import TrajbenchError
 
     rng = random.Random(SEED)

@@ -30,5 +30,5 @@ def test_help_does_not_import_torch() -> None:
 
 def test_convert_help_does_not_import_torch() -> None:
     modules = _imported_modules("convert", "--help")
-    assert "converters.common" in modules  # the convert command module was loaded
+    assert "trajbench.converters.common" in modules  # the convert command module was loaded
     assert "torch" not in modules

@@ -9,9 +9,9 @@ import pytest
 from scenarionet_fixtures import nuscenes_like, write_scenarios
 from typer.testing import CliRunner
 
-from converters.common import ConvertConfig
-from converters.scenarionet import convert_scenarionet
 from trajbench.cli import _app
+from trajbench.converters.common import ConvertConfig
+from trajbench.converters.scenarionet import convert_scenarionet
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.harness.shard_summary import choose_indices, plot_samples, summarize, summary_table
 

@@ -18,7 +18,7 @@ import pytest
 from nuscenes.map_expansion import arcline_path_utils
 from nuscenes.map_expansion.map_api import NuScenesMap
 
-from converters.synthetic import SynthConfig, write_dataroot
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
 
 RESOLUTION_M = 0.5  # trajdata's centreline step
 

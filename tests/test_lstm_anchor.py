@@ -9,8 +9,8 @@ import pytest
 import torch
 from test_trajllm import make_batch
 
-from baselines.learned import build_learned_baseline
-from baselines.physics import constant_velocity, history_kinematics
+from trajbench.baselines.learned import build_learned_baseline
+from trajbench.baselines.physics import constant_velocity, history_kinematics
 from trajbench.harness.experiment.models import _factory
 from trajbench.interface.kinematics import constant_velocity_path
 
@@ -26,7 +26,7 @@ def _pair() -> tuple[torch.nn.Module, torch.nn.Module]:
 
 
 def test_kinematics_path_is_the_numpy_baseline() -> None:
-    """trajbench.interface.kinematics (torch) and baselines.physics (numpy) are one rule."""
+    """trajbench.interface.kinematics (torch) and trajbench.baselines.physics (numpy) are one rule."""
     g = torch.Generator().manual_seed(1)
     history = torch.randn(4, 5, 2, generator=g, dtype=torch.float64) * 3.0
     mask = torch.ones(4, 5, dtype=torch.bool)

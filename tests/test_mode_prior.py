@@ -10,7 +10,7 @@ import pytest
 import torch
 from test_trajllm import make_batch
 
-from baselines.physics import constant_velocity, history_kinematics
+from trajbench.baselines.physics import constant_velocity, history_kinematics
 from trajbench.core.errors import ConfigError
 from trajbench.interface.kinematics import DT_S, constant_velocity_path
 from trajllm import build_model, preset
@@ -22,7 +22,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_path_is_the_constant_velocity_baseline() -> None:
-    """Same rule as baselines.physics: last chord / dt, zero with one valid point."""
+    """Same rule as trajbench.baselines.physics: last chord / dt, zero with one valid point."""
     g = torch.Generator().manual_seed(0)
     history = torch.randn(5, 5, 2, generator=g, dtype=torch.float64) * 4.0
     mask = torch.ones(5, 5, dtype=torch.bool)

@@ -1,4 +1,4 @@
-"""Motion statistics (converters.synthetic.motion): hand-computed tracks, and a small
+"""Motion statistics (trajbench.converters.synthetic.motion): hand-computed tracks, and a small
 synthetic dataroot against the committed figures of the real scenes."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-from converters.synthetic import SynthConfig, write_dataroot
-from converters.synthetic.annotation import annotate
-from converters.synthetic.motion import (
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
+from trajbench.converters.synthetic.annotation import annotate
+from trajbench.converters.synthetic.motion import (
     REL_TOLERANCE,
     RESOLUTION,
     compare_motion,

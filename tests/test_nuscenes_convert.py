@@ -16,16 +16,16 @@ import pyarrow.parquet as pq
 import pytest
 import shapely
 
-from converters.nuscenes import (
+from trajbench import schema
+from trajbench.cli import app
+from trajbench.converters.nuscenes import (
     SYNTHETIC_MARKER,
     agent_type_of_category,
     follow_chain,
     official_split_scenes,
     resolve_splits,
 )
-from converters.synthetic import MARKER_FILE, SynthConfig, write_dataroot
-from trajbench import schema
-from trajbench.cli import app
+from trajbench.converters.synthetic import MARKER_FILE, SynthConfig, write_dataroot
 from trajbench.core.errors import ConfigError
 from trajbench.schema.manifest import Manifest
 

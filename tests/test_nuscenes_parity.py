@@ -1,6 +1,6 @@
 """Parity of the nuScenes converter with the official devkit, sample by sample.
 
-On the shared synthetic dataroot (converters.synthetic, six scenes), for every sample of
+On the shared synthetic dataroot (trajbench.converters.synthetic, six scenes), for every sample of
 every prediction split: the sample set equals ``get_prediction_challenge_split``; the
 history and future in the agent frame equal ``PredictHelper.get_past_for_agent`` /
 ``get_future_for_agent`` (the devkit's past is most recent first); neighbour histories
@@ -24,10 +24,10 @@ from nuscenes.map_expansion.map_api import NuScenesMap  # noqa: E402
 from nuscenes.prediction import PredictHelper  # noqa: E402
 from pyquaternion import Quaternion  # noqa: E402
 
-from converters.common import ConvertConfig  # noqa: E402
-from converters.nuscenes import convert_nuscenes  # noqa: E402
-from converters.nuscenes_map import discretize_lane_poses, load_map_json, map_path  # noqa: E402
 from trajbench import schema  # noqa: E402
+from trajbench.converters.common import ConvertConfig  # noqa: E402
+from trajbench.converters.nuscenes import convert_nuscenes  # noqa: E402
+from trajbench.converters.nuscenes_map import discretize_lane_poses, load_map_json, map_path  # noqa: E402
 
 SPLITS = list(schema.PREDICTION_SPLITS)
 TOLERANCE_M = 1e-4

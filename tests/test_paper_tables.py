@@ -42,7 +42,7 @@ def paper_tables(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str,
     ``columns="paper"``."""
     from test_sweep import FakeBaseline, FakeRunner, _settings
 
-    import baselines
+    from trajbench import baselines
 
     tmp_path = tmp_path_factory.mktemp("paper")
     registry = {"cv": FakeBaseline("constant velocity", False, 3.0)}

@@ -4,7 +4,7 @@ Other tests check counts against each other (the converted samples equal the pre
 split's entries, the marker agrees with the tables); a change that moves both sides at
 once passes those. These pins catch it: the same generator settings must give the same
 scenes, table sizes, prediction entries and converted samples, exactly. The numbers were
-read off `trajbench synth` + `trajbench convert` (converters.synthetic / converters.nuscenes).
+read off `trajbench synth` + `trajbench convert` (trajbench.converters.synthetic / trajbench.converters.nuscenes).
 A deliberate change to the generator or the selection rules updates
 them in the same commit, saying why.
 """
@@ -17,8 +17,8 @@ from typing import Any
 
 import pytest
 
-from converters.nuscenes import convert_nuscenes
-from converters.synthetic import MARKER_FILE, SynthConfig, write_dataroot
+from trajbench.converters.nuscenes import convert_nuscenes
+from trajbench.converters.synthetic import MARKER_FILE, SynthConfig, write_dataroot
 
 SPLITS = ("mini_train", "mini_val", "train", "train_val", "val")
 TABLES = ("scene", "sample", "instance", "sample_annotation")

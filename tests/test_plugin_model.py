@@ -114,7 +114,7 @@ def test_a_plugin_model_shows_up_in_the_ablation_table(shards: Path, tmp_path: P
 def test_a_plugin_baseline_takes_the_same_path(
     shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import baselines
+    from trajbench import baselines
 
     module = type(sys)("my_baselines")
     module.standing = lambda: baselines.ConstantVelocity()  # type: ignore[attr-defined]

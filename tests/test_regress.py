@@ -87,7 +87,7 @@ def planted_run(
         return seen[-1]
 
     def turned_baseline(name: str, **kwargs: Any) -> Turned:
-        from baselines import get_baseline
+        from trajbench.baselines import get_baseline
 
         return Turned(get_baseline(name, **kwargs), PLANTED_TURN)
 
@@ -136,7 +136,7 @@ def test_the_unperturbed_baselines_reproduce_the_committed_numbers(
     _, measurement, workdir = planted_run
     assert measurement.data_fingerprint == committed["data_fingerprint"]
     config = regress.RegressConfig.from_dict(committed["config"])
-    from baselines import get_baseline
+    from trajbench.baselines import get_baseline
 
     measured = {}
     for name in config.baselines:

@@ -14,8 +14,9 @@ import pytest
 import shapely
 from scenarionet_fixtures import nuscenes_like, waymo_like, write_scenarios
 
-from converters.common import ConvertConfig
-from converters.scenarionet import (
+from trajbench import schema
+from trajbench.converters.common import ConvertConfig
+from trajbench.converters.scenarionet import (
     DEFAULT_MIN_DISPLACEMENT,
     assign_splits,
     convert_scenarionet,
@@ -23,7 +24,6 @@ from converters.scenarionet import (
     geometric_predecessors,
     load_pickle,
 )
-from trajbench import schema
 from trajbench.core.errors import ConfigError, DataError
 
 # Samples of the eight real scenes with the default rules (vehicles, not the ego, full

@@ -1,8 +1,8 @@
 """One synthetic scene set through both converters: nuScenes directly, and via ScenarioNet pickles.
 
-The synthetic dataroot (3 v1.0-mini scenes) is converted by ``converters.nuscenes``
+The synthetic dataroot (3 v1.0-mini scenes) is converted by ``trajbench.converters.nuscenes``
 (targets = the official-format prediction split the generator writes) and, after
-:func:`nuscenes_dataroot_to_scenarionet`, by ``converters.scenarionet`` (targets = its
+:func:`nuscenes_dataroot_to_scenarionet`, by ``trajbench.converters.scenarionet`` (targets = its
 own selection rules). Where both pick a sample, everything the two sources share must
 agree; the known differences are asserted as such.
 """
@@ -16,14 +16,21 @@ import numpy as np
 import pytest
 import shapely
 
-from converters.common import ConvertConfig
-from converters.geometry import point_to_polyline_distance
-from converters.nuscenes import convert_nuscenes
-from converters.nuscenes_map import load_location_map, load_map_json, map_path
-from converters.scenarionet import DEFAULT_MIN_DISPLACEMENT, convert_scenarionet, load_pickle
-from converters.scenarionet.export import interpolate_keyframes, nuscenes_dataroot_to_scenarionet
-from converters.synthetic import SynthConfig, write_dataroot
 from trajbench import schema
+from trajbench.converters.common import ConvertConfig
+from trajbench.converters.geometry import point_to_polyline_distance
+from trajbench.converters.nuscenes import convert_nuscenes
+from trajbench.converters.nuscenes_map import load_location_map, load_map_json, map_path
+from trajbench.converters.scenarionet import (
+    DEFAULT_MIN_DISPLACEMENT,
+    convert_scenarionet,
+    load_pickle,
+)
+from trajbench.converters.scenarionet.export import (
+    interpolate_keyframes,
+    nuscenes_dataroot_to_scenarionet,
+)
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
 
 CYCLIST = schema.AGENT_TYPES["cyclist"]
 

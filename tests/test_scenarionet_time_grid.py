@@ -21,10 +21,10 @@ from scenarionet_fixtures import (
     write_waymo_scenarios,
 )
 
-from converters.common import ConvertConfig
-from converters.scenarionet import convert_scenarionet
 from trajbench import schema
 from trajbench.cli import app
+from trajbench.converters.common import ConvertConfig
+from trajbench.converters.scenarionet import convert_scenarionet
 from trajbench.core.errors import ConfigError
 
 REPO = Path(__file__).resolve().parent.parent

@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import json
 
-from converters import nuscenes, synthetic
-from converters.scenarionet import data_source_label
+from trajbench.converters import nuscenes, synthetic
+from trajbench.converters.scenarionet import data_source_label
 from trajbench.core import sources, splits
 from trajbench.eval import provenance
 

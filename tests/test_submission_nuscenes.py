@@ -1,6 +1,6 @@
 """nuScenes challenge JSON: export, the devkit's own reader and scorer, `trajbench score`.
 
-Shards from a nuScenes-format dataroot (``converters.synthetic``, converted by
+Shards from a nuScenes-format dataroot (``trajbench.converters.synthetic``, converted by
 ``trajbench convert``), a baseline evaluated into run files (``evaluate --baseline``),
 exported as challenge JSON (``export``): every record deserialises with the devkit's
 ``Prediction``, and the devkit's ``compute_metrics`` gives the same minADE, minFDE and
@@ -31,8 +31,8 @@ from nuscenes.eval.prediction.compute_metrics import compute_metrics  # noqa: E4
 from nuscenes.eval.prediction.data_classes import Prediction  # noqa: E402
 from nuscenes.prediction import PredictHelper  # noqa: E402
 
-from converters.synthetic import SynthConfig, write_dataroot  # noqa: E402
 from trajbench.cli.app import app  # noqa: E402
+from trajbench.converters.synthetic import SynthConfig, write_dataroot  # noqa: E402
 from trajbench.eval.submission import (  # noqa: E402
     GroundTruth,
     export_arrays,

@@ -133,7 +133,7 @@ def shards(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture
 def fake_baselines(monkeypatch: pytest.MonkeyPatch) -> None:
-    import baselines
+    from trajbench import baselines
 
     registry = {
         "cv": FakeBaseline("constant velocity", False, 3.0),
@@ -290,7 +290,7 @@ def test_bootstrap_count_below_100_fails_before_training(shards: Path, tmp_path:
 def test_baselines_get_the_sweeps_caps_and_the_cache_key_holds_them(
     shards: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import baselines
+    from trajbench import baselines
 
     seen: list[tuple[int, int]] = []
 

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from converters import synthetic
-from converters.synthetic import (
+from trajbench.converters import synthetic
+from trajbench.converters.synthetic import (
     LOCATIONS,
     MARKER_FILE,
     PREDICTION_FILE,
@@ -26,7 +26,7 @@ from converters.synthetic import (
     write_dataroot,
     writer,
 )
-from converters.synthetic.traffic import _box_conflicts
+from trajbench.converters.synthetic.traffic import _box_conflicts
 from trajbench.core.errors import ConfigError
 
 VERSION = "v1.0-trainval"
@@ -362,7 +362,7 @@ def test_moving_vehicles_drive_plausibly_and_never_overlap(busy: Tables) -> None
         v = np.linalg.norm(np.diff(xy, axis=0), axis=1) / np.diff(t)
         speeds += v.tolist()
         accels += (np.diff(v) / np.diff(t)[1:]).tolist()
-    # boxes carry annotation error (converters.synthetic.annotation), so chord speeds and
+    # boxes carry annotation error (trajbench.converters.synthetic.annotation), so chord speeds and
     # their differences scatter more than the driving does; real nuScenes-mini targets:
     # 90th percentile of |acceleration| 2.7 m/s^2 (converters/synthetic/real_motion_stats.json)
     assert max(speeds) < 25.0

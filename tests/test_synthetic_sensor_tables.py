@@ -4,7 +4,7 @@ Per keyframe one ``CAM_FRONT`` key-frame ``sample_data`` record whose ``ego_pose
 its token and timestamp, and one ``calibrated_sensor`` record per scene; the official
 devkit loads them and links every sample to them (what trajdata's nuScenes loader reads
 for the ego). The ego pose is recovered from the agents' simulated distances to the ego
-(:func:`converters.synthetic.records.ego_track`), and writing these tables changes no
+(:func:`trajbench.converters.synthetic.records.ego_track`), and writing these tables changes no
 other file.
 """
 
@@ -19,13 +19,13 @@ import pytest
 from nuscenes.nuscenes import NuScenes
 from pyquaternion import Quaternion
 
-from converters.synthetic import SynthConfig, write_dataroot
-from converters.synthetic import writer as synthetic_writer
-from converters.synthetic.names import LOCATION_CYCLE, STATS_FILE
-from converters.synthetic.records import _solve_position, ego_track
-from converters.synthetic.road_map import build_map
-from converters.synthetic.scene import simulate_scene
-from converters.synthetic.traffic import Agent, SceneResult
+from trajbench.converters.synthetic import SynthConfig, write_dataroot
+from trajbench.converters.synthetic import writer as synthetic_writer
+from trajbench.converters.synthetic.names import LOCATION_CYCLE, STATS_FILE
+from trajbench.converters.synthetic.records import _solve_position, ego_track
+from trajbench.converters.synthetic.road_map import build_map
+from trajbench.converters.synthetic.scene import simulate_scene
+from trajbench.converters.synthetic.traffic import Agent, SceneResult
 
 SENSOR_TABLES = ("calibrated_sensor", "ego_pose", "sample_data")
 

@@ -33,12 +33,12 @@ from scenarionet_fixtures import (  # noqa: E402
 )
 from shard_fixtures import write_shard_folder  # noqa: E402
 
-from converters import common  # noqa: E402
-from converters.common import conversion as common_conversion  # noqa: E402
-from converters.scenarionet import load_pickle  # noqa: E402
-from converters.synthetic import SynthConfig, write_dataroot  # noqa: E402
 from trajbench import schema  # noqa: E402
 from trajbench.cli import app  # noqa: E402
+from trajbench.converters import common  # noqa: E402
+from trajbench.converters.common import conversion as common_conversion  # noqa: E402
+from trajbench.converters.scenarionet import load_pickle  # noqa: E402
+from trajbench.converters.synthetic import SynthConfig, write_dataroot  # noqa: E402
 from trajbench.core.errors import DataError  # noqa: E402
 from trajbench.data import ShardDataset  # noqa: E402
 
@@ -121,7 +121,7 @@ def root(base: Path, tmp_path: Path) -> Path:
 def converted(base: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The one-scene dataroot converted with 1 scene per shard (read-only: copy it)."""
     out = tmp_path_factory.mktemp("converted") / "shards"
-    from converters.nuscenes import convert_nuscenes
+    from trajbench.converters.nuscenes import convert_nuscenes
 
     convert_nuscenes(base, out, version=VERSION, splits=[SPLIT], progress=False)
     return out
@@ -738,8 +738,8 @@ def test_unpickler_still_reads_every_protocol(tmp_path: Path) -> None:
 def waymo_test(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = write_waymo_scenarios(tmp_path_factory.mktemp("waymo"), [waymo_scenario()])
     out = tmp_path_factory.mktemp("waymo-out") / "shards"
-    from converters.common import ConvertConfig
-    from converters.scenarionet import convert_scenarionet
+    from trajbench.converters.common import ConvertConfig
+    from trajbench.converters.scenarionet import convert_scenarionet
 
     convert_scenarionet(
         folder, out, ConvertConfig(), split_mode="single", splits=["test"], progress=False
@@ -834,7 +834,7 @@ def test_evaluate_a_trained_run_on_a_single_split(
 
 
 def test_assign_splits_single_mode() -> None:
-    from converters.scenarionet import assign_splits
+    from trajbench.converters.scenarionet import assign_splits
 
     result, info = assign_splits(["b", "a"], ["v1.2"], "single", single_split="test")
     assert result == {"a": "test", "b": "test"} and info["split_name"] == "test"

@@ -8,7 +8,7 @@ where mu_k are mode k's locations (``sg``: detached, so the prior trains only th
 classifier, never pulls the trajectories), c_t = p_0 + t * dt * v is the target's
 constant-velocity extrapolation (p_0 its current position, v = (p_0 - p_{-1}) / dt
 from the last two valid history points, 0 with fewer: ``trajbench.interface.kinematics``, the same
-rule as ``baselines.physics.constant_velocity``), S = ``POSITION_SCALE`` (10 m) and
+rule as ``trajbench.baselines.physics.constant_velocity``), S = ``POSITION_SCALE`` (10 m) and
 ``beta = softplus(w)`` one learned scalar, initialised at 1 (a mode 10 m from the
 extrapolation starts e times less likely). The winner cross-entropy trains w with the
 head's MLP. Why: the MLP learns the training scenes' ranking but it does not transfer

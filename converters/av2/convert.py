@@ -22,10 +22,11 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from converters.av2.map import read_map
-from converters.av2.samples import FLOAT_TYPE, SOURCE, TARGETS, scenario_rows
-from converters.av2.scenario import read_scenario
-from converters.common import (
+from trajbench import schema
+from trajbench.converters.av2.map import read_map
+from trajbench.converters.av2.samples import FLOAT_TYPE, SOURCE, TARGETS, scenario_rows
+from trajbench.converters.av2.scenario import read_scenario
+from trajbench.converters.common import (
     ConvertConfig,
     LaneMap,
     ShardJob,
@@ -34,7 +35,6 @@ from converters.common import (
     run_conversion,
     write_drivable_area,
 )
-from trajbench import schema
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.core.sources import SYNTHETIC_MARKER
 
@@ -183,7 +183,7 @@ def convert_av2(
 
 
 class Av2Converter:
-    """The :class:`~converters.common.protocol.Converter` of AV2 motion-forecasting
+    """The :class:`~trajbench.converters.common.protocol.Converter` of AV2 motion-forecasting
     folders (:func:`convert_av2`); ``version`` is not used."""
 
     name = SOURCE

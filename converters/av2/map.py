@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 import shapely
 
-from converters.common import LaneInput, check_coordinates
 from trajbench import schema
+from trajbench.converters.common import LaneInput, check_coordinates
 from trajbench.core.errors import DataError
 
 # av2.geometry.interpolate.NUM_CENTERLINE_INTERP_PTS
@@ -74,7 +74,7 @@ def centerline(left: np.ndarray, right: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Av2Map:
-    """The lanes (:class:`~converters.common.LaneInput`, in the archive's order) and the
+    """The lanes (:class:`~trajbench.converters.common.LaneInput`, in the archive's order) and the
     drivable area (a shapely geometry, city frame) of one map archive."""
 
     lanes: list[LaneInput]

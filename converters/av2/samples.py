@@ -5,7 +5,7 @@ and the frame origin), its future steps 50..109 (masked where the track has no s
 and everywhere in a split without future, AV2's ``test``). Targets: the focal track;
 with ``targets="scored"`` also every scored track that has a state at the current step.
 Neighbours: every other track of a moving type (:data:`AGENT_TYPE_OF`) with an observed
-current state, through :func:`converters.common.build_sample` (radius, nearest first).
+current state, through :func:`trajbench.converters.common.build_sample` (radius, nearest first).
 
 Beyond the core columns each row holds the optional ones (:mod:`trajbench.schema.optional`):
 ``target_heading`` [110] and ``target_velocity`` [110, 2] (the track's own heading and
@@ -27,9 +27,9 @@ from typing import Any
 
 import numpy as np
 
-from converters.av2.scenario import CURRENT_STEP, OBSERVED_STEPS, Av2Scenario
-from converters.common import ConvertConfig, LaneMap, NeighborBatch, build_sample
 from trajbench import schema
+from trajbench.converters.av2.scenario import CURRENT_STEP, OBSERVED_STEPS, Av2Scenario
+from trajbench.converters.common import ConvertConfig, LaneMap, NeighborBatch, build_sample
 from trajbench.core.geometry import wrap_angle
 
 SOURCE = "av2"

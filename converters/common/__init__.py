@@ -5,24 +5,24 @@ target's global track on the 2 Hz grid, its neighbours, and the location's
 :class:`LaneMap`; :func:`run_conversion` then writes the shards (in parallel, resumable,
 atomic) and the manifest. Nothing here knows which dataset the numbers came from.
 
-Modules: :mod:`~converters.common.config` (settings, coordinate check),
-:mod:`~converters.common.lanes` (lane map), :mod:`~converters.common.sample` (one row),
-:mod:`~converters.common.shards` (plan, fingerprints, shard origin) and
-:mod:`~converters.common.conversion` (running a conversion, the manifest writer),
-:mod:`~converters.common.protocol` (the :class:`Converter` protocol and its registry lookup).
+Modules: :mod:`~trajbench.converters.common.config` (settings, coordinate check),
+:mod:`~trajbench.converters.common.lanes` (lane map), :mod:`~trajbench.converters.common.sample` (one row),
+:mod:`~trajbench.converters.common.shards` (plan, fingerprints, shard origin) and
+:mod:`~trajbench.converters.common.conversion` (running a conversion, the manifest writer),
+:mod:`~trajbench.converters.common.protocol` (the :class:`Converter` protocol and its registry lookup).
 """
 
-from converters.common.config import (
+from trajbench.converters.common.config import (
     COORDINATE_LIMIT,
     FRAMES,
     ConvertConfig,
     check_coordinates,
 )
-from converters.common.conversion import run_conversion
-from converters.common.lanes import LaneInput, LaneMap
-from converters.common.protocol import Converter, load_converter
-from converters.common.sample import NeighborBatch, NeighborTrack, build_sample
-from converters.common.shards import (
+from trajbench.converters.common.conversion import run_conversion
+from trajbench.converters.common.lanes import LaneInput, LaneMap
+from trajbench.converters.common.protocol import Converter, load_converter
+from trajbench.converters.common.sample import NeighborBatch, NeighborTrack, build_sample
+from trajbench.converters.common.shards import (
     PIN_FILE,
     SHARD_CONFIG_KEY,
     SHARD_FINGERPRINT_KEY,

@@ -18,8 +18,9 @@ from typing import Any
 import shapely
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
-from converters.common.config import ConvertConfig
-from converters.common.shards import (
+from trajbench import schema
+from trajbench.converters.common.config import ConvertConfig
+from trajbench.converters.common.shards import (
     PIN_FILE,
     SHARD_CONFIG_KEY,
     SHARD_FINGERPRINT_KEY,
@@ -31,7 +32,6 @@ from converters.common.shards import (
     shard_origin,
     write_drivable_area,
 )
-from trajbench import schema
 from trajbench.core.errors import ConfigError, DataError, TrajbenchError
 from trajbench.core.io import LOCK_FILE, output_lock, printable
 from trajbench.core.progress import ProgressLog, is_terminal

@@ -13,9 +13,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import shapely
 
-from converters.common.config import ConvertConfig
-from converters.geometry import split_polyline
 from trajbench import schema
+from trajbench.converters.common.config import ConvertConfig
+from trajbench.converters.geometry import split_polyline
 
 
 @dataclass

@@ -14,7 +14,7 @@ from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
-from converters.common.config import ConvertConfig
+from trajbench.converters.common.config import ConvertConfig
 from trajbench.core.errors import ConfigError
 from trajbench.core.sources import source_spec
 
@@ -27,7 +27,7 @@ class Converter(Protocol):
     - ``option_names``: the source-specific options :meth:`convert` takes (the CLI
       passes only these; e.g. ScenarioNet's ``split_mode``).
     - :meth:`convert` writes ``out/<split>/shard-*.parquet``, the maps and
-      ``out/manifest.json`` (through :func:`converters.common.run_conversion`: resumable,
+      ``out/manifest.json`` (through :func:`trajbench.converters.common.run_conversion`: resumable,
       atomic, input checked before the first write) and returns the manifest.
     """
 

@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from converters.common.config import ConvertConfig
-from converters.common.lanes import LaneMap
-from converters.geometry import nearest_segment_labels
 from trajbench import schema
+from trajbench.converters.common.config import ConvertConfig
+from trajbench.converters.common.lanes import LaneMap
+from trajbench.converters.geometry import nearest_segment_labels
 from trajbench.core.errors import DataError
 
 
@@ -243,7 +243,7 @@ def _lane_labels(
     lane_map: LaneMap,
     candidates: np.ndarray,
 ) -> np.ndarray:
-    """:func:`~converters.geometry.nearest_segment_labels` of the local frame, scoring fewer segments.
+    """:func:`~trajbench.converters.geometry.nearest_segment_labels` of the local frame, scoring fewer segments.
 
     Segment l (``lane_map`` index ``candidates[l]``) can be the nearest to step t only
     if its bounding-box distance ``lb(t, l) = ||max(low_l - y_t, 0, y_t - high_l)||``

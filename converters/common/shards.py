@@ -19,8 +19,8 @@ from pathlib import Path
 
 import shapely
 
-from converters.common.config import ConvertConfig
 from trajbench import schema
+from trajbench.converters.common.config import ConvertConfig
 from trajbench.core.errors import DataError
 from trajbench.core.io import check_file_name
 

@@ -1,17 +1,17 @@
 """nuScenes dataroot -> trajbench shards, one sample per official prediction-split entry.
 
-The steps, one module each: :mod:`~converters.nuscenes.tables` reads and cross-checks the
+The steps, one module each: :mod:`~trajbench.converters.nuscenes.tables` reads and cross-checks the
 six metadata tables (and maps categories to agent types);
-:mod:`~converters.nuscenes.split_plan` resolves a prediction split's entries to target
-annotations; :mod:`~converters.nuscenes.chains` walks each annotation's past and future
-(the devkit's ``PredictHelper`` rule); :mod:`~converters.nuscenes.extraction` turns a
-shard job into rows and checks the values read; :mod:`~converters.nuscenes.convert`
+:mod:`~trajbench.converters.nuscenes.split_plan` resolves a prediction split's entries to target
+annotations; :mod:`~trajbench.converters.nuscenes.chains` walks each annotation's past and future
+(the devkit's ``PredictHelper`` rule); :mod:`~trajbench.converters.nuscenes.extraction` turns a
+shard job into rows and checks the values read; :mod:`~trajbench.converters.nuscenes.convert`
 (:func:`convert_nuscenes`) runs it all and writes the manifest's nuScenes fields. Each
 module's docstring states its rules. The map files are read by
-:mod:`converters.nuscenes_map`; the official scene lists by :mod:`trajbench.core.splits`.
+:mod:`trajbench.converters.nuscenes_map`; the official scene lists by :mod:`trajbench.core.splits`.
 """
 
-from converters.nuscenes.chains import (
+from trajbench.converters.nuscenes.chains import (
     BUFFER_SECONDS,
     FUTURE_SECONDS,
     KEYFRAME_HZ,
@@ -19,14 +19,14 @@ from converters.nuscenes.chains import (
     follow_chain,
     history_indices,
 )
-from converters.nuscenes.convert import (
+from trajbench.converters.nuscenes.convert import (
     CONVERTER,
     NuScenesConverter,
     convert_nuscenes,
     data_source_of,
 )
-from converters.nuscenes.extraction import QUATERNION_TOLERANCE, SOURCE
-from converters.nuscenes.split_plan import (
+from trajbench.converters.nuscenes.extraction import QUATERNION_TOLERANCE, SOURCE
+from trajbench.converters.nuscenes.split_plan import (
     MINI_SPLITS,
     PREDICTION_FILE,
     TRAINVAL_SPLITS,
@@ -39,7 +39,12 @@ from converters.nuscenes.split_plan import (
     read_prediction_file,
     resolve_splits,
 )
-from converters.nuscenes.tables import TABLES, NuScenesTables, agent_type_of_category, read_tables
+from trajbench.converters.nuscenes.tables import (
+    TABLES,
+    NuScenesTables,
+    agent_type_of_category,
+    read_tables,
+)
 from trajbench.core.sources import SYNTHETIC_MARKER
 from trajbench.core.splits import SCENE_SPLITS_FILE
 

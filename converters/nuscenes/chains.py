@@ -11,15 +11,15 @@ position last on the 5-step grid (kept record i, most recent first, goes to slot
 ``H - 2 - i``; missing slots are masked); the future fills slots ``0 .. n-1``.
 Neighbours are the other annotations of the same sample whose category is an agent
 type, with their own pasts taken the same way. Headings come from the annotation
-quaternion (:func:`converters.geometry.yaw_from_quaternion`).
+quaternion (:func:`trajbench.converters.geometry.yaw_from_quaternion`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from converters.nuscenes.tables import NuScenesTables
 from trajbench import schema
+from trajbench.converters.nuscenes.tables import NuScenesTables
 
 BUFFER_SECONDS = 0.15  # the devkit's tolerance on the time window
 PAST_SECONDS = 2.0

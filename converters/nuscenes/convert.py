@@ -31,25 +31,25 @@ from typing import Any
 
 import numpy as np
 
-from converters.common import (
+from trajbench import schema
+from trajbench.converters.common import (
     ConvertConfig,
     LaneMap,
     fingerprint_files,
     plan_shards,
     run_conversion,
 )
-from converters.nuscenes.chains import FUTURE_SECONDS, follow_chain, history_indices
-from converters.nuscenes.extraction import SOURCE, _check_finite, _Extraction
-from converters.nuscenes.split_plan import (
+from trajbench.converters.nuscenes.chains import FUTURE_SECONDS, follow_chain, history_indices
+from trajbench.converters.nuscenes.extraction import SOURCE, _check_finite, _Extraction
+from trajbench.converters.nuscenes.split_plan import (
     PREDICTION_FILE,
     AnnotationLookup,
     plan_split,
     read_prediction_file,
     resolve_splits,
 )
-from converters.nuscenes.tables import read_tables
-from converters.nuscenes_map import LocationMap, load_location_map, map_path
-from trajbench import schema
+from trajbench.converters.nuscenes.tables import read_tables
+from trajbench.converters.nuscenes_map import LocationMap, load_location_map, map_path
 from trajbench.core.errors import DataError
 from trajbench.core.io import is_file_name
 from trajbench.core.sources import SYNTHETIC_MARKER, nuscenes_manifest_label
@@ -65,7 +65,7 @@ class MapPreload:
     """Map files parsed in one forked process while the caller parses the tables.
 
     :meth:`start` reads ``log.json`` (a few kB) for the locations and starts one
-    :func:`~converters.nuscenes_map.load_location_map` per location whose map file
+    :func:`~trajbench.converters.nuscenes_map.load_location_map` per location whose map file
     exists, largest file first. Nothing is checked here: when ``log.json`` does not
     read, nothing is started and the table reader reports it. :meth:`take` returns
     the maps of the given locations, raising a load's own error (the one the serial
@@ -133,7 +133,7 @@ def convert_nuscenes(
     """Convert the prediction splits of a nuScenes dataroot to shards under ``out``.
 
     Everything is read and validated before the first shard is written; shards are
-    written by :func:`converters.common.run_conversion` (parallel over scene groups with
+    written by :func:`trajbench.converters.common.run_conversion` (parallel over scene groups with
     ``config.workers``, resumable, atomic). Returns the manifest.
     """
     config = config or ConvertConfig()
@@ -317,7 +317,7 @@ def _convert(
 
 
 class NuScenesConverter:
-    """The :class:`~converters.common.protocol.Converter` of nuScenes dataroots
+    """The :class:`~trajbench.converters.common.protocol.Converter` of nuScenes dataroots
     (:func:`convert_nuscenes`); it takes no source-specific options."""
 
     name = "nuscenes"

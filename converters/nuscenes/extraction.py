@@ -1,4 +1,4 @@
-"""Shard rows from the checked tables: one :func:`~converters.common.build_sample` per entry.
+"""Shard rows from the checked tables: one :func:`~trajbench.converters.common.build_sample` per entry.
 
 The state the shard workers share (tables, split plans, chains, lane maps) is built
 before the pool forks; :meth:`_Extraction.extract` turns one shard job into rows. Also
@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.common import (
+from trajbench.converters.common import (
     COORDINATE_LIMIT,
     ConvertConfig,
     LaneMap,
@@ -20,8 +20,8 @@ from converters.common import (
     ShardJob,
     build_sample,
 )
-from converters.nuscenes.split_plan import SplitPlan
-from converters.nuscenes.tables import NuScenesTables
+from trajbench.converters.nuscenes.split_plan import SplitPlan
+from trajbench.converters.nuscenes.tables import NuScenesTables
 from trajbench.core.errors import DataError
 
 SOURCE = "nuscenes"
@@ -118,7 +118,7 @@ QUATERNION_TOLERANCE = 1e-2  # |norm - 1| a rotation quaternion may have (rounde
 def _check_finite(tables: NuScenesTables, used: np.ndarray) -> None:
     """The used annotations' translations and quaternions: finite, in range, unit norm.
 
-    ``|x|, |y| <= COORDINATE_LIMIT`` (see :mod:`converters.common`) and
+    ``|x|, |y| <= COORDINATE_LIMIT`` (see :mod:`trajbench.converters.common`) and
     ``| ||q|| - 1 | <= QUATERNION_TOLERANCE``: an infinite or zero quaternion has no heading.
     """
     norm = tables.ann_quat_norm

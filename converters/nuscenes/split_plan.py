@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from converters.nuscenes.tables import NuScenesTables
 from trajbench import schema
+from trajbench.converters.nuscenes.tables import NuScenesTables
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.core.io import printable, read_json
 from trajbench.core.splits import nuscenes_scene_splits

@@ -30,8 +30,8 @@ from typing import Any
 
 import numpy as np
 
-from converters.geometry import yaw_from_quaternion
 from trajbench import schema
+from trajbench.converters.geometry import yaw_from_quaternion
 from trajbench.core.errors import DataError
 from trajbench.core.io import check_file_name, parse_json_text, printable, read_regular_bytes
 

@@ -4,8 +4,8 @@ ScenarioNet (metadriverse) stores every dataset it converts (nuScenes, Waymo, nu
 Argoverse 2, ...) as one pickle per scenario: a dict with ``id``, ``version``,
 ``length`` (steps), ``metadata``, ``tracks``, ``dynamic_map_states`` and
 ``map_features``, all at 10 Hz. This module reads such a folder and writes the
-trajbench schema through the shared core (:func:`converters.common.build_sample`,
-:class:`~converters.common.LaneMap`, :func:`~converters.common.run_conversion`).
+trajbench schema through the shared core (:func:`trajbench.converters.common.build_sample`,
+:class:`~trajbench.converters.common.LaneMap`, :func:`~trajbench.converters.common.run_conversion`).
 
 Safety
 ------
@@ -25,7 +25,7 @@ future steps ``s + 5, ..., s + 60`` (12 points, 0.5 s .. 6 s). That is
 ``time_grid="nuscenes"`` (``--time-grid nuscenes``, the default); ``time_grid="native"``
 keeps every 10 Hz step with the lengths of the source benchmark, chosen by
 ``metadata.dataset`` (nuScenes 21 + 60 at the keyframes, Waymo 11 + 80 and AV2 50 + 60
-at ``metadata.current_time_index``): :mod:`~converters.scenarionet.grids`. The
+at ``metadata.current_time_index``): :mod:`~trajbench.converters.scenarionet.grids`. The
 selection rules below read "keyframes" as the grid's points.
 
 Which agents become samples (the nuScenes prediction rules, as far as the format allows)
@@ -56,14 +56,14 @@ Ids: ``sample_id = "<object_id>_<sample_token>"``. ScenarioNet keeps no nuScenes
 tokens, so ``sample_token = "<scenario_id>-step<s:03d>"`` and ``timestamp`` is
 ``metadata.ts[s]`` in microseconds since the scenario start; a file that carries
 ``metadata.nuscenes_sample_tokens`` / ``nuscenes_sample_timestamps`` (one per keyframe;
-trajbench's exporter :mod:`converters.scenarionet.export` writes them) keeps the real
+trajbench's exporter :mod:`trajbench.converters.scenarionet.export` writes them) keeps the real
 nuScenes ids and times.
 
 Map
 ---
 - Lanes: every ``LANE_*`` map feature (``LANE_SURFACE_STREET``, ``LANE_FREEWAY``,
   ``LANE_SURFACE_UNSTRUCTURE``, ...) except bike lanes, centreline resampled to
-  ``config.lane_resolution`` with :func:`converters.geometry.resample_polyline`.
+  ``config.lane_resolution`` with :func:`trajbench.converters.geometry.resample_polyline`.
 - Predecessors: the lanes' ``entry_lanes`` when the file stores them (Waymo, newer
   ScenarioNet); otherwise from geometry, as the nuScenes-mini files store no
   connectivity: lane A precedes lane B when A's end point lies within
@@ -101,24 +101,24 @@ one's own scenarios (``trajbench evaluate --run RUN --shards OUT --split test``)
 
 Modules
 -------
-- :mod:`~converters.scenarionet.unpickler`: :func:`load_pickle`, the restricted unpickler;
-- :mod:`~converters.scenarionet.scenario`: a pickle's dict -> :class:`Scenario`;
-- :mod:`~converters.scenarionet.grids`: :class:`SampleGrid`, the nuScenes and native grids;
-- :mod:`~converters.scenarionet.lanes`: lane records and predecessors;
-- :mod:`~converters.scenarionet.drivable`: the drivable area;
-- :mod:`~converters.scenarionet.selection`: targets, neighbours, schema rows;
-- :mod:`~converters.scenarionet.splits`: :func:`assign_splits`;
-- :mod:`~converters.scenarionet.convert`: :func:`convert_scenarionet` (the folder, the manifest);
-- :mod:`~converters.scenarionet.export`: a nuScenes dataroot -> ScenarioNet pickles (not
+- :mod:`~trajbench.converters.scenarionet.unpickler`: :func:`load_pickle`, the restricted unpickler;
+- :mod:`~trajbench.converters.scenarionet.scenario`: a pickle's dict -> :class:`Scenario`;
+- :mod:`~trajbench.converters.scenarionet.grids`: :class:`SampleGrid`, the nuScenes and native grids;
+- :mod:`~trajbench.converters.scenarionet.lanes`: lane records and predecessors;
+- :mod:`~trajbench.converters.scenarionet.drivable`: the drivable area;
+- :mod:`~trajbench.converters.scenarionet.selection`: targets, neighbours, schema rows;
+- :mod:`~trajbench.converters.scenarionet.splits`: :func:`assign_splits`;
+- :mod:`~trajbench.converters.scenarionet.convert`: :func:`convert_scenarionet` (the folder, the manifest);
+- :mod:`~trajbench.converters.scenarionet.export`: a nuScenes dataroot -> ScenarioNet pickles (not
   re-exported here: it imports the nuScenes converter).
 
 Every public name of these modules but the exporter's is importable from
-``converters.scenarionet``.
+``trajbench.converters.scenarionet``.
 """
 
 from __future__ import annotations
 
-from converters.scenarionet.convert import (
+from trajbench.converters.scenarionet.convert import (
     CONVERTER,
     MAPPING_FILE,
     SUMMARY_FILE,
@@ -127,20 +127,20 @@ from converters.scenarionet.convert import (
     discover_scenarios,
     options_fingerprint,
 )
-from converters.scenarionet.drivable import (
+from trajbench.converters.scenarionet.drivable import (
     DEFAULT_LANE_HALF_WIDTH,
     OUTLINE_PREFIX,
     fill_rings_even_odd,
     scenario_drivable_area,
 )
-from converters.scenarionet.grids import (
+from trajbench.converters.scenarionet.grids import (
     NATIVE_RULES,
     NUSCENES_SAMPLING,
     TIME_GRIDS,
     SampleGrid,
     sample_grid,
 )
-from converters.scenarionet.lanes import (
+from trajbench.converters.scenarionet.lanes import (
     CONNECT_MAX_HEADING,
     CONNECT_TOLERANCE,
     CONNECTOR_LANE_TYPE,
@@ -151,7 +151,7 @@ from converters.scenarionet.lanes import (
     is_vehicle_lane_type,
     lane_records,
 )
-from converters.scenarionet.scenario import (
+from trajbench.converters.scenarionet.scenario import (
     AGENT_TYPE_OF,
     SOURCE,
     STEP_SECONDS,
@@ -160,7 +160,7 @@ from converters.scenarionet.scenario import (
     Track,
     parse_scenario,
 )
-from converters.scenarionet.selection import (
+from trajbench.converters.scenarionet.selection import (
     DEFAULT_MIN_DISPLACEMENT,
     FUTURE_KEYFRAMES,
     PAST_KEYFRAMES,
@@ -172,8 +172,8 @@ from converters.scenarionet.selection import (
     scenario_samples,
     select_targets,
 )
-from converters.scenarionet.splits import SPLIT_MODES, SPLIT_NAME, assign_splits
-from converters.scenarionet.unpickler import (
+from trajbench.converters.scenarionet.splits import SPLIT_MODES, SPLIT_NAME, assign_splits
+from trajbench.converters.scenarionet.unpickler import (
     ALLOCATION_FACTOR,
     ALLOCATION_SLACK,
     ALLOWED_GLOBALS,

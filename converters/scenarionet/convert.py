@@ -15,24 +15,24 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
 from rich.text import Text
 
-from converters.common import (
+from trajbench.converters.common import (
     ConvertConfig,
     ShardJob,
     fingerprint_files,
     plan_shards,
     run_conversion,
 )
-from converters.scenarionet.drivable import scenario_drivable_area
-from converters.scenarionet.grids import TIME_GRIDS, sample_grid
-from converters.scenarionet.lanes import _feature_type, build_lane_inputs, lane_records
-from converters.scenarionet.scenario import SOURCE, _name, parse_scenario, unique_names
-from converters.scenarionet.selection import (
+from trajbench.converters.scenarionet.drivable import scenario_drivable_area
+from trajbench.converters.scenarionet.grids import TIME_GRIDS, sample_grid
+from trajbench.converters.scenarionet.lanes import _feature_type, build_lane_inputs, lane_records
+from trajbench.converters.scenarionet.scenario import SOURCE, _name, parse_scenario, unique_names
+from trajbench.converters.scenarionet.selection import (
     DEFAULT_MIN_DISPLACEMENT,
     SelectionRules,
     scenario_samples,
 )
-from converters.scenarionet.splits import SPLIT_MODES, SPLIT_NAME, assign_splits
-from converters.scenarionet.unpickler import load_pickle
+from trajbench.converters.scenarionet.splits import SPLIT_MODES, SPLIT_NAME, assign_splits
+from trajbench.converters.scenarionet.unpickler import load_pickle
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.core.io import check_file_name, check_seed, printable
 from trajbench.core.sources import scenarionet_manifest_label
@@ -158,7 +158,7 @@ def convert_scenarionet(
     the selection, map and split rules. ``splits`` limits which of the resulting splits
     are written (``all``: every one). ``time_grid``: ``nuscenes`` (2 Hz keyframes, 5 +
     12) or ``native`` (the source's 10 Hz and lengths, by dataset:
-    :mod:`converters.scenarionet.grids`). Prints the scenes per split when ``progress``.
+    :mod:`trajbench.converters.scenarionet.grids`). Prints the scenes per split when ``progress``.
     """
     source_dir, out = Path(source_dir), Path(out)
     rules = SelectionRules(min_displacement=min_displacement, include_sdc=include_sdc)
@@ -333,7 +333,7 @@ def options_fingerprint(content: str, options: Mapping[str, Any]) -> str:
 
 
 class ScenarioNetConverter:
-    """The :class:`~converters.common.protocol.Converter` of ScenarioNet folders
+    """The :class:`~trajbench.converters.common.protocol.Converter` of ScenarioNet folders
     (:func:`convert_scenarionet`); ``version`` is not used (the pickles carry theirs)."""
 
     name = "scenarionet"

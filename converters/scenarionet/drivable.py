@@ -8,9 +8,9 @@ from typing import Any
 import numpy as np
 import shapely
 
-from converters.common import check_coordinates
-from converters.scenarionet.lanes import LaneRecord
-from converters.scenarionet.scenario import _array
+from trajbench.converters.common import check_coordinates
+from trajbench.converters.scenarionet.lanes import LaneRecord
+from trajbench.converters.scenarionet.scenario import _array
 
 DEFAULT_LANE_HALF_WIDTH = 1.75  # metres, only for lanes with neither polygon nor width
 OUTLINE_PREFIX = "boundary_"  # ScenarioNet's nuScenes converter: drivable-area outline rings

@@ -19,7 +19,7 @@ older ScenarioNet nuScenes converter, which made the real files in
   traffic cones and barriers -> TRAFFIC_CONE / TRAFFIC_BARRIER, every other category is
   left out (ScenarioNet drops what it cannot map);
 - lanes: ``LANE_SURFACE_STREET`` with ``polyline`` = the devkit's lane discretisation at
-  1 m (x, y, yaw; poses from :func:`converters.nuscenes_map.discretize_lane_poses`) and
+  1 m (x, y, yaw; poses from :func:`trajbench.converters.nuscenes_map.discretize_lane_poses`) and
   ``polygon`` = the lane polygon; lane connectors are ``LANE_SURFACE_STREET`` without a
   polygon; no connectivity; only lanes with a centreline point within ``map_radius``
   (500 m, ScenarioNet's default) of the scene centre (the mean annotated position);
@@ -46,17 +46,17 @@ from typing import Any
 import numpy as np
 import shapely
 
-from converters.geometry import wrap_angle
-from converters.nuscenes import NuScenesTables, read_tables
-from converters.nuscenes_map import (
+from trajbench import schema
+from trajbench.converters.geometry import wrap_angle
+from trajbench.converters.nuscenes import NuScenesTables, read_tables
+from trajbench.converters.nuscenes_map import (
     build_drivable_area,
     discretize_lane_poses,
     load_map_json,
     map_path,
 )
-from converters.scenarionet.drivable import OUTLINE_PREFIX
-from converters.scenarionet.scenario import STEP_SECONDS, STEPS_PER_KEYFRAME
-from trajbench import schema
+from trajbench.converters.scenarionet.drivable import OUTLINE_PREFIX
+from trajbench.converters.scenarionet.scenario import STEP_SECONDS, STEPS_PER_KEYFRAME
 from trajbench.core.errors import DataError
 from trajbench.core.sources import SYNTHETIC_MARKER
 

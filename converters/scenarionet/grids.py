@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.scenarionet.scenario import STEP_SECONDS, STEPS_PER_KEYFRAME, Scenario
+from trajbench.converters.scenarionet.scenario import STEP_SECONDS, STEPS_PER_KEYFRAME, Scenario
 from trajbench.core.errors import ConfigError
 from trajbench.schema import NUSCENES_GRID, TimeGrid
 

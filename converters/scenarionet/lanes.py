@@ -10,9 +10,9 @@ from typing import Any
 import numpy as np
 import shapely
 
-from converters.common import LaneInput, check_coordinates
-from converters.geometry import resample_polyline, wrap_angle
-from converters.scenarionet.scenario import _array, _name, _shown, _text
+from trajbench.converters.common import LaneInput, check_coordinates
+from trajbench.converters.geometry import resample_polyline, wrap_angle
+from trajbench.converters.scenarionet.scenario import _array, _name, _shown, _text
 from trajbench.core.errors import DataError
 from trajbench.core.geometry import polyline_length
 from trajbench.core.io import printable

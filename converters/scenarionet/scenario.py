@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.common import check_coordinates
+from trajbench.converters.common import check_coordinates
 from trajbench.core.errors import DataError
 from trajbench.core.io import check_file_name, printable
 

@@ -8,11 +8,11 @@ from typing import Any
 
 import numpy as np
 
-from converters.common import ConvertConfig, LaneMap, NeighborTrack, build_sample
-from converters.scenarionet.grids import NUSCENES_SAMPLING, SampleGrid
-from converters.scenarionet.lanes import build_lane_inputs, lane_records
-from converters.scenarionet.scenario import SOURCE, STEPS_PER_KEYFRAME, Scenario, Track
 from trajbench import schema
+from trajbench.converters.common import ConvertConfig, LaneMap, NeighborTrack, build_sample
+from trajbench.converters.scenarionet.grids import NUSCENES_SAMPLING, SampleGrid
+from trajbench.converters.scenarionet.lanes import build_lane_inputs, lane_records
+from trajbench.converters.scenarionet.scenario import SOURCE, STEPS_PER_KEYFRAME, Scenario, Track
 from trajbench.core.errors import ConfigError
 from trajbench.core.geometry import polyline_length
 

@@ -34,7 +34,7 @@ box would overlap an agent already kept, at any keyframe, is dropped: no two ann
 boxes overlap. An agent is annotated at the keyframes where it is within its sensing
 radius of the ego (its longest such run), so agents enter and leave mid-scene and some
 histories are shorter than 2 s. Boxes are placed as an annotator
-would (:mod:`~converters.synthetic.annotation`): hand-placed anchor keyframes with
+would (:mod:`~trajbench.converters.synthetic.annotation`): hand-placed anchor keyframes with
 decimetre error along the track, linear interpolation between them, one box for most
 standing objects. Drivers' desired speeds drift slowly around the allowed one. Keyframes are
 2 Hz with jitter: timestamp_k = start + k * 0.5 s + e_k, |e_k| <= 20 ms, so 12 steps
@@ -66,7 +66,7 @@ annotations.
 Files beside the devkit's
 -------------------------
 ``SYNTHETIC.json`` at the dataroot root records the generator, options and counts (no
-paths); ``converters.nuscenes`` reads it to label a dataroot as synthetic.
+paths); ``trajbench.converters.nuscenes`` reads it to label a dataroot as synthetic.
 
 Scene names
 -----------
@@ -82,7 +82,7 @@ and its place in that list (its log and start time also on N).
 
 Motion
 ------
-:mod:`~converters.synthetic.motion` measures how agents move on converted shards (speed,
+:mod:`~trajbench.converters.synthetic.motion` measures how agents move on converted shards (speed,
 |longitudinal acceleration|, |yaw rate|, stopped and turning-at-junction fractions, the
 constant-velocity 6 s error), the same way for a synthetic dataroot and for the real
 nuScenes-mini scenes (``real_motion_stats.json``); ``trajbench synth`` stores both and
@@ -92,30 +92,30 @@ chosen on these statistics alone.
 
 Modules
 -------
-:mod:`~converters.synthetic.names` (versions, tables, files, locations, vocabulary,
-scene names and splits), :mod:`~converters.synthetic.config` (options, densities, real
-figures), :mod:`~converters.synthetic.paths` (straights and arcs),
-:mod:`~converters.synthetic.network` (road network records),
-:mod:`~converters.synthetic.road_map` (building a location's network),
-:mod:`~converters.synthetic.map_json` (map expansion JSON),
-:mod:`~converters.synthetic.traffic` (routes, driver model, walks),
-:mod:`~converters.synthetic.annotation` (boxes as annotated),
-:mod:`~converters.synthetic.motion` (motion statistics),
-:mod:`~converters.synthetic.scene` (one scene), :mod:`~converters.synthetic.records`
-(table records), :mod:`~converters.synthetic.stats` (``SYNTHETIC_STATS.json``) and
-:mod:`~converters.synthetic.writer` (the dataroot). This package re-exports their public
+:mod:`~trajbench.converters.synthetic.names` (versions, tables, files, locations, vocabulary,
+scene names and splits), :mod:`~trajbench.converters.synthetic.config` (options, densities, real
+figures), :mod:`~trajbench.converters.synthetic.paths` (straights and arcs),
+:mod:`~trajbench.converters.synthetic.network` (road network records),
+:mod:`~trajbench.converters.synthetic.road_map` (building a location's network),
+:mod:`~trajbench.converters.synthetic.map_json` (map expansion JSON),
+:mod:`~trajbench.converters.synthetic.traffic` (routes, driver model, walks),
+:mod:`~trajbench.converters.synthetic.annotation` (boxes as annotated),
+:mod:`~trajbench.converters.synthetic.motion` (motion statistics),
+:mod:`~trajbench.converters.synthetic.scene` (one scene), :mod:`~trajbench.converters.synthetic.records`
+(table records), :mod:`~trajbench.converters.synthetic.stats` (``SYNTHETIC_STATS.json``) and
+:mod:`~trajbench.converters.synthetic.writer` (the dataroot). This package re-exports their public
 names.
 """
 
 from __future__ import annotations
 
-from converters.synthetic.annotation import (
+from trajbench.converters.synthetic.annotation import (
     ANCHOR_NOISE_M,
     ANCHOR_PROBABILITY,
     FIXED_BOX_PROBABILITY,
     annotate,
 )
-from converters.synthetic.config import (
+from trajbench.converters.synthetic.config import (
     DENSITIES,
     EXTRA_SIZES,
     REAL_TRAINVAL,
@@ -128,7 +128,7 @@ from converters.synthetic.config import (
     SynthSummary,
     density_config,
 )
-from converters.synthetic.names import (
+from trajbench.converters.synthetic.names import (
     ATTRIBUTES,
     CATEGORIES,
     FUTURE_STEPS,
@@ -147,7 +147,7 @@ from converters.synthetic.names import (
     prediction_split_scenes,
     scene_priority,
 )
-from converters.synthetic.network import (
+from trajbench.converters.synthetic.network import (
     CHAMFER,
     CROSSING_DEPTH,
     DENSE_STEP,
@@ -159,7 +159,7 @@ from converters.synthetic.network import (
     Road,
     SynthMap,
 )
-from converters.synthetic.paths import (
+from trajbench.converters.synthetic.paths import (
     STRAIGHT_RADIUS,
     Piece,
     Pose,
@@ -172,31 +172,31 @@ from converters.synthetic.paths import (
     reverse_pieces,
     sample_path,
 )
-from converters.synthetic.records import (
+from trajbench.converters.synthetic.records import (
     prediction_entries_of,
 )
-from converters.synthetic.road_map import (
+from trajbench.converters.synthetic.road_map import (
     CITY_JITTER,
     CITY_MARGIN,
     CITY_SPACING,
     CITY_YAW,
     build_map,
 )
-from converters.synthetic.scene import (
+from trajbench.converters.synthetic.scene import (
     simulate_scene,
 )
-from converters.synthetic.stats import (
+from trajbench.converters.synthetic.stats import (
     category_group,
     dataroot_stats,
 )
-from converters.synthetic.traffic import (
+from trajbench.converters.synthetic.traffic import (
     CYCLIST_CURB_OFFSET,
     SIM_DT,
     SIM_LEAD,
     Agent,
     SceneResult,
 )
-from converters.synthetic.writer import (
+from trajbench.converters.synthetic.writer import (
     SCENES_PER_LOG,
     write_dataroot,
     write_dataroot_summary,

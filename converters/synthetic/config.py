@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.synthetic.names import LOCATIONS, VERSIONS, scene_priority
+from trajbench.converters.synthetic.names import LOCATIONS, VERSIONS, scene_priority
 from trajbench.core.errors import ConfigError
 
 # category -> (share among moving road vehicles, width range, length range, height range,

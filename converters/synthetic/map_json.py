@@ -1,6 +1,6 @@
 """Map expansion v1.3 JSON of a road network (the layers the devkit's NuScenesMap reads).
 
-:func:`_map_json` writes, for a :class:`~converters.synthetic.network.SynthMap`, the
+:func:`_map_json` writes, for a :class:`~trajbench.converters.synthetic.network.SynthMap`, the
 polygons, lines and nodes of every road segment, road block, lane, walkway, ped
 crossing, stop line, traffic light and lane connector, the ``arcline_path_3`` records
 of every lane and connector, and their connectivity; :class:`_MapWriter` collects the
@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.synthetic.network import (
+from trajbench.converters.synthetic.network import (
     CHAMFER,
     CROSSING_DEPTH,
     SIDEWALK,
@@ -22,7 +22,7 @@ from converters.synthetic.network import (
     SynthMap,
     _Tokens,
 )
-from converters.synthetic.paths import _rot, arclines, outline_stations, sample_path
+from trajbench.converters.synthetic.paths import _rot, arclines, outline_stations, sample_path
 
 
 class _MapWriter:

@@ -45,8 +45,8 @@ from typing import Any
 
 import numpy as np
 
-from converters.nuscenes import convert_nuscenes
-from converters.synthetic.names import STATS_FILE
+from trajbench.converters.nuscenes import convert_nuscenes
+from trajbench.converters.synthetic.names import STATS_FILE
 from trajbench.core.errors import DataError
 from trajbench.core.geometry import wrap_angle
 from trajbench.schema import FUTURE_STEPS, HISTORY_STEPS, atomic_write_bytes

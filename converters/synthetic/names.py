@@ -36,7 +36,7 @@ TABLE_NAMES = (
     "visibility",
 )
 PREDICTION_FILE = Path("maps") / "prediction" / "prediction_scenes.json"
-MARKER_FILE = SYNTHETIC_MARKER  # read by converters.nuscenes.data_source_of
+MARKER_FILE = SYNTHETIC_MARKER  # read by trajbench.converters.nuscenes.data_source_of
 STATS_FILE = "SYNTHETIC_STATS.json"  # what was generated, next to real trainval's figures
 FUTURE_STEPS = 12
 PAST_STEPS = 4

@@ -1,8 +1,8 @@
 """The road network of one location: roads, lanes, connectors and intersections.
 
 Plain records (:class:`Road`, :class:`Lane`, :class:`Intersection`, :class:`SynthMap`)
-that :mod:`~converters.synthetic.road_map` builds, :mod:`~converters.synthetic.map_json`
-writes and :mod:`~converters.synthetic.traffic` drives on; the cross-section widths
+that :mod:`~trajbench.converters.synthetic.road_map` builds, :mod:`~trajbench.converters.synthetic.map_json`
+writes and :mod:`~trajbench.converters.synthetic.traffic` drives on; the cross-section widths
 (shoulder, sidewalk, mouths, crossings); and :class:`_Tokens`, the seeded 32-hex token
 source of maps and tables.
 """
@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.synthetic.paths import Piece, Pose, _rot
+from trajbench.converters.synthetic.paths import Piece, Pose, _rot
 
 DENSE_STEP = 0.5  # m between centreline points used for motion
 SHOULDER = 2.5  # m of parking shoulder outside the curbside lane (drivable)

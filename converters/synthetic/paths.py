@@ -87,7 +87,7 @@ def outline_stations(pieces: list[Piece]) -> np.ndarray:
     (straights); never an inner piece end.
 
     A lane polygon's exterior runs along one such boundary and back along the other
-    (:mod:`~converters.synthetic.map_json`). Inner piece ends are avoided because that
+    (:mod:`~trajbench.converters.synthetic.map_json`). Inner piece ends are avoided because that
     is where two ``arcline_path_3`` records meet: the devkit's discretised centreline
     holds the meeting point twice (up to rounding), a zero-length step without a
     direction, and a polygon node nearest to it could not be put on a side of the lane

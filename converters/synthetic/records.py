@@ -1,7 +1,7 @@
 """Table records of one scene: scene, samples, instances, annotations, prediction entries,
 and the front camera's sensor records.
 
-:func:`_scene_records` turns a simulated :class:`~converters.synthetic.traffic.SceneResult`
+:func:`_scene_records` turns a simulated :class:`~trajbench.converters.synthetic.traffic.SceneResult`
 into v1.0 table records (tokens, chains, translations, rotations, lidar / radar points,
 visibility, attributes); :func:`prediction_entries_of` is the prediction-split rule;
 :func:`_static_tables` the category, attribute, visibility and sensor tables;
@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from converters.synthetic.names import (
+from trajbench.converters.synthetic.names import (
     ATTRIBUTES,
     CATEGORIES,
     FUTURE_STEPS,
@@ -27,8 +27,8 @@ from converters.synthetic.names import (
     SENSORS,
     VISIBILITIES,
 )
-from converters.synthetic.network import _Tokens
-from converters.synthetic.traffic import Agent, SceneResult
+from trajbench.converters.synthetic.network import _Tokens
+from trajbench.converters.synthetic.traffic import Agent, SceneResult
 
 
 def _quaternion(yaw: np.ndarray) -> np.ndarray:

@@ -3,7 +3,7 @@
 A jittered, slightly rotated grid of signalised intersections joined by two-way
 streets (straight or with an S-bend, :func:`_s_bend`), stubs to the canvas edge, and
 straight / near-turn / far-turn lane connectors at every intersection
-(:func:`_connector`). The map JSON is written at the end (:mod:`~converters.synthetic.map_json`).
+(:func:`_connector`). The map JSON is written at the end (:mod:`~trajbench.converters.synthetic.map_json`).
 """
 
 from __future__ import annotations
@@ -12,9 +12,9 @@ import math
 
 import numpy as np
 
-from converters.synthetic.map_json import _map_json
-from converters.synthetic.names import LOCATIONS
-from converters.synthetic.network import (
+from trajbench.converters.synthetic.map_json import _map_json
+from trajbench.converters.synthetic.names import LOCATIONS
+from trajbench.converters.synthetic.network import (
     DENSE_STEP,
     MOUTH_MARGIN,
     SHOULDER,
@@ -24,7 +24,7 @@ from converters.synthetic.network import (
     SynthMap,
     _Tokens,
 )
-from converters.synthetic.paths import (
+from trajbench.converters.synthetic.paths import (
     Piece,
     Pose,
     _rot,

@@ -1,8 +1,8 @@
 """The agents beside the road of one scene: parked cars, a car park, pedestrians, static objects.
 
 :func:`roadside_candidates` places them around intersection ``xi`` (see the package
-docstring of :mod:`converters.synthetic`), as candidates in the order
-:func:`~converters.synthetic.scene.simulate_scene` keeps them: parked cars on the
+docstring of :mod:`trajbench.converters.synthetic`), as candidates in the order
+:func:`~trajbench.converters.synthetic.scene.simulate_scene` keeps them: parked cars on the
 shoulders, cars in rows in a car park, pedestrians on the sidewalks and crossings,
 barriers, cones and racks.
 """
@@ -13,7 +13,7 @@ import math
 
 import numpy as np
 
-from converters.synthetic.config import (
+from trajbench.converters.synthetic.config import (
     EXTRA_SIZES,
     REALISTIC_PARKED_SHARES,
     REALISTIC_PEDESTRIAN_SHARES,
@@ -22,8 +22,8 @@ from converters.synthetic.config import (
     SynthConfig,
     _pick,
 )
-from converters.synthetic.network import SHOULDER, SIDEWALK, SynthMap
-from converters.synthetic.traffic import (
+from trajbench.converters.synthetic.network import SHOULDER, SIDEWALK, SynthMap
+from trajbench.converters.synthetic.traffic import (
     Candidate,
     _choose,
     _pedestrian_path,

@@ -4,7 +4,7 @@ The ego and the queued vehicles on the approach lanes, lane changers, cyclists, 
 cars (shoulders and a car park), pedestrians and static objects, in that priority
 order; an agent whose box would overlap one kept before it is dropped, and each is
 annotated over its longest run within its sensing radius of the ego (see the package
-docstring of :mod:`converters.synthetic`).
+docstring of :mod:`trajbench.converters.synthetic`).
 """
 
 from __future__ import annotations
@@ -13,16 +13,16 @@ from typing import Any
 
 import numpy as np
 
-from converters.synthetic.annotation import annotate
-from converters.synthetic.config import (
+from trajbench.converters.synthetic.annotation import annotate
+from trajbench.converters.synthetic.config import (
     REALISTIC_MOVING_SHARES,
     VEHICLE_TYPES,
     SynthConfig,
     _pick,
 )
-from converters.synthetic.network import SynthMap
-from converters.synthetic.roadside import roadside_candidates
-from converters.synthetic.traffic import (
+from trajbench.converters.synthetic.network import SynthMap
+from trajbench.converters.synthetic.roadside import roadside_candidates
+from trajbench.converters.synthetic.traffic import (
     ACCEL_RANGE_MPS2,
     ALL_RED_S,
     BRAKE_RANGE_MPS2,

@@ -2,7 +2,7 @@
 
 :func:`dataroot_stats` (annotations per keyframe, track lengths, prediction entries,
 category shares, lanes per km2, JSON sizes) and :func:`category_group`, the
-:data:`~converters.synthetic.config.REAL_TRAINVAL` group of a category.
+:data:`~trajbench.converters.synthetic.config.REAL_TRAINVAL` group of a category.
 """
 
 from __future__ import annotations
@@ -10,9 +10,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from converters.synthetic.config import REAL_TRAINVAL, SynthSummary
-from converters.synthetic.names import LOCATIONS
-from converters.synthetic.network import SynthMap
+from trajbench.converters.synthetic.config import REAL_TRAINVAL, SynthSummary
+from trajbench.converters.synthetic.names import LOCATIONS
+from trajbench.converters.synthetic.network import SynthMap
 
 
 def category_group(name: str) -> str:

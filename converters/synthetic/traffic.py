@@ -5,7 +5,7 @@ routes along chains of lanes with smooth lane changes (:func:`_build_route`), th
 speed limits (:func:`_allowed_speed`) and the intelligent-driver-model integration of
 all vehicles with signals, queues and yield events (:func:`_drive`); the box-overlap
 test (:func:`_box_conflicts`); poses beside a street (:func:`_road_pose`) and pedestrian
-walks (:func:`_pedestrian_path`). :mod:`~converters.synthetic.scene` puts them together.
+walks (:func:`_pedestrian_path`). :mod:`~trajbench.converters.synthetic.scene` puts them together.
 """
 
 from __future__ import annotations
@@ -16,7 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from converters.synthetic.network import CHAMFER, CROSSING_DEPTH, DENSE_STEP, SIDEWALK, SynthMap
+from trajbench.converters.synthetic.network import (
+    CHAMFER,
+    CROSSING_DEPTH,
+    DENSE_STEP,
+    SIDEWALK,
+    SynthMap,
+)
 
 SIM_DT = 0.25
 CYCLIST_CURB_OFFSET = 0.6  # m from the curbside lane's centre toward the curb

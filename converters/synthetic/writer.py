@@ -18,8 +18,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from converters.synthetic.config import SynthConfig, SynthSummary
-from converters.synthetic.names import (
+from trajbench.converters.synthetic.config import SynthConfig, SynthSummary
+from trajbench.converters.synthetic.names import (
     LOCATION_CYCLE,
     LOCATIONS,
     MARKER_FILE,
@@ -28,11 +28,11 @@ from converters.synthetic.names import (
     prediction_split_scenes,
     scene_priority,
 )
-from converters.synthetic.network import _Tokens
-from converters.synthetic.records import _scene_records, _sensor_records, _static_tables
-from converters.synthetic.road_map import build_map
-from converters.synthetic.scene import simulate_scene
-from converters.synthetic.stats import dataroot_stats
+from trajbench.converters.synthetic.network import _Tokens
+from trajbench.converters.synthetic.records import _scene_records, _sensor_records, _static_tables
+from trajbench.converters.synthetic.road_map import build_map
+from trajbench.converters.synthetic.scene import simulate_scene
+from trajbench.converters.synthetic.stats import dataroot_stats
 from trajbench.core.errors import ConfigError
 from trajbench.schema import atomic_path, atomic_write_bytes
 

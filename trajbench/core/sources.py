@@ -1,8 +1,8 @@
 """The data sources trajbench knows, in one registry: :data:`SOURCES`.
 
-A source is one folder under ``converters/`` (its :class:`~converters.common.protocol.Converter`)
+A source is one folder under ``converters/`` (its :class:`~trajbench.converters.common.protocol.Converter`)
 plus one :class:`SourceSpec` entry in :data:`SOURCES`, which names the converter by
-import path (``"converters.nuscenes:CONVERTER"``, resolved by the CLI only, so this ground
+import path (``"trajbench.converters.nuscenes:CONVERTER"``, resolved by the CLI only, so this ground
 module imports nothing above it) and gives the labels tables print for its data. The CLI's
 ``--source`` choices, the table labels (:func:`trajbench.eval.provenance.data_source`) and
 the docs all read this registry.
@@ -74,7 +74,7 @@ class SourceSpec:
     converter is, and the labels a table prints for its data.
 
     - ``converter``: ``"package.module:ATTRIBUTE"``, an object implementing
-      :class:`converters.common.protocol.Converter`;
+      :class:`trajbench.converters.common.protocol.Converter`;
     - ``table_label``: the label of the source's data; ``table_label_mini``: the label
       when the shards hold the nuScenes v1.0-mini subset (None: the same label);
     - ``summary``: one line for ``--help`` and the docs.
@@ -96,21 +96,21 @@ SOURCES: dict[str, SourceSpec] = {
     for spec in (
         SourceSpec(
             name="nuscenes",
-            converter="converters.nuscenes:CONVERTER",
+            converter="trajbench.converters.nuscenes:CONVERTER",
             summary="a nuScenes dataroot: v1.0 JSON tables, map expansion, prediction split",
             table_label=TABLE_NUSCENES_FULL,
             table_label_mini=TABLE_NUSCENES_MINI,
         ),
         SourceSpec(
             name="scenarionet",
-            converter="converters.scenarionet:CONVERTER",
+            converter="trajbench.converters.scenarionet:CONVERTER",
             summary="a folder of ScenarioNet scenario pickles (read by a restricted unpickler)",
             table_label=TABLE_SCENARIONET,
             table_label_mini=TABLE_SCENARIONET_MINI,
         ),
         SourceSpec(
             name="av2",
-            converter="converters.av2:CONVERTER",
+            converter="trajbench.converters.av2:CONVERTER",
             summary="an Argoverse 2 motion-forecasting folder: scenario Parquet + map archive",
             table_label=TABLE_AV2,
         ),

@@ -6,7 +6,7 @@
 prediction challenge cuts official ``train`` in two: its first ``num_in_train_val``
 scenes are the prediction split ``train_val`` (model selection), the rest ``train``.
 A ground module: it imports nothing from trajbench. (The file lives in ``converters/``;
-``converters.synthetic`` reads it through this module.)
+``trajbench.converters.synthetic`` reads it through this module.)
 """
 
 from __future__ import annotations

@@ -15,8 +15,7 @@ from typing import Any
 
 from torch import nn
 
-import baselines
-from trajbench import schema
+from trajbench import baselines, schema
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.eval import evaluation
 

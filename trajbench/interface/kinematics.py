@@ -1,7 +1,7 @@
 """Kinematic extrapolations shared by the learned models (below ``trajllm`` and
 ``baselines``, which may not import each other).
 
-The constant-velocity path of a target, in torch (``baselines.physics.constant_velocity``
+The constant-velocity path of a target, in torch (``trajbench.baselines.physics.constant_velocity``
 is the same rule on numpy arrays, and a test pins the two equal):
 
     c_t = p_0 + t * dt * v,   t = 1..F,   v = (p_0 - p_{-1}) / dt

@@ -9,7 +9,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-import leaderboards
+from trajbench import leaderboards
 from trajbench.core.errors import ConfigError
 
 # Package data (``leaderboards/__init__.py``): found in a non-editable install too.

@@ -1,6 +1,6 @@
 """A shard folder's ``manifest.json`` as a typed record, written and read in one place each.
 
-The converter core writes it (:func:`converters.common.run_conversion` builds a
+The converter core writes it (:func:`trajbench.converters.common.run_conversion` builds a
 :class:`Manifest` and calls :meth:`Manifest.write`, last, as the commit point); every
 reader goes through :meth:`Manifest.read` (the file of a shard folder, checked by
 :func:`read_manifest` to be a JSON object of this schema version) or

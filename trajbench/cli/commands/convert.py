@@ -32,9 +32,9 @@ import typer
 from rich.console import Console
 from rich.text import Text
 
-from converters.common import ConvertConfig, load_converter
-from converters.scenarionet import DEFAULT_MIN_DISPLACEMENT
 from trajbench.cli.commands import options as o
+from trajbench.converters.common import ConvertConfig, load_converter
+from trajbench.converters.scenarionet import DEFAULT_MIN_DISPLACEMENT
 from trajbench.core.sources import SOURCE_NAMES
 
 
@@ -51,7 +51,7 @@ def convert_source(
 ) -> dict[str, Any]:
     """Run the converter registered as ``source`` (:data:`trajbench.core.sources.SOURCES`);
     returns the manifest. Of ``options`` only those the converter declares
-    (:attr:`~converters.common.protocol.Converter.option_names`) are passed on."""
+    (:attr:`~trajbench.converters.common.protocol.Converter.option_names`) are passed on."""
     converter = load_converter(source)
     console = Console(stderr=True)
 

@@ -1,4 +1,4 @@
-"""`trajbench synth`: write a synthetic nuScenes dataroot (see :mod:`converters.synthetic`)."""
+"""`trajbench synth`: write a synthetic nuScenes dataroot (see :mod:`trajbench.converters.synthetic`)."""
 
 from __future__ import annotations
 
@@ -10,9 +10,14 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
-from converters.synthetic import DENSITIES, STATS_FILE, density_config, write_dataroot_summary
-from converters.synthetic.motion import add_motion_stats
+from trajbench.converters.av2.synthetic import Av2SynthConfig, write_av2_dataset
+from trajbench.converters.synthetic import (
+    DENSITIES,
+    STATS_FILE,
+    density_config,
+    write_dataroot_summary,
+)
+from trajbench.converters.synthetic.motion import add_motion_stats
 from trajbench.core.errors import ConfigError
 from trajbench.core.io import check_seed
 

@@ -19,8 +19,8 @@ from typing import Any
 
 from torch import nn
 
-from baselines.learned import build_learned_baseline
 from trajbench import schema
+from trajbench.baselines.learned import build_learned_baseline
 from trajbench.core.errors import ConfigError
 from trajbench.core.plugins import load_factory
 from trajbench.harness.experiment.config import RunConfig
@@ -137,7 +137,7 @@ def _rebuild_trajllm(values: Mapping[str, Any]) -> nn.Module:
 def _build_lstm(config: RunConfig, trajectory_anchor: bool = False) -> BuiltModel:
     """The learned baseline (the preset's hidden size), trained with the same options;
     ``trajectory_anchor``: model ``lstm_cv`` (its positions are residuals on the target's
-    constant-velocity path, :mod:`baselines.learned`)."""
+    constant-velocity path, :mod:`trajbench.baselines.learned`)."""
     if config.training.model_options:
         raise ConfigError(
             f"--model-option {sorted(config.training.model_options)}: Traj-LLM model options "

@@ -3,7 +3,7 @@ the committed baseline (``leaderboards/regression.json``).
 
 What is measured (everything fixed by :class:`RegressConfig`, stored in the baseline):
 
-1. a synthetic nuScenes-format dataroot (:mod:`converters.synthetic`, ``scenes`` scenes,
+1. a synthetic nuScenes-format dataroot (:mod:`trajbench.converters.synthetic`, ``scenes`` scenes,
    ``synth_seed``) converted by the nuScenes converter into a temporary shard folder;
 2. Traj-LLM (``variant``, K = ``k``) trained once per seed in ``seeds`` with ``training``
    (a :class:`~trajbench.harness.options.TrainingOptions`: preset, step budget, batch, caps...)

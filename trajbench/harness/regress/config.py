@@ -8,7 +8,7 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
-import leaderboards
+from trajbench import leaderboards
 from trajbench.core.errors import ConfigError
 from trajbench.harness.options import NO_SELECTION, TrainingOptions, TrainingViews
 from trajllm.presets import get_preset

@@ -14,7 +14,7 @@ from typing import Any
 
 import torch
 
-from baselines import get_baseline
+from trajbench.baselines import get_baseline
 from trajbench.core.errors import ConfigError, DataError
 from trajbench.core.io import output_lock
 from trajbench.eval.run_record import RunRecord
@@ -41,7 +41,7 @@ def make_data(config: RegressConfig, folder: Path, reuse: bool = False) -> Path:
     """Synthesize the dataroot and convert the two splits; returns the shard folder
     (:func:`trajbench.harness.sweep.synthetic_shards`; ``reuse``: keep what a run with
     the same data settings left in ``folder``)."""
-    from converters.synthetic import SynthConfig
+    from trajbench.converters.synthetic import SynthConfig
 
     return synthetic_shards(
         folder,

@@ -12,8 +12,7 @@ from typing import Any
 
 from rich.console import Console
 
-import baselines
-from trajbench import report
+from trajbench import baselines, report
 from trajbench.core.errors import ConfigError
 from trajbench.eval import evaluation
 from trajbench.harness.options import MAX_AGENTS, MAX_LANES

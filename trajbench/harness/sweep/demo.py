@@ -95,7 +95,7 @@ class DemoOutcome:
 
 def demo_data(config: DemoConfig, console: Console) -> Path:
     """The demo's synthetic dataset and shards (kept, and reused when rerun)."""
-    from converters.synthetic import SynthConfig
+    from trajbench.converters.synthetic import SynthConfig
 
     kind = "AV2 scenarios" if check_demo_source(config.source) == "av2" else "scenes"
 
@@ -108,7 +108,7 @@ def demo_data(config: DemoConfig, console: Console) -> Path:
             console.print(f"[bold]2/4[/] converting train and val -> {escape(str(path))}")
 
     if config.source == "av2":
-        from converters.av2.synthetic import Av2SynthConfig
+        from trajbench.converters.av2.synthetic import Av2SynthConfig
 
         return synthetic_av2_shards(
             Path(config.out) / "data",

@@ -10,8 +10,7 @@ from typing import Any
 
 from rich.console import Console
 
-import baselines
-from trajbench import report
+from trajbench import baselines, report
 from trajbench.core.errors import ConfigError
 from trajbench.data import nested_subset
 from trajbench.eval import provenance as prov

@@ -13,8 +13,8 @@ from typing import TYPE_CHECKING
 from trajbench.core.errors import ConfigError
 
 if TYPE_CHECKING:
-    from converters.av2.synthetic import Av2SynthConfig
-    from converters.synthetic import SynthConfig
+    from trajbench.converters.av2.synthetic import Av2SynthConfig
+    from trajbench.converters.synthetic import SynthConfig
 
 
 def synthetic_shards(
@@ -25,10 +25,10 @@ def synthetic_shards(
     reuse: bool = False,
     announce: Callable[[str, Path], None] | None = None,
 ) -> Path:
-    """Write ``folder/dataroot`` (:func:`converters.synthetic.write_dataroot` with
+    """Write ``folder/dataroot`` (:func:`trajbench.converters.synthetic.write_dataroot` with
     ``synth``) and convert its ``splits`` into ``folder/shards``
-    (:func:`converters.nuscenes.convert_nuscenes`, version ``synth.version``, default
-    :class:`~converters.common.ConvertConfig`); returns the shard folder.
+    (:func:`trajbench.converters.nuscenes.convert_nuscenes`, version ``synth.version``, default
+    :class:`~trajbench.converters.common.ConvertConfig`); returns the shard folder.
 
     With ``reuse``, a step whose output is there already is skipped: a dataroot whose
     marker file records the same ``scenes`` and ``seed`` (other settings: ConfigError),
@@ -36,9 +36,9 @@ def synthetic_shards(
     refused by the generator). ``announce(step, path)`` is called before a step runs,
     with ``step`` = ``"synthesize"`` (path: the dataroot) or ``"convert"`` (the shards).
     """
-    from converters.common import ConvertConfig
-    from converters.nuscenes import convert_nuscenes
-    from converters.synthetic import MARKER_FILE, write_dataroot
+    from trajbench.converters.common import ConvertConfig
+    from trajbench.converters.nuscenes import convert_nuscenes
+    from trajbench.converters.synthetic import MARKER_FILE, write_dataroot
 
     dataroot = Path(folder) / "dataroot"
     shards = Path(folder) / "shards"
@@ -76,15 +76,15 @@ def synthetic_av2_shards(
     reuse: bool = False,
     announce: Callable[[str, Path], None] | None = None,
 ) -> Path:
-    """Write ``folder/av2`` (:func:`converters.av2.synthetic.write_av2_dataset` with
+    """Write ``folder/av2`` (:func:`trajbench.converters.av2.synthetic.write_av2_dataset` with
     ``synth``: AV2's layout, the ``trajbench synth --format av2`` files) and convert its
-    ``splits`` into ``folder/shards`` (:func:`converters.av2.convert_av2`, the focal
-    tracks, default :class:`~converters.common.ConvertConfig`, on the AV2 grid); returns
+    ``splits`` into ``folder/shards`` (:func:`trajbench.converters.av2.convert_av2`, the focal
+    tracks, default :class:`~trajbench.converters.common.ConvertConfig`, on the AV2 grid); returns
     the shard folder. ``reuse`` and ``announce`` as in :func:`synthetic_shards` (the
     marker records the seed and the scenarios per split)."""
-    from converters.av2 import convert_av2
-    from converters.av2.synthetic import write_av2_dataset
-    from converters.common import ConvertConfig
+    from trajbench.converters.av2 import convert_av2
+    from trajbench.converters.av2.synthetic import write_av2_dataset
+    from trajbench.converters.common import ConvertConfig
     from trajbench.core.sources import SYNTHETIC_MARKER
 
     root = Path(folder) / "av2"
