@@ -130,7 +130,11 @@ def test_same_samples_through_both_converters(both: dict[str, Path]) -> None:
         for sid in set(via_scenarionet) - set(via_nuscenes):
             assert _max_displacement(via_scenarionet[sid]) < 1.0, sid
         common = set(via_scenarionet) & set(via_nuscenes)
-        assert len(common) >= 0.9 * len(set(via_scenarionet) | set(via_nuscenes))
+        # every sample outside the overlap is explained by the rules above; the overlap
+        # must still be most of the samples (agents that move between 1 and 2 m, or stop
+        # and start, fall on either side of the two rules: about a fifth of them with the
+        # synthetic motion fitted to the real scenes)
+        assert len(common) >= 0.75 * len(set(via_scenarionet) | set(via_nuscenes))
         assert all(s["target_type"] != CYCLIST for s in via_scenarionet.values())
         for sid in sorted(common):
             a, b = via_nuscenes[sid], via_scenarionet[sid]

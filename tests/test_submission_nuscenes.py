@@ -159,8 +159,10 @@ def test_devkit_score_and_evaluate_agree(evaluated, devkit, monkeypatch, capsys)
         ):
             assert abs(ours[f"{name}_{k}"] - theirs[devkit_name][position]) < TOL, (name, k)
             assert abs(evaluated_metrics[f"{name}_{k}"] - theirs[devkit_name][position]) < TOL
-    # a real comparison: the baseline is neither perfect nor always wrong
-    assert 0.1 < ours["minADE_1"] and 0.0 < theirs["MissRateTopK_2"][0] < 1.0
+    # a real comparison: the baseline is not perfect (on this scene constant velocity
+    # misses the 2 m bound on every sample, as it does on most real ones; the miss rate
+    # strictly between 0 and 1 is compared in test_distinct_modes_score_as_the_devkit)
+    assert 0.1 < ours["minADE_1"]
 
 
 def test_distinct_modes_score_as_the_devkit(evaluated, devkit, tmp_path: Path) -> None:
@@ -173,6 +175,10 @@ def test_distinct_modes_score_as_the_devkit(evaluated, devkit, tmp_path: Path) -
     rng = np.random.default_rng(0)
     steps = np.arange(1, 13)[None, None, :, None] / 12
     modes = traj[:, :1] + rng.normal(0.0, 3.0, (len(ids), 11, 1, 2)) * steps
+    # every other sample gets one mode within 0.5 m of the truth: a hit once that mode is
+    # among the top k, so the miss rates are neither 0 nor 1
+    near = np.arange(0, len(ids), 2)
+    modes[near, 7] = truth.future[near] + 0.5 * steps[0, 0] * np.array([0.6, 0.8])
     probs = rng.dirichlet(np.ones(11), size=len(ids))
     path = tmp_path / "modes.json"
     export_arrays("nuscenes", path, truth, modes, probs)
@@ -183,6 +189,8 @@ def test_distinct_modes_score_as_the_devkit(evaluated, devkit, tmp_path: Path) -
         assert abs(ours[f"minFDE_{k}"] - theirs["MinFDEK"][position]) < TOL
         assert abs(ours[f"MR_nuscenes_{k}"] - theirs["MissRateTopK_2"][position]) < TOL
     assert ours["minADE_10"] < ours["minADE_1"]
+    assert 0.0 < ours["MR_nuscenes_10"] < ours["MR_nuscenes_1"] <= 1.0
+    assert ours["MR_nuscenes_10"] < 1.0 - 0.4 * len(near) / len(ids)
 
 
 def test_a_trained_run_exports_and_scores_as_the_devkit(dataroot, devkit, tmp_path) -> None:
