@@ -9,7 +9,7 @@ coordinates to 1e-6 m (AV2) writes ``float64``; the others keep ``float32``.
 
 The type is recorded where it differs from the default: ``trajbench.float_type`` in the
 shard's file metadata and ``float_type`` in ``manifest.json`` (absent = ``float32``,
-so a ``float32`` folder is the same bytes it was before the type was recordable).
+so a ``float32`` folder carries no record of the type and its bytes do not depend on it).
 Readers keep the stored type (:func:`trajbench.schema.reshape_row`); the loader hands
 the model ``float32`` either way. The scalar columns (``origin_x``, ``rotation``, ...)
 are ``float64`` in every shard.
