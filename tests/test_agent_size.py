@@ -64,6 +64,7 @@ def test_real_scenarionet_sizes_equal_the_pickles(real_pair: tuple[Path, Path]) 
     rows = list(schema.iter_samples(schema.read_split(out, "mini_train")))
     assert len(rows) == 52 + 36
     neighbours = 0
+    sizes: set[tuple[float, ...]] = set()
     for row in rows:
         tracks, step = raw[row["scene_name"]]["tracks"], _step(row)
         np.testing.assert_array_equal(row["target_size"], _box(tracks, row["instance_token"], step))
@@ -71,10 +72,12 @@ def test_real_scenarionet_sizes_equal_the_pickles(real_pair: tuple[Path, Path]) 
         for j, object_id in enumerate(row["neighbor_id"]):
             np.testing.assert_array_equal(row["neighbor_size"][j], _box(tracks, object_id, step))
             neighbours += 1
-        # real cars: a few metres long, narrower than long
-        assert 3.0 < row["target_size"][0] < 20.0
-        assert 1.3 < row["target_size"][1] < row["target_size"][0]
+        # the equality above compares recorded sizes, never the (0, 0) of "unknown"
+        assert np.all(row["target_size"] > 0.0), row["sample_id"]
+        sizes.add(tuple(row["target_size"].tolist()))
     assert neighbours > 500
+    # per-track values, not one default written for every target: one size per target car
+    assert len(sizes) == len({row["instance_token"] for row in rows}) > 1
 
 
 def test_size_is_the_current_steps_and_unknown_is_zero(tmp_path: Path) -> None:
