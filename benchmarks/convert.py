@@ -92,6 +92,15 @@ def tree_pss_mb(pid: int) -> float:
     return total_kb / 1024
 
 
+def nuscenes_convert_command(dataroot: Path, version: str, out: Path, workers: int) -> list[str]:
+    """``trajbench convert`` of every split of a nuScenes-format dataroot, as this tree's
+    Python runs it (the command each nuScenes case times)."""
+    return [
+        sys.executable, "-m", "trajbench", "convert", str(dataroot), "--version", version,
+        "--split", "all", "--out", str(out), "--workers", str(workers), "--no-progress",
+    ]  # fmt: skip
+
+
 def run_measured(
     command: list[str], env: Mapping[str, str] | None = None, cwd: Path = REPO
 ) -> dict[str, Any]:
@@ -303,24 +312,7 @@ def main() -> None:
     out = args.work / f"shards-{args.density}-{args.scenes}"
     if out.exists():
         shutil.rmtree(out)
-    ours = run_measured(
-        [
-            sys.executable,
-            "-m",
-            "trajbench",
-            "convert",
-            str(dataroot),
-            "--version",
-            "v1.0-trainval",
-            "--split",
-            "all",
-            "--out",
-            str(out),
-            "--workers",
-            str(args.workers),
-            "--no-progress",
-        ]
-    )
+    ours = run_measured(nuscenes_convert_command(dataroot, "v1.0-trainval", out, args.workers))
     ours_rss = children_max_rss_mb()
     counts = json.loads(ours["stdout"])["splits"]
     converted = sum(v["samples"] for v in counts.values())

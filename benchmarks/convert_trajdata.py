@@ -177,7 +177,7 @@ def trajdata_case(args: argparse.Namespace) -> None:
        process; 3. peak memory (RSS of each process, summed PSS of its tree). trajdata
        counts far more samples than the prediction split, so rates are per sample.
     """
-    from convert import run_measured
+    from convert import nuscenes_convert_command, run_measured
 
     python = Path(args.trajdata_python)
     if not python.is_file():
@@ -195,25 +195,7 @@ def trajdata_case(args: argparse.Namespace) -> None:
             shutil.rmtree(folder)
     me = str(Path(__file__).resolve().with_name("convert.py"))
     env = {**os.environ, **ONE_THREAD}
-    convert = run_measured(
-        [
-            sys.executable,
-            "-m",
-            "trajbench",
-            "convert",
-            str(dataroot),
-            "--version",
-            "v1.0-mini",
-            "--split",
-            "all",
-            "--out",
-            str(shards),
-            "--workers",
-            str(w),
-            "--no-progress",
-        ],
-        env,
-    )
+    convert = run_measured(nuscenes_convert_command(dataroot, "v1.0-mini", shards, w), env)
     converted = sum(v["samples"] for v in json.loads(convert["stdout"])["splits"].values())
     ours_iter = run_measured(
         [sys.executable, me, "--_trajbench-iterate", str(shards), "--workers", str(w)], env

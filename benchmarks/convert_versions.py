@@ -24,7 +24,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from convert import REPO, ensure_dataroot, run_measured  # benchmarks/ is the script's folder
+from convert import (  # benchmarks/ is the script's folder
+    REPO,
+    ensure_dataroot,
+    nuscenes_convert_command,
+    run_measured,
+)
 
 
 def _commit(checkout: Path) -> str:
@@ -40,10 +45,9 @@ def _commit(checkout: Path) -> str:
 def _convert(checkout: Path, dataroot: Path, out: Path, workers: int) -> dict[str, Any]:
     if out.exists():
         shutil.rmtree(out)
-    command = [sys.executable, "-m", "trajbench", "convert", str(dataroot), "--version"]
-    command += ["v1.0-trainval", "--split", "all", "--out", str(out), "--workers", str(workers)]
+    command = nuscenes_convert_command(dataroot, "v1.0-trainval", out, workers)
     environment = {**os.environ, "PYTHONPATH": str(checkout)}
-    run = run_measured([*command, "--no-progress"], env=environment, cwd=checkout)
+    run = run_measured(command, env=environment, cwd=checkout)
     run["trajbench_imported_from"] = subprocess.run(
         [sys.executable, "-c", "import trajbench; print(trajbench.__file__)"],
         env=environment,
