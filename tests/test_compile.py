@@ -3,10 +3,10 @@
 Tolerance of a compiled model against eager on the same weights: inductor fuses
 elementwise chains and reorders float32 reductions, so values differ by round-off only;
 ``TOLERANCE`` (1e-4, relative and absolute) is about 100x the float32 epsilon times the
-tensors' magnitudes here. The compile itself takes the bulk of this file's time
-(inductor's forward + backward of a hidden-16 w/o-LLM model and its eval forward, mostly
-one-off C++ builds), so that test is marked slow: the whole file took 50 s on a quiet
-2-core machine (2026-12-19), 287 s under a load of 8 with an extra recompile.
+tensors' magnitudes here. The compiling tests use the smallest model that exercises
+every module; most of this file's time is dynamo tracing it (its data-dependent trims
+and the eager lane scan split the forward into about 55 frames) and inductor's C++
+builds of its evaluation forward.
 """
 
 from __future__ import annotations
