@@ -4,7 +4,9 @@
 (:func:`flat_numbers`: a numeric list column's values cast to its dtype and joined in
 row-major order; :func:`flat_string_lists`; :func:`scalars`); a column whose values do
 not have the plain forms a converter writes is left to the value-by-value paths
-(``None`` in its slot).
+(``None`` in its slot). The optional columns the rows hold
+(:mod:`trajbench.schema.optional`) are flattened the same way, once, for both the
+checks and the table builder.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import pyarrow as pa
 
 from trajbench.core.arrays import NDArrayAny
 from trajbench.schema.columns import COLUMNS, STRING_COLUMNS, STRING_LISTS, list_dtypes
+from trajbench.schema.optional import OPTIONAL_SCALARS, optional_dtype, present_optional
 from trajbench.schema.precision import DEFAULT_FLOAT_TYPE
 
 MAX_OFFSET = 2**31 - 1  # int32 offsets of Arrow's list and string arrays
@@ -30,7 +33,8 @@ class FlatRows:
     float type for the float columns, and concatenated; values per row),
     ``string_lists[name]`` = (all strings as one pyarrow string array; strings per row),
     ``scalars[name]`` = one array of the rows' values; ``values[name]`` = the column as
-    given.
+    given. ``optional[name]`` / ``optional_scalars[name]``: the same forms of each
+    optional column the first row holds (absent where a row lacks it).
     """
 
     def __init__(
@@ -45,6 +49,9 @@ class FlatRows:
         self.string_lists: dict[str, tuple[pa.Array, NDArrayAny] | None] = {}
         self.scalars: dict[str, NDArrayAny | None] = {}
         self.complete = True  # every row has every column
+        self.optional: dict[str, tuple[NDArrayAny, NDArrayAny] | None] = {}
+        self.optional_scalars: dict[str, NDArrayAny | None] = {}
+        self._flatten_optional()
         for name in COLUMNS:
             try:
                 values = [row[name] for row in rows]
@@ -58,6 +65,19 @@ class FlatRows:
                 self.string_lists[name] = flat_string_lists(values)
             elif name not in STRING_COLUMNS:
                 self.scalars[name] = scalars(values)
+
+    def _flatten_optional(self) -> None:
+        if not self.rows:
+            return
+        for name in present_optional(self.rows[0]):
+            try:
+                values = [row[name] for row in self.rows]
+            except KeyError:  # check_optional_presence names the row
+                continue
+            if name in OPTIONAL_SCALARS:
+                self.optional_scalars[name] = scalars(values)
+            else:
+                self.optional[name] = flat_numbers(values, optional_dtype(name, self.float_type))
 
 
 def flat_numbers(values: list[Any], dtype: Any) -> tuple[NDArrayAny, NDArrayAny] | None:

@@ -39,7 +39,6 @@ import numpy as np
 import pyarrow as pa
 
 from trajbench.core.errors import DataError
-from trajbench.schema.grid import TimeGrid
 from trajbench.schema.precision import DEFAULT_FLOAT_TYPE, numpy_float, with_float_type
 
 # AV2's track categories (``av2.datasets.motion_forecasting.data_schema.TrackCategory``)
@@ -67,6 +66,7 @@ OPTIONAL_SCHEMA = pa.schema(
     ]
 )
 OPTIONAL_COLUMNS = tuple(OPTIONAL_SCHEMA.names)
+OPTIONAL_SCALARS = ("target_category",)  # one value per row; the others are lists
 OPTIONAL_FLOAT_COLUMNS = (
     "target_heading",
     "target_velocity",
@@ -137,21 +137,14 @@ def check_optional_presence(rows: Sequence[Mapping[str, Any]], where: str) -> No
             )
 
 
-def optional_rows_pass(rows: Sequence[Mapping[str, Any]], grid: TimeGrid) -> bool:
-    """Whether every row's optional columns have their sizes and finite floats."""
-    h, f = grid.history_steps, grid.future_steps
-    for row in rows:
-        names = present_optional(row)
-        if not names:
-            continue
-        n, lanes = int(row["neighbor_count"]), int(row["lane_count"])
-        for name in names:
-            values = np.asarray(row[name])
-            if values.size != optional_size(name, n, lanes, h, f):
-                return False
-            if name in OPTIONAL_FLOAT_COLUMNS and not np.isfinite(values).all():
-                return False
-    return True
+def optional_sizes(name: str, n: Any, lanes: Any, h: int, f: int, ones: Any) -> Any:
+    """Values per row of optional column ``name``: the product of its shape for N, L
+    (arrays of the rows' ``neighbor_count``, ``lane_count``), H, F; ``ones`` (an array of
+    ones) for a scalar column."""
+    size = ones
+    for extent in _SHAPES[name](n, lanes, h, f):
+        size = size * extent
+    return size
 
 
 def optional_columns(

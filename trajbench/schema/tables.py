@@ -25,7 +25,7 @@ from trajbench.schema.columns import (
     arrow_schema,
     schema_with,
 )
-from trajbench.schema.flat import FlatRows, flat_numbers, offsets, scalars, string_array
+from trajbench.schema.flat import FlatRows, offsets, string_array
 from trajbench.schema.grid import NUSCENES_GRID, TimeGrid
 from trajbench.schema.optional import (
     optional_columns,
@@ -112,40 +112,40 @@ def _table_of(flat: FlatRows) -> pa.Table:
             if column is None:
                 column = pa.array(values, type=field_type)
         columns[name] = column
-    optional = _optional_arrays(flat.rows, flat.float_type)
+    optional = _optional_arrays(flat)
     if not optional:
         return pa.table(columns, schema=core)
     columns.update(optional)
     return pa.table(columns, schema=schema_with(list(optional), flat.float_type))
 
 
-def _optional_arrays(rows: Sequence[Mapping[str, Any]], float_type: str) -> dict[str, pa.Array]:
-    """The optional columns the rows hold, each built from one flat buffer like the core
-    columns; a column of another form goes through :func:`optional_columns` (the same
-    arrays, value by value)."""
-    if not rows:
+def _optional_arrays(flat: FlatRows) -> dict[str, pa.Array]:
+    """The optional columns the rows hold, each built from its flat buffer of ``flat``
+    like the core columns; a column of another form goes through
+    :func:`optional_columns` (the same arrays, value by value)."""
+    if not flat.rows:
         return {}
-    schema = optional_schema(float_type)
+    schema = optional_schema(flat.float_type)
     out: dict[str, pa.Array] = {}
     general: dict[str, pa.Array] | None = None
-    for name in present_optional(rows[0]):
+    for name in present_optional(flat.rows[0]):
         type_ = schema.field(name).type
-        values = [row[name] for row in rows]
         column: pa.Array | None = None
         if pa.types.is_list(type_):
-            numbers = flat_numbers(values, optional_dtype(name, float_type))
+            numbers = flat.optional.get(name)
             if numbers is not None:
                 data, sizes = numbers
                 column = _list_array(type_, sizes, _numeric_array(data, type_.value_type))
         else:
-            array = scalars(values)
-            dtype = optional_dtype(name, float_type)
+            array = flat.optional_scalars.get(name)
+            dtype = optional_dtype(name, flat.float_type)
             if array is not None and array.dtype.kind in "iu" and len(array):
                 info = np.iinfo(dtype)
                 if info.min <= array.min() and array.max() <= info.max:
                     column = _numeric_array(array.astype(dtype), type_)
         if column is None:
-            general = general if general is not None else optional_columns(rows, float_type)
+            if general is None:
+                general = optional_columns(flat.rows, flat.float_type)
             column = general[name]
         out[name] = column
     return out

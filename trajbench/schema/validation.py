@@ -22,8 +22,9 @@ from trajbench.schema.optional import (
     OPTIONAL_COLUMNS,
     OPTIONAL_FLOAT_COLUMNS,
     check_optional_presence,
-    optional_rows_pass,
     optional_size,
+    optional_sizes,
+    present_optional,
 )
 from trajbench.schema.precision import DEFAULT_FLOAT_TYPE
 
@@ -109,7 +110,7 @@ def check_flat(
     """Raise what ``validate_row`` raises for the first bad row, if any row is bad
     (an optional column must be in every row or in none)."""
     check_optional_presence(rows, where)
-    if rows_pass(flat, lane_segment_points, grid) and optional_rows_pass(rows, grid):
+    if rows_pass(flat, lane_segment_points, grid) and optional_pass(flat, grid):
         return
     for row in rows:
         validate_row(row, lane_segment_points, where, grid)
@@ -143,5 +144,33 @@ def rows_pass(flat: FlatRows, lane_segment_points: int, grid: TimeGrid) -> bool:
     for name in FLOAT_SCALARS:
         values = flat.scalars[name]
         if values is None or not np.isfinite(values.astype(np.float64)).all():
+            return False
+    return True
+
+
+def optional_pass(flat: FlatRows, grid: TimeGrid) -> bool:
+    """Whether every row's optional columns pass :func:`validate_row`, decided column by
+    column like :func:`rows_pass` (after it, for rows whose optional columns are present
+    in every row): each holds its expected number of values per row, every float of the
+    float columns is finite (after the cast to the shard's float type, as there)."""
+    if not flat.rows or not present_optional(flat.rows[0]):
+        return True
+    n, lanes = flat.scalars.get("neighbor_count"), flat.scalars.get("lane_count")
+    if n is None or lanes is None or n.dtype.kind not in "iu" or lanes.dtype.kind not in "iu":
+        return False
+    n, lanes = n.astype(np.int64), lanes.astype(np.int64)
+    ones = np.ones(flat.count, dtype=np.int64)
+    h, f = grid.history_steps, grid.future_steps
+    for name in present_optional(flat.rows[0]):
+        if name in flat.optional_scalars:
+            if flat.optional_scalars[name] is None:
+                return False
+            continue  # one value per row: its size is 1
+        column = flat.optional.get(name)
+        if column is None or not np.array_equal(
+            column[1], optional_sizes(name, n, lanes, h, f, ones)
+        ):
+            return False
+        if name in OPTIONAL_FLOAT_COLUMNS and not np.isfinite(column[0]).all():
             return False
     return True
