@@ -19,6 +19,7 @@ import shapely
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from trajbench import schema
+from trajbench.converters.common.collector import frozen_heap
 from trajbench.converters.common.config import ConvertConfig
 from trajbench.converters.common.shards import (
     PIN_FILE,
@@ -357,7 +358,12 @@ def _convert_and_commit(
         bar.advance(task)
         log.line(f"{job.split}/{job.path(out).name}, {len(job.scenes)} scenes", done=len(digests))
 
-    with Progress(*columns, disable=not (request.progress and terminal), transient=False) as bar:
+    # the extraction state (tables, lane maps) in the collector's permanent generation
+    # while the shards are written (trajbench.converters.common.collector)
+    with (
+        frozen_heap(),
+        Progress(*columns, disable=not (request.progress and terminal), transient=False) as bar,
+    ):
         task = bar.add_task("convert", total=len(jobs), completed=len(jobs) - len(todo))
         if config.workers > 1 and len(todo) > 1:
             context = multiprocessing.get_context("fork")

@@ -39,6 +39,7 @@ from trajbench.converters.common import (
     plan_shards,
     run_conversion,
 )
+from trajbench.converters.common.collector import collector_paused
 from trajbench.converters.nuscenes.chains import FUTURE_SECONDS, follow_chain, history_indices
 from trajbench.converters.nuscenes.extraction import SOURCE, _check_finite, _Extraction
 from trajbench.converters.nuscenes.split_plan import (
@@ -99,7 +100,7 @@ class MapPreload:
             return cls(dataroot, resolution, None, {})
         pool = multiprocessing.get_context("fork").Pool(1)
         pending = {
-            location: pool.apply_async(load_location_map, (dataroot, location, resolution))
+            location: pool.apply_async(_load_location_map, (dataroot, location, resolution))
             for location in sorted(sizes, key=lambda loc: (-sizes[loc], loc))
         }
         return cls(dataroot, resolution, pool, pending)
@@ -108,7 +109,7 @@ class MapPreload:
         return [
             self.pending[location].get()
             if location in self.pending
-            else load_location_map(self.dataroot, location, self.resolution)
+            else _load_location_map(self.dataroot, location, self.resolution)
             for location in locations
         ]
 
@@ -118,6 +119,14 @@ class MapPreload:
             self.pool.terminate()
             self.pool.join()
             self.pool = None
+
+
+def _load_location_map(dataroot: Path, location: str, resolution: float) -> LocationMap:
+    """:func:`~trajbench.converters.nuscenes_map.load_location_map` with the cyclic
+    collector paused (:mod:`trajbench.converters.common.collector`): the parse and the
+    map building allocate millions of containers and free none in cycles."""
+    with collector_paused():
+        return load_location_map(dataroot, location, resolution)
 
 
 def convert_nuscenes(
@@ -169,9 +178,10 @@ def _convert(
 ) -> dict[str, Any]:
     """:func:`convert_nuscenes` after the argument checks; ``preload`` / ``hashing`` (both
     or neither) run the map loads and the fingerprint beside this process's work."""
-    tables = read_tables(dataroot, version)
+    with collector_paused():  # millions of JSON records, no reference cycles
+        tables = read_tables(dataroot, version)
+        prediction = read_prediction_file(dataroot)
     prediction_path = dataroot / PREDICTION_FILE
-    prediction = read_prediction_file(dataroot)
     # every map the version's logs name (not only this run's): one fingerprint for every
     # split, so splits converted one at a time into one folder agree
     named_maps = {map_path(dataroot, location) for location in set(tables.scene_location)}
@@ -235,7 +245,7 @@ def _convert(
         preload.close()
     else:
         loaded = [
-            load_location_map(dataroot, location, config.lane_resolution) for location in locations
+            _load_location_map(dataroot, location, config.lane_resolution) for location in locations
         ]
     loaded_by_location = {location_map.location: location_map for location_map in loaded}
     for location in locations:
