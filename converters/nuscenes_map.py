@@ -31,6 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -241,6 +242,8 @@ def _records(
     records = data[layer]
     if not isinstance(records, list):
         raise DataError(f"{path}: layer {layer!r} must be a list of records")
+    if _plain_records(records, fields):
+        return records
     for i, record in enumerate(records):
         if not isinstance(record, dict):
             raise DataError(f"{path}: {layer}[{i}] is not an object")
@@ -264,6 +267,29 @@ def _records(
 
 # the field kinds _records checks (besides ``token``): lists of tokens
 _FIELD_KINDS = {"polygon_tokens": "tokens", "exterior_node_tokens": "tokens"}
+
+
+def _plain_records(records: list[Any], fields: Sequence[str]) -> bool:
+    """Whether every record passes :func:`_records`' checks, decided a field at a time
+    (exact types: a dict, every field, a ``str`` token, lists of ``str`` for the token
+    fields). False where any record may not (then the record-by-record loop decides and
+    names the first bad one)."""
+    if not set(map(type, records)) <= {dict}:
+        return False
+    try:
+        columns = {key: [record[key] for record in records] for key in {"token", *fields}}
+    except KeyError:
+        return False
+    if not set(map(type, columns["token"])) <= {str}:
+        return False
+    for key in fields:
+        if _FIELD_KINDS.get(key) == "tokens":
+            values = columns[key]
+            if not set(map(type, values)) <= {list}:
+                return False
+            if not set(map(type, chain.from_iterable(values))) <= {str}:
+                return False
+    return True
 
 
 def _tokens(value: Any) -> bool:
@@ -370,22 +396,22 @@ def build_drivable_area(data: Mapping[str, Any], path: Path) -> shapely.Geometry
             f"{path}: node[{int(far[0])}] (token {node['token']!r}) at ({node['x']!r}, {node['y']!r}) "
             f"is outside the supported range |x|, |y| <= {COORDINATE_LIMIT:.0f} m"
         )
-    nodes: dict[str, tuple[float, float]] = dict(
-        zip((n["token"] for n in records), map(tuple, coordinates.tolist()), strict=True)
-    )
+    # node token -> row of ``coordinates`` (a repeated token: its last record, as a dict keeps)
+    node_row = dict(zip((n["token"] for n in records), range(len(records)), strict=True))
     polygons = {
         p["token"]: p for p in _records(data, "polygon", path, ("token", "exterior_node_tokens"))
     }
 
-    def ring(tokens: Sequence[str], polygon_token: str) -> list[tuple[float, float]]:
-        points = []
-        for token in tokens:
-            if token not in nodes:
-                raise DataError(
-                    f"{path}: polygon {polygon_token!r} names node {token!r}, which does not exist"
-                )
-            points.append(nodes[token])
-        return points
+    def ring(tokens: Sequence[str], polygon_token: str) -> np.ndarray:
+        """The [k, 2] corners the node tokens name, in order."""
+        try:
+            rows = [node_row[token] for token in tokens]
+        except KeyError:
+            token = next(t for t in tokens if t not in node_row)
+            raise DataError(
+                f"{path}: polygon {polygon_token!r} names node {token!r}, which does not exist"
+            ) from None
+        return coordinates[rows]
 
     shapes = []
     for area in _records(data, "drivable_area", path, ("token", "polygon_tokens")):
