@@ -5,9 +5,10 @@ checkouts of trajbench on the same realistic-density dataroot, interleaved in on
 
 Each repeat runs ``python -m trajbench convert DATAROOT --split all --workers W`` with
 ``PYTHONPATH`` set to the ``--before`` checkout, then to this one (a fresh output folder
-each), and records wall time, CPU time and the peak summed PSS of the process tree (as
-the nuScenes case does). The two outputs are then compared column by column
-(``scripts/compare_shards.py``: every shard column, the maps). Writes
+each; a run whose ``trajbench`` or nuScenes converter package imports from outside its
+checkout is refused), and records wall time, CPU time and the peak summed PSS of the
+process tree (as the nuScenes case does). The two outputs are then compared column by
+column (``scripts/compare_shards.py``: every shard column, the maps). Writes
 ``benchmarks/results/convert-<density>-<scenes>-schema2.json`` with the load average of
 every run and the commit of each checkout.
 """
@@ -31,6 +32,17 @@ from convert import (  # benchmarks/ is the script's folder
     run_measured,
 )
 
+# where a checkout's trajbench and nuScenes converter import from (the converters are
+# the top-level package ``converters`` in older checkouts, ``trajbench.converters`` after)
+_WHERE_IMPORTED = """
+import json, trajbench
+try:
+    import trajbench.converters.nuscenes as converter
+except ImportError:
+    import converters.nuscenes as converter
+print(json.dumps({"trajbench": trajbench.__file__, "converter": converter.__file__}))
+"""
+
 
 def _commit(checkout: Path) -> str:
     done = subprocess.run(
@@ -48,16 +60,17 @@ def _convert(checkout: Path, dataroot: Path, out: Path, workers: int) -> dict[st
     command = nuscenes_convert_command(dataroot, "v1.0-trainval", out, workers)
     environment = {**os.environ, "PYTHONPATH": str(checkout)}
     run = run_measured(command, env=environment, cwd=checkout)
-    run["trajbench_imported_from"] = subprocess.run(
-        [sys.executable, "-c", "import trajbench; print(trajbench.__file__)"],
-        env=environment,
-        cwd=checkout,
-        capture_output=True,
-        text=True,
-        check=True,
-    ).stdout.strip()
-    if not run["trajbench_imported_from"].startswith(str(checkout)):
-        raise SystemExit(f"{checkout}: trajbench imports from {run['trajbench_imported_from']}")
+    imported = json.loads(
+        subprocess.run(
+            [sys.executable, "-c", _WHERE_IMPORTED], env=environment, cwd=checkout,
+            capture_output=True, text=True, check=True,
+        ).stdout
+    )  # fmt: skip
+    run["trajbench_imported_from"] = imported["trajbench"]
+    run["nuscenes_converter_imported_from"] = imported["converter"]
+    for package, where in imported.items():
+        if not where.startswith(str(checkout)):
+            raise SystemExit(f"{checkout}: the {package} package imports from {where}")
     splits = json.loads(run.pop("stdout"))["splits"]
     run["samples"] = sum(v["samples"] for v in splits.values())
     return run
