@@ -32,14 +32,16 @@ from convert import (  # benchmarks/ is the script's folder
     run_measured,
 )
 
-# where a checkout's trajbench and nuScenes converter import from (the converters are
-# the top-level package ``converters`` in older checkouts, ``trajbench.converters`` after)
+# where a checkout's trajbench and nuScenes converter import from: the converters are
+# trajbench.converters where the checkout has trajbench/converters, else the top-level
+# package ``converters`` of older checkouts (whose trajbench.converters, if imported,
+# would come from the editable install's tree instead)
 _WHERE_IMPORTED = """
-import json, trajbench
-try:
-    import trajbench.converters.nuscenes as converter
-except ImportError:
-    import converters.nuscenes as converter
+import importlib, json, os, trajbench
+inside = os.path.isdir(os.path.join(os.path.dirname(trajbench.__file__), "converters"))
+converter = importlib.import_module(
+    "trajbench.converters.nuscenes" if inside else "converters.nuscenes"
+)
 print(json.dumps({"trajbench": trajbench.__file__, "converter": converter.__file__}))
 """
 
