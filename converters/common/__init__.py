@@ -9,7 +9,9 @@ Modules: :mod:`~trajbench.converters.common.config` (settings, coordinate check)
 :mod:`~trajbench.converters.common.lanes` (lane map), :mod:`~trajbench.converters.common.sample` (one row),
 :mod:`~trajbench.converters.common.shards` (plan, fingerprints, shard origin) and
 :mod:`~trajbench.converters.common.conversion` (running a conversion, the manifest writer),
-:mod:`~trajbench.converters.common.protocol` (the :class:`Converter` protocol and its registry lookup).
+:mod:`~trajbench.converters.common.protocol` (the :class:`Converter` protocol and its registry lookup),
+:mod:`~trajbench.converters.common.collector` (the cyclic garbage collector around the large parses
+and the shard workers).
 """
 
 from trajbench.converters.common.config import (
