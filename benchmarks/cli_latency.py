@@ -8,8 +8,8 @@ of their imports.
 Each command runs ``--repeats`` times as a fresh ``python -m trajbench`` subprocess
 (what a user waits for), alternating with the references measured in the same run:
 ``python -c "import torch"`` and ``python -c "import torch, transformers.modeling_utils"``
-(what loading the MiniLM backbone of the tiny preset imports: it is a transformers
-BertModel). ``--compare-with DIR`` also times the same commands with ``PYTHONPATH=DIR``
+(what loading a Hugging Face model imports: the GPT-2 backbones need it, the plain-torch
+MiniLM of the tiny preset does not, :mod:`trajllm.backbone_bert`). ``--compare-with DIR`` also times the same commands with ``PYTHONPATH=DIR``
 (another checkout: the code before a change), so before and after share the machine's
 load. Two clocks per subprocess: wall seconds, and CPU seconds (user + sys of the child,
 from ``resource.getrusage(RUSAGE_CHILDREN)``), which a loaded machine inflates much less.

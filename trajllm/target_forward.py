@@ -1,9 +1,10 @@
 """The backbone's output for one token per sample, computed from the needed rows only.
 
 Traj-LLM reads one row of the backbone's output: the target agent's (``s[:, 0]`` in
-:mod:`trajllm.model`). The reference forward (the Hugging Face model on the whole packed
-sequence) computes every row of every layer. These functions compute the same row from
-the same frozen modules with two exact reductions:
+:mod:`trajllm.model`). The reference forward (the backbone's forward on the whole packed
+sequence: Hugging Face's GPT-2, or :class:`trajllm.backbone_bert.BertBackbone`) computes
+every row of every layer. These functions compute the same row from the same frozen
+modules with two exact reductions:
 
 1. **Trailing padding is dropped.** Tokens are packed valid-first (see
    :func:`trajllm.llm.pack_order`), so the columns ``n .. T-1`` with

@@ -107,7 +107,7 @@ def evaluate(
     if wanted_threads is not None:
         torch.set_num_threads(int(wanted_threads))
     try:
-        with _deterministic():
+        with _deterministic(compiled=False):  # the rebuilt model is eager
             result = _evaluation.evaluate_dataset(
                 model,
                 dataset,

@@ -102,18 +102,31 @@ def _seed_epoch(seed: int, epoch: int) -> None:
     random.seed(int(state[3]))
 
 
+def _use_deterministic_algorithms(mode: bool, warn_only: bool, compiled: bool) -> None:
+    """``torch.use_deterministic_algorithms(mode, warn_only=...)``; with ``compiled``
+    False, only its switch of torch's kernels (``torch._C._set_deterministic_algorithms``),
+    without the flag it also sets in inductor's config, whose import is ``torch._dynamo``
+    and ``torch._inductor`` (2 CPU s): for code that compiles nothing."""
+    if compiled:
+        torch.use_deterministic_algorithms(mode, warn_only=warn_only)
+    else:
+        torch._C._set_deterministic_algorithms(mode, warn_only=warn_only)
+
+
 @contextmanager
-def _deterministic() -> Iterator[None]:
-    """Deterministic kernels where torch has them (warn-only), restored afterwards."""
+def _deterministic(compiled: bool = True) -> Iterator[None]:
+    """Deterministic kernels where torch has them (warn-only), restored afterwards.
+    ``compiled=False``: the block runs no ``torch.compile``d code (inductor's flag is
+    left alone, :func:`_use_deterministic_algorithms`)."""
     enabled = torch.are_deterministic_algorithms_enabled()
     warn_only = torch.is_deterministic_algorithms_warn_only_enabled()
     cudnn_det, cudnn_bench = torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark
-    torch.use_deterministic_algorithms(True, warn_only=True)
+    _use_deterministic_algorithms(True, True, compiled)
     torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = True, False
     try:
         yield
     finally:
-        torch.use_deterministic_algorithms(enabled, warn_only=warn_only)
+        _use_deterministic_algorithms(enabled, warn_only, compiled)
         torch.backends.cudnn.deterministic, torch.backends.cudnn.benchmark = cudnn_det, cudnn_bench
 
 
