@@ -176,7 +176,7 @@ def test_evaluate_of_a_minilm_run_imports_neither_transformers_nor_dynamo(
         f"            '--threads', '1', '--out', {str(tmp_path / 'eval')!r}]\n"
         "from trajbench.cli import app\n"
         "try:\n    app()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
-        "print(sorted(m for m in ('transformers', 'torch._dynamo') if m in sys.modules))\n"
+        "print(sorted(m for m in ('transformers', 'torch._dynamo', 'sympy') if m in sys.modules))\n"
     )
     done = subprocess.run(
         [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, check=True

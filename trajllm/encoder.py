@@ -63,14 +63,24 @@ def masked_attention(
 ) -> torch.Tensor:
     """``attention(query, keys, keys)`` ignoring keys where ``key_mask`` is False.
 
-    Rows of a sample with no valid key return zeros (not NaN).
+    Rows of a sample with no valid key return zeros (not NaN). Self-attention (``query is
+    keys``) passes the mask as ``key_padding_mask`` (what torch's fused eval path takes);
+    cross-attention passes the same mask as a boolean ``attn_mask`` [B * heads, Q, K],
+    which torch turns into the same additive ``-inf`` mask: its ``key_padding_mask`` check
+    (``torch._check_with``) imports sympy, 0.5 CPU s of a short command.
     """
     if keys.shape[1] == 0:  # no key slots at all (a batch collated with zero lanes)
         return torch.zeros_like(query)
     has_key = key_mask.any(dim=-1)  # [B]
     safe_mask = key_mask.clone()
     safe_mask[:, 0] |= ~has_key  # one dummy key keeps the softmax finite; zeroed below
-    out, _ = attention(query, keys, keys, key_padding_mask=~safe_mask, need_weights=False)
+    if query is keys:
+        out, _ = attention(query, keys, keys, key_padding_mask=~safe_mask, need_weights=False)
+    else:
+        b, q, k = query.shape[0], query.shape[1], keys.shape[1]
+        heads = attention.num_heads
+        blocked = (~safe_mask)[:, None, None, :].expand(b, heads, q, k).reshape(b * heads, q, k)
+        out, _ = attention(query, keys, keys, attn_mask=blocked, need_weights=False)
     return out * has_key[:, None, None].to(out.dtype)
 
 
