@@ -16,8 +16,8 @@ Q and K output slices only and leaves V untouched. For BERT-style MiniLM the sep
 Only the target's row of the output is read downstream, so :class:`InteractionModule`
 computes only that row (:mod:`trajllm.target_forward`: trailing padding dropped, the last
 layer's query for the target only, dropout noise drawn at the full shapes so the random
-stream is the same); ``InteractionModule.forward_reference`` keeps the backbone's full-sequence
-forward as the reference it is tested against.
+stream is the same); ``InteractionModule.forward_reference`` keeps the backbone's
+full-sequence forward as the reference it is tested against.
 
 Dropout: every ``nn.Dropout`` of the backbone (embeddings, attention probabilities,
 hidden states; the pretrained configs ship 0.1) is set to
