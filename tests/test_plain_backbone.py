@@ -12,6 +12,7 @@ same outputs, gradients and generator state). Building it draws no random number
 
 from __future__ import annotations
 
+import copy
 import json
 import subprocess
 import sys
@@ -29,6 +30,7 @@ from trajbench.harness.options import TrainingOptions
 from trajllm import preset
 from trajllm.backbone_bert import BertBackbone, load_bert
 from trajllm.llm import add_qk_lora, load_backbone, minilm_model_dir, set_backbone_dropout
+from trajllm.target_forward import bert_target_forward
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -108,6 +110,27 @@ def test_eval_forward_is_bit_identical(pair: tuple[BertBackbone, Any], padded: b
     with torch.no_grad():
         ours, theirs = _run(plain, embeds, mask), _run(reference, embeds, mask)
     assert ours.shape == (3, 9, 384) and torch.equal(ours, theirs)
+
+
+def test_target_rows_of_small_batches_are_bit_identical(pair: tuple[BertBackbone, Any]) -> None:
+    """:func:`bert_target_forward` (what evaluation runs) on the plain module and on the
+    Hugging Face model as :func:`load_backbone` used it (a deep copy: own storage),
+    batches of one sample included (their matrix kernels are the ones that round
+    differently on weights that are not 64-byte aligned)."""
+    plain, reference = pair
+    assert all(p.data_ptr() % 64 == 0 for p in plain.parameters())
+    copied = copy.deepcopy(reference).eval()
+    plain.eval()
+    generator = torch.Generator().manual_seed(2)
+    for batch, length in ((1, 5), (1, 40), (3, 40)):
+        embeds = torch.randn(batch, length, 384, generator=generator)
+        valid = torch.ones(batch, length, dtype=torch.bool)
+        valid[-1, length // 2 :] = False
+        target = torch.zeros(batch, dtype=torch.long)
+        with torch.no_grad():
+            ours = bert_target_forward(plain, embeds, valid, target, length + 3)
+            theirs = bert_target_forward(copied, embeds, valid, target, length + 3)
+        assert torch.equal(ours, theirs), (batch, length)
 
 
 def test_training_forward_and_gradients_with_dropout_are_bit_identical() -> None:

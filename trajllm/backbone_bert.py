@@ -28,7 +28,11 @@ dropout draws are bit-identical to ``BertModel``'s (``tests/test_plain_backbone.
 Only the first ``layers`` encoder layers are read from the weights file; nothing is
 initialised (the modules are made on the ``meta`` device with their initialisers
 switched off and the loaded tensors are assigned), so building the backbone draws no
-random numbers and imports neither ``transformers`` nor ``torch._dynamo``.
+random numbers and imports neither ``transformers`` nor ``torch._dynamo``. Each tensor
+is copied into its own storage, which torch's allocator aligns to 64 bytes: the tensors
+safetensors returns lie at the file's offsets, and on unaligned weights the CPU matrix
+kernels of a small batch round differently (a one-sample batch's predictions moved by
+4e-6 m).
 """
 
 from __future__ import annotations
@@ -323,8 +327,8 @@ def load_bert(directory: Path, layers: int | None = None) -> BertBackbone:
             missing = [name for name in names if prefix + name not in stored]
             if missing:
                 raise ConfigError(f"{weights}: no tensor {prefix + missing[0]}")
-            for name in names:
-                state[name] = handle.get_tensor(prefix + name)
+            for name in names:  # own, aligned storage: not a view into the file's buffer
+                state[name] = handle.get_tensor(prefix + name).clone()
     except SafetensorError as error:
         raise ConfigError(f"{weights}: cannot read the weights ({error})") from None
     model.load_state_dict(state, strict=True, assign=True)
