@@ -80,6 +80,14 @@ class BertSettings:
             raw: dict[str, Any] = json.loads(path.read_text())
         except (OSError, ValueError) as error:
             raise ConfigError(f"{path}: cannot read the backbone config ({error})") from None
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{path}: not a JSON object")
+        return cls.from_mapping(raw, path)
+
+    @classmethod
+    def from_mapping(cls, raw: dict[str, Any], path: Path) -> BertSettings:
+        """The settings of the BERT config values ``raw`` read from ``path`` (named in
+        the errors); a ConfigError for another model."""
         wanted = {
             "model_type": "bert",
             "hidden_act": "gelu",

@@ -3,16 +3,13 @@
 A parameter count depends on shapes, not on values, so ``trajbench params`` needs
 neither the pretrained weights nor the ``transformers`` package (whose import is most of
 the time of a short command). :func:`counting_model` builds the model as training does,
-except that the frozen backbone is a stand-in (:class:`BertShapes`, :class:`GPT2Shapes`):
-the Hugging Face parameter names and shapes on the ``meta`` device (no memory, no
-initialisation), read from the backbone's ``config.json``:
+except that the frozen backbone has no weights: its Hugging Face parameter names and
+shapes on the ``meta`` device (no memory, no initialisation), read from the backbone's
+``config.json``:
 
-- BERT / MiniLM: ``embeddings.{word,position,token_type}_embeddings`` (V x H, P x H,
-  T x H), ``embeddings.LayerNorm``; per layer ``attention.self.{query,key,value}`` and
-  ``attention.output.dense`` (H x H + H), ``attention.output.LayerNorm``,
-  ``intermediate.dense`` (H -> I), ``output.dense`` (I -> H), ``output.LayerNorm``; no
-  pooler (the model loads MiniLM with ``add_pooling_layer=False``).
-- GPT-2: ``wte`` (V x E), ``wpe`` (P x E); per block ``ln_1``, ``attn.c_attn``
+- BERT / MiniLM: the model's own :class:`trajllm.backbone_bert.BertBackbone`, which is
+  built on the meta device before its weights are assigned, here never assigned.
+- GPT-2 (:class:`GPT2Shapes`): ``wte`` (V x E), ``wpe`` (P x E); per block ``ln_1``, ``attn.c_attn``
   (Conv1D, weight E x 3E), ``attn.c_proj`` (E x E), ``ln_2``, ``mlp.c_fc`` (E x I),
   ``mlp.c_proj`` (I x E), with I = ``n_inner`` or 4E; ``ln_f``.
 
@@ -52,18 +49,6 @@ class _Shapes(nn.Module):
             self.register_parameter(name, nn.Parameter(torch.empty(shape, device=META)))
 
 
-class _Linear(_Shapes):
-    """nn.Linear's parameters (weight [outputs, inputs], bias) and feature counts."""
-
-    def __init__(self, inputs: int, outputs: int) -> None:
-        super().__init__(weight=(outputs, inputs), bias=(outputs,))
-        self.in_features, self.out_features = inputs, outputs
-
-
-def _linear(inputs: int, outputs: int) -> nn.Module:
-    return _Linear(inputs, outputs)
-
-
 def _conv1d(inputs: int, outputs: int) -> nn.Module:
     """GPT-2's Conv1D: weight [inputs, outputs] (transposed against nn.Linear), bias."""
     return _Shapes(weight=(inputs, outputs), bias=(outputs,))
@@ -82,33 +67,6 @@ def _module(**children: nn.Module) -> nn.Module:
     for name, child in children.items():
         module.add_module(name, child)
     return module
-
-
-class BertShapes(nn.Module):
-    """BertModel's parameters (no pooler), names and shapes only (module doc)."""
-
-    def __init__(self, hf: dict[str, Any], layers: int) -> None:
-        super().__init__()
-        h, i = int(hf["hidden_size"]), int(hf["intermediate_size"])
-        self.config = SimpleNamespace(hidden_size=h, num_hidden_layers=layers)
-        self.embeddings = _module(
-            word_embeddings=_embedding(int(hf["vocab_size"]), h),
-            position_embeddings=_embedding(int(hf["max_position_embeddings"]), h),
-            token_type_embeddings=_embedding(int(hf.get("type_vocab_size", 2)), h),
-            LayerNorm=_norm(h),
-        )
-        block = [
-            _module(
-                attention=_module(
-                    self=_module(query=_linear(h, h), key=_linear(h, h), value=_linear(h, h)),
-                    output=_module(dense=_linear(h, h), LayerNorm=_norm(h)),
-                ),
-                intermediate=_module(dense=_linear(h, i)),
-                output=_module(dense=_linear(i, h), LayerNorm=_norm(h)),
-            )
-            for _ in range(layers)
-        ]
-        self.encoder = _module(layer=nn.ModuleList(block))
 
 
 class GPT2Shapes(nn.Module):
@@ -200,7 +158,14 @@ def backbone_shapes(config: TrajLLMConfig) -> nn.Module:
     if layers > available:
         owner = "MiniLM" if kind == "bert" else "the GPT-2 model"
         raise ConfigError(f"backbone_layers={layers} but {owner} has {available} layers")
-    return BertShapes(hf, layers) if kind == "bert" else GPT2Shapes(hf, layers)
+    if kind == "bert":
+        from trajllm.backbone_bert import BertBackbone, BertSettings
+        from trajllm.llm import minilm_model_dir
+
+        settings = BertSettings.from_mapping(hf, minilm_model_dir() / "config.json")
+        settings.num_hidden_layers = layers
+        return BertBackbone(settings)  # built on the meta device, nothing initialised
+    return GPT2Shapes(hf, layers)
 
 
 @contextmanager
