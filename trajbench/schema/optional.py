@@ -113,9 +113,15 @@ def optional_dtype(name: str, float_type: str = DEFAULT_FLOAT_TYPE) -> Any:
     return numpy_float(float_type) if name in OPTIONAL_FLOAT_COLUMNS else _DTYPES[name]
 
 
-def optional_size(name: str, n: int, lanes: int, h: int, f: int) -> int:
-    """How many values optional column ``name`` holds for a row of N, L, H, F."""
-    return int(np.prod(_SHAPES[name](n, lanes, h, f), dtype=np.int64))
+def optional_size(name: str, n: Any, lanes: Any, h: int, f: int, ones: Any = 1) -> Any:
+    """How many values optional column ``name`` holds for a row of N, L, H, F: the
+    product of its shape. N, L are ints (one row; ``ones`` = 1) or arrays of the rows'
+    ``neighbor_count``, ``lane_count`` (``ones``: an array of ones, the size of a scalar
+    column for every row), as in the core columns' sizes."""
+    size = ones
+    for extent in _SHAPES[name](n, lanes, h, f):
+        size = size * extent
+    return size
 
 
 def present_optional(row: Mapping[str, Any]) -> list[str]:
@@ -135,16 +141,6 @@ def check_optional_presence(rows: Sequence[Mapping[str, Any]], where: str) -> No
                 f"{where}: sample {row.get('sample_id', '?')}: optional columns {here}, "
                 f"the shard's first row has {first}"
             )
-
-
-def optional_sizes(name: str, n: Any, lanes: Any, h: int, f: int, ones: Any) -> Any:
-    """Values per row of optional column ``name``: the product of its shape for N, L
-    (arrays of the rows' ``neighbor_count``, ``lane_count``), H, F; ``ones`` (an array of
-    ones) for a scalar column."""
-    size = ones
-    for extent in _SHAPES[name](n, lanes, h, f):
-        size = size * extent
-    return size
 
 
 def optional_columns(

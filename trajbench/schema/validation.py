@@ -23,7 +23,6 @@ from trajbench.schema.optional import (
     OPTIONAL_FLOAT_COLUMNS,
     check_optional_presence,
     optional_size,
-    optional_sizes,
     present_optional,
 )
 from trajbench.schema.precision import DEFAULT_FLOAT_TYPE
@@ -168,7 +167,7 @@ def optional_pass(flat: FlatRows, grid: TimeGrid) -> bool:
             continue  # one value per row: its size is 1
         column = flat.optional.get(name)
         if column is None or not np.array_equal(
-            column[1], optional_sizes(name, n, lanes, h, f, ones)
+            column[1], optional_size(name, n, lanes, h, f, ones)
         ):
             return False
         if name in OPTIONAL_FLOAT_COLUMNS and not np.isfinite(column[0]).all():
