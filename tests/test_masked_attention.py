@@ -10,19 +10,14 @@ training with attention dropout.
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
 import pytest
 import torch
+from fresh_interpreter import run_script
 from torch import nn
 
 from trajllm.encoder import masked_attention
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _reference(
@@ -80,7 +75,5 @@ def test_cross_attention_does_not_import_sympy() -> None:
         "masked_attention(attention, torch.randn(1, 2, 8), torch.randn(1, 3, 8), mask)\n"
         "print('sympy' in sys.modules)\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, check=True
-    )
+    done = run_script(script)
     assert done.stdout.strip() == "False", done.stdout + done.stderr

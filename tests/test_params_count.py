@@ -10,11 +10,10 @@ instantiated model's by construction and by check.
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from fresh_interpreter import run_script
 
 from trajbench.cli.commands.params import count_variants, module_breakdown
 from trajbench.cli.commands.params_count import counting_model
@@ -23,8 +22,6 @@ from trajllm import build_model, count_parameters, count_trainable_parameters, p
 from trajllm.config import VARIANTS, with_variant
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _signature(model: object) -> list[tuple[str, tuple[int, ...], bool]]:
@@ -83,9 +80,7 @@ def test_params_imports_neither_transformers_nor_dynamo() -> None:
         "try:\n    app()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
         "print(sorted(m for m in ('transformers', 'torch._dynamo') if m in sys.modules))\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, check=True
-    )
+    done = run_script(script)
     *payload, loaded = done.stdout.strip().splitlines()
     assert loaded == "[]", loaded
     variants = json.loads("\n".join(payload))["variants"]
@@ -101,8 +96,6 @@ def test_help_and_version_do_not_import_torch() -> None:
         "    try:\n        app()\n    except SystemExit as e:\n        assert not e.code, e.code\n"
         "print('torch' in sys.modules)\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, check=True
-    )
+    done = run_script(script)
     assert done.stdout.strip().splitlines()[-1] == "False"
     assert "trajbench " in done.stdout and "--preset" in done.stdout

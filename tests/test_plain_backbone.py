@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import copy
 import json
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 import torch
+from fresh_interpreter import run_script
 from split_fixtures import write_split_folder
 
 from trajbench.core.errors import ConfigError
@@ -33,8 +32,6 @@ from trajllm.llm import add_qk_lora, load_backbone, minilm_model_dir, set_backbo
 from trajllm.target_forward import bert_target_forward
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
-
-ROOT = Path(__file__).resolve().parents[1]
 
 
 def _hugging_face(layers: int) -> Any:
@@ -201,9 +198,7 @@ def test_evaluate_of_a_minilm_run_imports_neither_transformers_nor_dynamo(
         "try:\n    app()\nexcept SystemExit as e:\n    assert not e.code, e.code\n"
         "print(sorted(m for m in ('transformers', 'torch._dynamo', 'sympy') if m in sys.modules))\n"
     )
-    done = subprocess.run(
-        [sys.executable, "-c", script], capture_output=True, text=True, cwd=ROOT, check=True
-    )
+    done = run_script(script)
     assert done.stdout.strip().splitlines()[-1] == "[]", done.stdout + done.stderr
     metrics = json.loads((tmp_path / "eval" / "metrics_mini_val_best.json").read_text())
     assert metrics["provenance"]["backbone"].startswith("minilm-l6 (pretrained")
