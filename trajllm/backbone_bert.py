@@ -206,12 +206,14 @@ class BertSelfAttention(nn.Module):
         return context.reshape(*x.shape[:-1], -1).contiguous()
 
 
-class BertSelfOutput(nn.Module):
-    """``LayerNorm(Dropout(dense(a)) + x)`` after the attention."""
+class BertResidualOutput(nn.Module):
+    """``LayerNorm(Dropout(dense(y)) + residual)``: the block after the attention
+    (``attention.output``, y of width W) and after the feed-forward (``output``, y of the
+    intermediate width)."""
 
-    def __init__(self, settings: BertSettings) -> None:
+    def __init__(self, settings: BertSettings, inputs: int) -> None:
         super().__init__()
-        self.dense = _linear(settings.hidden_size, settings.hidden_size)
+        self.dense = _linear(inputs, settings.hidden_size)
         self.LayerNorm = _norm(settings)
         self.dropout = nn.Dropout(settings.hidden_dropout_prob)
 
@@ -225,7 +227,7 @@ class BertAttention(nn.Module):
     def __init__(self, settings: BertSettings) -> None:
         super().__init__()
         self.self = BertSelfAttention(settings)
-        self.output = BertSelfOutput(settings)
+        self.output = BertResidualOutput(settings, settings.hidden_size)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         return self.output(self.self(x, mask), x)
@@ -242,19 +244,6 @@ class BertIntermediate(nn.Module):
         return F.gelu(self.dense(hidden))
 
 
-class BertOutput(nn.Module):
-    """``LayerNorm(Dropout(dense(f)) + h)`` after the feed-forward."""
-
-    def __init__(self, settings: BertSettings) -> None:
-        super().__init__()
-        self.dense = _linear(settings.intermediate_size, settings.hidden_size)
-        self.LayerNorm = _norm(settings)
-        self.dropout = nn.Dropout(settings.hidden_dropout_prob)
-
-    def forward(self, hidden: torch.Tensor, residual: torch.Tensor) -> torch.Tensor:
-        return self.LayerNorm(self.dropout(self.dense(hidden)) + residual)
-
-
 class BertLayer(nn.Module):
     """One encoder layer: attention block, then feed-forward block."""
 
@@ -262,7 +251,7 @@ class BertLayer(nn.Module):
         super().__init__()
         self.attention = BertAttention(settings)
         self.intermediate = BertIntermediate(settings)
-        self.output = BertOutput(settings)
+        self.output = BertResidualOutput(settings, settings.intermediate_size)
 
     def forward(self, x: torch.Tensor, mask: torch.Tensor | None) -> torch.Tensor:
         hidden = self.attention(x, mask)
