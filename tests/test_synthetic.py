@@ -228,6 +228,7 @@ def test_all_tables_and_map_files_exist(synthetic_dataroot: Path, tables: Tables
 
 def test_chains_and_counts_are_consistent(tables: Tables) -> None:
     samples = tables.by_token["sample"]
+    swept = False
     for scene in tables.raw["scene"]:
         chain = [samples[scene["first_sample_token"]]]
         while chain[-1]["next"]:
@@ -239,9 +240,16 @@ def test_chains_and_counts_are_consistent(tables: Tables) -> None:
         assert all(s["scene_token"] == scene["token"] for s in chain)
         stamps = np.array([s["timestamp"] for s in chain]) / 1e6
         gaps = np.diff(stamps)
-        assert np.all((gaps > 0.45) & (gaps < 0.55))
-        assert np.ptp(gaps) > 0.005  # jitter is there
+        # keyframes sit on the 2 Hz grid, a 50 ms lidar sweep off or not, within 0.5 ms
+        sweeps = np.round((stamps - 0.5 * np.arange(len(stamps)) - stamps[0]) / 0.05)
+        assert set(np.unique(sweeps)) <= {-2.0, -1.0, 0.0, 1.0, 2.0}
+        off_grid = stamps - stamps[0] - 0.5 * np.arange(len(stamps)) - 0.05 * sweeps
+        assert np.all(np.abs(off_grid) <= 0.0010001)
+        assert np.all((gaps > 0.39) & (gaps < 0.61))
+        assert np.ptp(off_grid) > 0.0001  # sub-millisecond jitter is there
         assert np.all(stamps[12:] - stamps[:-12] < 6.15) and np.all(stamps[4:] - stamps[:-4] < 2.15)
+        swept |= bool(np.any(sweeps != 0))
+    assert swept  # some keyframes are a sweep off
     seen = 0
     for inst in tables.raw["instance"]:
         chain = tables.chain(inst)

@@ -8,7 +8,7 @@ Same seed, same options -> byte-identical files.
 World model
 -----------
 Each location (the four nuScenes map names) holds one road network, built from the seed:
-a jittered, slightly rotated grid of signalised intersections joined by two-way streets
+a jittered grid of signalised intersections, rotated by up to 45 degrees, joined by two-way streets
 with 2 or 3 lanes per direction (Singapore drives on the left, Boston on the right).
 Streets between intersections are straight or carry an S-bend (two opposite arcs of one
 radius); the stubs at the grid boundary may carry a 35-70 degree curve. Every
@@ -37,8 +37,11 @@ histories are shorter than 2 s. Boxes are placed as an annotator
 would (:mod:`~trajbench.converters.synthetic.annotation`): hand-placed anchor keyframes with
 decimetre error along the track, linear interpolation between them, one box for most
 standing objects. Drivers' desired speeds drift slowly around the allowed one. Keyframes are
-2 Hz with jitter: timestamp_k = start + k * 0.5 s + e_k, |e_k| <= 20 ms, so 12 steps
-span at most 6.04 s (< 6 s + 0.15 s) and 4 steps at most 2.04 s (< 2 s + 0.15 s).
+on a 20 Hz lidar's 2 Hz grid: timestamp_k = start + k * 0.5 s + 50 ms * o_k + e_k with
+o_k in {-1, 0, 1} (a sweep off, about 10 % of keyframes, in short runs) and
+|e_k| <= 0.5 ms (:mod:`~trajbench.converters.synthetic.keyframes`), so 12 steps span at
+most 6.101 s (< 6 s + 0.15 s) and 4 steps at most 2.101 s (< 2 s + 0.15 s); a box
+between two anchors is interpolated in time, as the real annotations are.
 
 Density
 -------

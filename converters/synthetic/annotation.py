@@ -1,28 +1,30 @@
 """How an annotator boxes a simulated agent: anchor keyframes, interpolation between them.
 
 Real nuScenes tracks (as the converted real scenes show) are not independent noisy
-samples of the motion: runs of consecutive keyframes lie exactly on a straight line at
-equal spacing (the boxes between two hand-placed ones were interpolated), and the
-hand-placed boxes carry decimetre-level error. :func:`annotate` does the same to a
-simulated track (true positions ``xy`` (n, 2), headings ``yaw`` (n,)):
+samples of the motion: runs of consecutive boxes lie exactly on a straight line (the
+boxes between two hand-placed ones were interpolated), spaced in proportion to the
+keyframes' time steps (interpolated in time, so a keyframe a lidar sweep off the 2 Hz
+grid, :mod:`~trajbench.converters.synthetic.keyframes`, sits off the even spacing), and
+the hand-placed boxes carry decimetre-level error. :func:`annotate` does the same to a
+simulated track (true positions ``xy`` (n, 2), headings ``yaw`` (n,) at ``times``):
 
 - a standing agent (parked car, static object) keeps one box for its whole track with
   probability ``FIXED_BOX_PROBABILITY``; otherwise it is annotated like a moving one
-  with ``STANDING_NOISE_M``;
+  with its kind's ``ANCHOR_NOISE_M``;
 - a moving agent's anchors are its first and last keyframes and every keyframe in
   between with probability ``ANCHOR_PROBABILITY``; an anchor's box is the true one
   moved by N(0, ``ANCHOR_NOISE_M``^2) in x and y and turned by N(0, ``YAW_NOISE_RAD``^2);
-  a keyframe between anchors a < k < b gets p_k = p_a + (k - a) / (b - a) (p_b - p_a)
-  (and the same for the unwrapped heading): linear in the keyframe index; every box
-  then moves N(0, ``WOBBLE_M``^2) along its heading (the few millimetres by which real
-  interpolated boxes leave a straight, evenly spaced line).
+  a keyframe between anchors a < k < b gets
+  p_k = p_a + (t_k - t_a) / (t_b - t_a) (p_b - p_a) (and the same for the unwrapped
+  heading): linear in time;
+- a moving agent slower than ``HOLD_SPEED_MPS`` keeps the box it had when it stopped.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-ANCHOR_PROBABILITY = 0.7
+ANCHOR_PROBABILITY = 0.58
 # anchor box error (along the track, across it) in metres, by kind of agent
 ANCHOR_NOISE_M: dict[str, tuple[float, float]] = {
     "vehicle": (0.15, 0.04),
@@ -33,7 +35,6 @@ ANCHOR_NOISE_M: dict[str, tuple[float, float]] = {
 }
 YAW_NOISE_RAD = 0.01
 FIXED_BOX_PROBABILITY = 0.8
-WOBBLE_M = 0.0007  # along-track error of every box of a moving agent, interpolated ones too
 STANDING_KINDS = ("parked", "static")
 HOLD_SPEED_MPS = 0.2  # a moving agent slower than this keeps its box (see annotate)
 
@@ -41,11 +42,13 @@ HOLD_SPEED_MPS = 0.2  # a moving agent slower than this keeps its box (see annot
 def annotate(
     xy: np.ndarray,
     yaw: np.ndarray,
+    times: np.ndarray,
     kind: str,
     rng: np.random.Generator,
     speed: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Annotated positions (n, 2) and headings (n,) of a track (see the module docstring)."""
+    """Annotated positions (n, 2) and headings (n,) of a track seen at ``times`` (n,)
+    (see the module docstring)."""
     n = len(xy)
     standing = kind in STANDING_KINDS
     if standing and rng.random() < FIXED_BOX_PROBABILITY:
@@ -65,13 +68,11 @@ def annotate(
         axis=1,
     )
     noisy_yaw = np.unwrap(heading) + rng.normal(0.0, YAW_NOISE_RAD, len(idx))
-    k = np.arange(n)
+    t = np.asarray(times, dtype=float)
     out_xy = np.stack(
-        [np.interp(k, idx, noisy_xy[:, 0]), np.interp(k, idx, noisy_xy[:, 1])], axis=1
+        [np.interp(t, t[idx], noisy_xy[:, 0]), np.interp(t, t[idx], noisy_xy[:, 1])], axis=1
     )
-    out_yaw = np.interp(k, idx, noisy_yaw)
-    wobble = rng.normal(0.0, WOBBLE_M, n)
-    out_xy += wobble[:, None] * np.stack([np.cos(out_yaw), np.sin(out_yaw)], axis=1)
+    out_yaw = np.interp(t, t[idx], noisy_yaw)
     if speed is not None:
         held = _held_from(np.asarray(speed, dtype=float) < HOLD_SPEED_MPS)
         out_xy, out_yaw = out_xy[held], out_yaw[held]

@@ -131,6 +131,11 @@ class SynthConfig:
     ``vehicles_per_lane`` is the mean of the Poisson number of vehicles spawned on each
     approach lane of the watched intersection; ``stationary_threshold_m`` is the
     displacement below which a vehicle entry is left out of the prediction split.
+
+    Keyframe timing (:mod:`~trajbench.converters.synthetic.keyframes`): ``jitter_ms``
+    bounds each keyframe's sub-sweep offset from the 2 Hz grid; ``sweep_shift_share`` is
+    the share of keyframes a whole lidar sweep (50 ms) early or late, in runs of
+    ``sweep_shift_run`` keyframes on average.
     """
 
     scenes: int = 6
@@ -138,7 +143,9 @@ class SynthConfig:
     version: str = "v1.0-trainval"
     keyframes_min: int = 39
     keyframes_max: int = 41
-    jitter_ms: float = 20.0
+    jitter_ms: float = 0.5
+    sweep_shift_share: float = 0.1
+    sweep_shift_run: float = 2.25
     vehicles_per_lane: float = 0.65
     pedestrians: tuple[int, int] = (5, 14)
     parked: tuple[int, int] = (8, 20)
@@ -170,7 +177,13 @@ class SynthConfig:
             )
         if not 0.0 <= self.jitter_ms <= 24.0:
             raise ConfigError(
-                f"jitter_ms must be in [0, 24] so 12 steps stay within 6.15 s (got {self.jitter_ms})"
+                "jitter_ms must be in [0, 24] so 12 steps, their ends a sweep off each way, "
+                f"stay within 6.15 s (got {self.jitter_ms})"
+            )
+        if not 0.0 <= self.sweep_shift_share < 0.5 or self.sweep_shift_run < 1.0:
+            raise ConfigError(
+                "sweep_shift_share must be in [0, 0.5) and sweep_shift_run at least 1 "
+                f"(got {self.sweep_shift_share}, {self.sweep_shift_run})"
             )
         if not 2 <= self.grid <= 5:  # 5 x 5 is what fits the smallest canvas (singapore-onenorth)
             raise ConfigError(f"grid must be 2 to 5 intersections a side (got {self.grid})")

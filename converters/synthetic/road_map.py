@@ -1,6 +1,6 @@
 """Building the road network of one location from a seed (:func:`build_map`).
 
-A jittered, slightly rotated grid of signalised intersections joined by two-way
+A jittered grid of signalised intersections, rotated by up to GRID_YAW_MAX, joined by two-way
 streets (straight or with an S-bend, :func:`_s_bend`), stubs to the canvas edge, and
 straight / near-turn / far-turn lane connectors at every intersection
 (:func:`_connector`). The map JSON is written at the end (:mod:`~trajbench.converters.synthetic.map_json`).
@@ -65,6 +65,11 @@ def _s_bend(distance: float, lateral: float, rng: np.random.Generator) -> list[P
 CITY_SPACING = (120.0, 150.0)  # m between intersections of a city map
 CITY_JITTER = 5.0  # m, intersection offsets of a city map (S-bends stay gentle)
 CITY_YAW = 0.02  # rad, largest grid rotation of a city map
+# rad, largest rotation of a block map's grid: its streets run at any angle to the map's
+# axes, as real streets do (the converted real scenes' vehicle headings are spread over
+# the whole quarter turn); on axis-aligned streets millimetre boxes round along one axis
+# only, which gives near-zero accelerations and yaw rates an unreal, lumpy distribution
+GRID_YAW_MAX = math.pi / 4
 CITY_MARGIN = 280.0  # m kept free at the canvas edges for the stubs (curved: ~200 m)
 
 
@@ -88,7 +93,7 @@ def build_map(location: str, seed: int, grid: int = 5, city: bool = False) -> Sy
     else:
         nx = ny = grid
         spacing = (float(rng.uniform(170, 210)), float(rng.uniform(170, 210)))
-        grid_yaw = float(rng.uniform(-0.25, 0.25))
+        grid_yaw = float(rng.uniform(-GRID_YAW_MAX, GRID_YAW_MAX))
     row_lanes = [int(rng.choice([2, 3], p=[0.7, 0.3])) for _ in range(ny)]
     col_lanes = [int(rng.choice([2, 3], p=[0.7, 0.3])) for _ in range(nx)]
     row_w = [float(rng.uniform(3.2, 3.7)) for _ in range(ny)]

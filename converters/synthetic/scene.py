@@ -20,6 +20,7 @@ from trajbench.converters.synthetic.config import (
     SynthConfig,
     _pick,
 )
+from trajbench.converters.synthetic.keyframes import keyframe_times_us
 from trajbench.converters.synthetic.network import SynthMap
 from trajbench.converters.synthetic.roadside import roadside_candidates
 from trajbench.converters.synthetic.traffic import (
@@ -51,15 +52,17 @@ from trajbench.converters.synthetic.traffic import (
     speed_drift,
 )
 
+EGO_CRUISE_MPS = (8.0, 14.0)  # range of the ego's cruise speed
+# where a platoon's first vehicle starts, m from the approach lane's stop line (+ = past it)
+SPAWN_WINDOW_M = (-200.0, 160.0)
+
 
 def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> SceneResult:
     """One scene around a randomly chosen intersection of ``smap`` (see the package doc)."""
     n_kf = int(rng.integers(config.keyframes_min, config.keyframes_max + 1))
-    jitter = np.clip(
-        rng.normal(0.0, config.jitter_ms / 2.5, n_kf), -config.jitter_ms, config.jitter_ms
+    times_us = keyframe_times_us(
+        n_kf, config.jitter_ms, config.sweep_shift_share, config.sweep_shift_run, rng
     )
-    times_us = np.round(np.arange(n_kf) * 500_000 + jitter * 1000).astype(np.int64)
-    times_us -= times_us[0]
     times = times_us / 1e6
     xi = int(rng.integers(len(smap.intersections)))
     x = smap.intersections[xi]
@@ -181,7 +184,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     ego_route, _ = route_from(ego_lane, "none")
     ego_s0 = ego_route.s_stop - float(rng.uniform(15, 90))
     add_vehicle(ego_route, "vehicle.car", ego_s0, "ego", 0)
-    specs[0]["cruise"] = float(rng.uniform(8, 14))
+    specs[0]["cruise"] = float(rng.uniform(*EGO_CRUISE_MPS))
     platoon_members: dict[int, list[int]] = {}
     for pi, (_, lid) in enumerate(approaches):
         count = int(rng.poisson(config.vehicles_per_lane))
@@ -190,7 +193,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
             continue
         shared = ego_route if ego_here else route_from(lid, "none")[0]
         members: list[int] = [0] if ego_here else []
-        pos = float(rng.uniform(-80, 160)) + shared.s_stop
+        pos = float(rng.uniform(*SPAWN_WINDOW_M)) + shared.s_stop
         upstream = shared.legs[: shared.legs.index((lid, lid))]
         for _ in range(count):
             if ego_here and abs(pos - ego_s0) < 14.0:
@@ -367,7 +370,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
         if run <= 0:
             continue
         sl = slice(start, start + run)
-        seen_xy, seen_yaw = annotate(xy[sl], yaw[sl], kind, rng, speed[sl])
+        seen_xy, seen_yaw = annotate(xy[sl], yaw[sl], times[sl], kind, rng, speed[sl])
         agents.append(
             Agent(
                 category=category,
