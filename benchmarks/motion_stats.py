@@ -47,6 +47,7 @@ from trajbench.converters.synthetic.motion import (
     motion_of_rows,
     shard_rows,
 )
+from trajbench.core.errors import DataError
 
 ROOT = Path(__file__).resolve().parents[1]
 REAL_SCENES = ROOT.parent / "shared" / "data" / "scenarionet-nuscenes-mini"
@@ -149,7 +150,14 @@ def main() -> None:
         work = Path(tmp)
         real_scene_rows = real_rows(args.real, work)
         real = motion_of_rows(real_scene_rows)
-        seed_rows = {seed: synthetic_rows(seed, work) for seed in args.seeds}
+        seed_rows: dict[int, Rows] = {}
+        refused: dict[str, str] = {}
+        for seed in args.seeds:
+            try:
+                seed_rows[seed] = synthetic_rows(seed, work)
+            except DataError as error:  # e.g. a prediction split without entries
+                refused[str(seed)] = str(error)
+                print(f"seed {seed}: the dataroot does not convert ({error}); left out")
     synthetic = {seed: motion_of_rows(r) for seed, r in seed_rows.items()}
     result: dict[str, Any] = {
         "what": "motion statistics of converted shards, default `trajbench synth` dataroots "
@@ -163,6 +171,7 @@ def main() -> None:
         "tolerance": REL_TOLERANCE,
         "real": real,
         "synthetic": {},
+        "not_converted": refused,
     }
     for seed, stats in synthetic.items():
         rows = compare_motion(stats, real)
@@ -175,17 +184,17 @@ def main() -> None:
         }
         print(f"\nseed {seed}: {within} of {len(rows)} figures within {REL_TOLERANCE:.0%}")
         print(_table(rows, f"synthetic (seed {seed})"))
-    if len(args.seeds) > 1:
+    if len(seed_rows) > 1:
         pooled_stats = motion_of_rows([r for rs in seed_rows.values() for r in rs])
         pooled = compare_motion(pooled_stats, real)
-        per_seed = [result["synthetic"][str(seed)]["comparison"] for seed in args.seeds]
+        per_seed = [result["synthetic"][str(seed)]["comparison"] for seed in seed_rows]
         for j, row in enumerate(pooled):
             diffs = [rows_[j]["relative_difference"] for rows_ in per_seed]
             row["seed_min"], row["seed_max"] = min(diffs), max(diffs)
             row["seeds_within"] = sum(rows_[j]["within"] for rows_ in per_seed)
         within = sum(r["within"] for r in pooled)
         result["pooled"] = {"stats": pooled_stats, "comparison": pooled, "within": within}
-        print(f"\nseeds {args.seeds} pooled: {within} of {len(pooled)} figures within")
+        print(f"\nseeds {list(seed_rows)} pooled: {within} of {len(pooled)} figures within")
         print(
             "| group | statistic | key | pooled | real | difference | seed spread | seeds within |"
         )
@@ -195,7 +204,7 @@ def main() -> None:
                 f"| {r['group']} | {r['statistic']} | {r['key']} | {r['synthetic']:.4g} | "
                 f"{r['real']:.4g} | {100 * r['relative_difference']:+.0f} % | "
                 f"{100 * r['seed_min']:+.0f} to {100 * r['seed_max']:+.0f} % | "
-                f"{r['seeds_within']} of {len(args.seeds)} |"
+                f"{r['seeds_within']} of {len(seed_rows)} |"
             )
     if args.bootstrap:
         boot = scene_bootstrap(real_scene_rows, args.bootstrap)

@@ -53,8 +53,13 @@ from trajbench.converters.synthetic.traffic import (
 )
 
 EGO_CRUISE_MPS = (8.0, 14.0)  # range of the ego's cruise speed
+EGO_START_M = (15.0, 90.0)  # range of the ego's start, m before its approach's stop line
 # where a platoon's first vehicle starts, m from the approach lane's stop line (+ = past it)
 SPAWN_WINDOW_M = (-200.0, 160.0)
+# range of the sensing radius (m from the ego within which an agent is annotated) of a
+# vehicle and of a cyclist
+VEHICLE_RADIUS_M = (60.0, 140.0)
+CYCLIST_RADIUS_M = (45.0, 75.0)
 
 
 def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig) -> SceneResult:
@@ -173,8 +178,9 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
                 "b": float(rng.uniform(*BRAKE_RANGE_MPS2)),
                 "headway": float(rng.uniform(1.0, 1.8)),
                 "lat_acc": float(rng.uniform(*LATERAL_ACC_RANGE_MPS2)),
-                # sensing radius: vehicles are seen farther than cyclists
-                "radius": float(rng.uniform(*((45, 75) if kind == "cyclist" else (60, 95)))),
+                "radius": float(
+                    rng.uniform(*(CYCLIST_RADIUS_M if kind == "cyclist" else VEHICLE_RADIUS_M))
+                ),
             }
         )
 
@@ -182,7 +188,7 @@ def simulate_scene(smap: SynthMap, rng: np.random.Generator, config: SynthConfig
     # Ego: approaches the intersection, drives through it.
     _, ego_lane = approaches[int(rng.integers(len(approaches)))]
     ego_route, _ = route_from(ego_lane, "none")
-    ego_s0 = ego_route.s_stop - float(rng.uniform(15, 90))
+    ego_s0 = ego_route.s_stop - float(rng.uniform(*EGO_START_M))
     add_vehicle(ego_route, "vehicle.car", ego_s0, "ego", 0)
     specs[0]["cruise"] = float(rng.uniform(*EGO_CRUISE_MPS))
     platoon_members: dict[int, list[int]] = {}

@@ -54,7 +54,7 @@ class SceneResult:
 SPEED_DRIFT_SIGMA = 0.12  # spread of a driver's desired speed around the allowed one (log)
 SPEED_DRIFT_TAU_S = 4.0  # s, how long a driver keeps a faster or slower pace
 TURN_WEIGHT = 0.65  # weight of a turning connector against 1 for straight on
-GREEN_S = (10.0, 22.0)  # range of a signal group's green time, s
+GREEN_S = (25.0, 50.0)  # range of a signal group's green time, s (cycles of 56-106 s)
 ALL_RED_S = 3.0  # all-red time between the groups' greens, s
 YIELD_PROBABILITY = 0.0  # share of vehicles that brake to a stop once (see _drive)
 SLOW_PROBABILITY = 0.0  # share of vehicles that slow down once for a while
