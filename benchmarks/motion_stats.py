@@ -37,13 +37,13 @@ from typing import Any
 import numpy as np
 
 from trajbench.converters.common import ConvertConfig
-from trajbench.converters.nuscenes import convert_nuscenes
 from trajbench.converters.scenarionet import convert_scenarionet
 from trajbench.converters.synthetic import SynthConfig, write_dataroot
 from trajbench.converters.synthetic.motion import (
     REAL_MOTION_FILE,
     REL_TOLERANCE,
     compare_motion,
+    dataroot_rows,
     motion_of_rows,
     shard_rows,
 )
@@ -76,12 +76,7 @@ def synthetic_rows(seed: int, work: Path) -> Rows:
     sample ids prefixed by the seed, so that seeds pool without collisions)."""
     config = SynthConfig(seed=seed)
     root = write_dataroot(work / f"synth-{seed}", config)
-    shards = work / f"synth-{seed}-shards"
-    convert_nuscenes(root, shards, version=config.version, progress=False)
-    return [
-        {**r, "scene_name": f"{seed}/{r['scene_name']}", "sample_id": f"{seed}/{r['sample_id']}"}
-        for r in shard_rows(shards)
-    ]
+    return dataroot_rows(root, config.version, prefix=f"{seed}/")
 
 
 def scene_bootstrap(rows: Rows, resamples: int) -> list[dict[str, Any]]:

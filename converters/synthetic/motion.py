@@ -275,12 +275,25 @@ def real_motion_stats() -> dict[str, Any]:
     return data
 
 
-def dataroot_motion_stats(dataroot: Path, version: str) -> dict[str, Any]:
-    """Motion statistics of a nuScenes dataroot: converted (default options, every
-    prediction split) into a temporary folder, then :func:`shard_motion_stats`."""
+def dataroot_rows(dataroot: Path, version: str, prefix: str = "") -> list[dict[str, Any]]:
+    """The :func:`shard_rows` of a nuScenes dataroot, converted (default options, every
+    prediction split) into a temporary folder; scene names and sample ids start with
+    ``prefix`` (so that the rows of several dataroots pool without collisions)."""
     with tempfile.TemporaryDirectory(prefix="trajbench-motion-") as tmp:
         convert_nuscenes(Path(dataroot), Path(tmp) / "shards", version=version, progress=False)
-        return shard_motion_stats(Path(tmp) / "shards")
+        return [
+            {
+                **row,
+                "scene_name": f"{prefix}{row['scene_name']}",
+                "sample_id": f"{prefix}{row['sample_id']}",
+            }
+            for row in shard_rows(Path(tmp) / "shards")
+        ]
+
+
+def dataroot_motion_stats(dataroot: Path, version: str) -> dict[str, Any]:
+    """Motion statistics of a nuScenes dataroot (:func:`dataroot_rows`, every split)."""
+    return motion_of_rows(dataroot_rows(dataroot, version))
 
 
 def motion_report(synthetic: Mapping[str, Any], real: Mapping[str, Any]) -> dict[str, Any]:
