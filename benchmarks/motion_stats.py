@@ -20,7 +20,9 @@ each distribution, the fractions) with the relative difference (synthetic - real
 |real|; the goal is |difference| <= 20 % everywhere. Writes
 ``benchmarks/results/motion-stats.json``; ``--write-real`` also writes
 ``converters/synthetic/real_motion_stats.json`` (what ``trajbench synth`` and the tests
-compare with).
+compare with). It also prints the quantiles of the moving vehicles' distance to the ego
+(real pickles against the synthetic JSON tables), which the synthetic vehicles' sensing
+radius is set against.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
+import pickle
 import platform
 import subprocess
 import tempfile
@@ -52,6 +55,7 @@ from trajbench.core.errors import DataError
 ROOT = Path(__file__).resolve().parents[1]
 REAL_SCENES = ROOT.parent / "shared" / "data" / "scenarionet-nuscenes-mini"
 RESULT = ROOT / "benchmarks" / "results" / "motion-stats.json"
+SYNTH_DISTANCES: dict[int, np.ndarray] = {}  # seed -> synthetic_ego_distances
 
 
 def _commit() -> str:
@@ -76,7 +80,66 @@ def synthetic_rows(seed: int, work: Path) -> Rows:
     sample ids prefixed by the seed, so that seeds pool without collisions)."""
     config = SynthConfig(seed=seed)
     root = write_dataroot(work / f"synth-{seed}", config)
+    SYNTH_DISTANCES[seed] = synthetic_ego_distances(root, config.version)
     return dataroot_rows(root, config.version, prefix=f"{seed}/")
+
+
+MOVING_VEHICLE_MPS = 2.0  # a vehicle track whose median 2 Hz chord speed is above this moves
+
+
+def _moving_distances(tracks: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """Distances to the ego of every annotation of the moving tracks among ``tracks``
+    ((n, 2) positions on the 2 Hz grid, (n, 2) ego positions at the same keyframes)."""
+    out = []
+    for xy, ego in tracks:
+        if len(xy) < 2:
+            continue
+        if np.median(np.linalg.norm(np.diff(xy, axis=0), axis=1)) / 0.5 > MOVING_VEHICLE_MPS:
+            out.append(np.linalg.norm(xy - ego, axis=1))
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def real_ego_distances(scenes: Path) -> np.ndarray:
+    """Ego distances of the moving vehicles' annotations of the real ScenarioNet scenes
+    (every fifth 10 Hz state: the keyframes)."""
+    tracks = []
+    for path in sorted(scenes.glob("*.pkl")):
+        with path.open("rb") as handle:
+            scenario = pickle.load(handle)
+        sdc = scenario["metadata"]["sdc_id"]
+        ego = np.asarray(scenario["tracks"][sdc]["state"]["position"])[::5, :2]
+        for name, track in scenario["tracks"].items():
+            if track["type"] != "VEHICLE" or name == sdc:
+                continue
+            valid = np.asarray(track["state"]["valid"])[::5].astype(bool)
+            xy = np.asarray(track["state"]["position"])[::5, :2]
+            tracks.append((xy[valid], ego[valid]))
+    return _moving_distances(tracks)
+
+
+def synthetic_ego_distances(root: Path, version: str) -> np.ndarray:
+    """The same for a synthetic dataroot's vehicle instances (JSON tables)."""
+    table = {n: json.loads((root / version / f"{n}.json").read_text()) for n in _TABLES}
+    ego_pose = {r["token"]: r["translation"][:2] for r in table["ego_pose"]}
+    ego_of_sample = {r["sample_token"]: ego_pose[r["ego_pose_token"]] for r in table["sample_data"]}
+    vehicle = {r["token"] for r in table["category"] if r["name"].startswith("vehicle.")}
+    annotations = {r["token"]: r for r in table["sample_annotation"]}
+    tracks = []
+    for instance in table["instance"]:
+        if instance["category_token"] not in vehicle:
+            continue
+        chain, token = [], instance["first_annotation_token"]
+        while token:
+            chain.append(annotations[token])
+            token = annotations[token]["next"]
+        xy = np.array([a["translation"][:2] for a in chain])
+        ego = np.array([ego_of_sample[a["sample_token"]] for a in chain])
+        tracks.append((xy, ego))
+    return _moving_distances(tracks)
+
+
+_TABLES = ("ego_pose", "sample_data", "category", "sample_annotation", "instance")
+DISTANCE_QUANTILES = (50, 90, 99, 100)
 
 
 def scene_bootstrap(rows: Rows, resamples: int) -> list[dict[str, Any]]:
@@ -210,6 +273,18 @@ def main() -> None:
                 f"| {b['group']} | {b['statistic']} | {b['key']} | "
                 f"{100 * b['p10']:+.0f} to {100 * b['p90']:+.0f} % |"
             )
+    real_d = real_ego_distances(args.real)
+    synth_d = np.concatenate([SYNTH_DISTANCES[s] for s in seed_rows])
+    result["moving_vehicle_ego_distance_m"] = {
+        "what": "distance from the ego of every annotation of a moving vehicle (median "
+        f"chord speed > {MOVING_VEHICLE_MPS} m/s), quantiles {list(DISTANCE_QUANTILES)}: "
+        "what the sensing radius of the synthetic vehicles is set against",
+        "real": np.percentile(real_d, DISTANCE_QUANTILES).round(1).tolist(),
+        "synthetic_pooled": np.percentile(synth_d, DISTANCE_QUANTILES).round(1).tolist(),
+    }
+    print(f"\nmoving vehicles' distance to the ego, quantiles {list(DISTANCE_QUANTILES)} (m):")
+    print(f"| real | {result['moving_vehicle_ego_distance_m']['real']} |")
+    print(f"| synthetic (pooled) | {result['moving_vehicle_ego_distance_m']['synthetic_pooled']} |")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"\nwrote {args.out}")

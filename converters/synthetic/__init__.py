@@ -32,7 +32,8 @@ cyclists (``vehicle.bicycle``) ride near the curb. Agents are taken in priority 
 (ego, queued vehicles, lane changers, cyclists, parked cars, pedestrians) and one whose
 box would overlap an agent already kept, at any keyframe, is dropped: no two annotated
 boxes overlap. An agent is annotated at the keyframes where it is within its sensing
-radius of the ego (its longest such run), so agents enter and leave mid-scene and some
+radius of the ego (its longest such run; 60-140 m for a vehicle, as far out as the real
+scenes annotate moving vehicles), so agents enter and leave mid-scene and some
 histories are shorter than 2 s. Boxes are placed as an annotator
 would (:mod:`~trajbench.converters.synthetic.annotation`): hand-placed anchor keyframes with
 decimetre error along the track, linear interpolation between them, one box for most

@@ -13,7 +13,12 @@ e_k ~ N(0, (jitter / 2.5)^2) clipped to +-jitter and o_k in {-1, 0, +1} a Markov
 from 0 a keyframe goes off with probability a, and an off keyframe stays off (same
 sign) with probability b = 1 - 1 / run; the share of off keyframes is
 share = a / (a + 1 - b), so a = share (1 - b) / (1 - share). A single off keyframe makes
-|dt_{k+1} - dt_k| = 100 ms, the start and end of a longer run 50 ms twice each.
+|dt_{k+1} - dt_k| = 100 ms, the start and end of a longer run 50 ms twice each. With
+runs of geometric length, the 50 ms pairs outnumber the 100 ms ones by (2 + 2 b) / (1 - b);
+the real ratio, about 7, gives b = 5/9 (run = 2.25 keyframes) and the real 2 % of 100 ms
+pairs a share of about 0.1 (the :class:`SynthConfig` defaults); the sub-sweep jitter of
++-0.5 ms (standard deviation 0.2 ms) puts about 30 % of the collinear pairs below 0.2 ms,
+as in the real scenes.
 """
 
 from __future__ import annotations
