@@ -50,13 +50,13 @@ def test_session_dataroot(synthetic_dataroot: Path, tmp_path: Path) -> None:
         "scene-0061", "scene-0103", "scene-0301", "scene-0302", "scene-0303", "scene-0655",
     ]  # fmt: skip
     assert _tables(synthetic_dataroot, version) == {
-        "scene": 6, "sample": 240, "instance": 143, "sample_annotation": 2577,
+        "scene": 6, "sample": 240, "instance": 112, "sample_annotation": 2325,
     }  # fmt: skip
     assert _entries(synthetic_dataroot) == {
-        "mini_train": 132, "mini_val": 43, "train": 203, "train_val": 69, "val": 43,
+        "mini_train": 152, "mini_val": 22, "train": 195, "train_val": 140, "val": 22,
     }  # fmt: skip
     assert _converted(synthetic_dataroot, tmp_path / "out", version, ("train", "val")) == {
-        "train": 203, "val": 43,
+        "train": 195, "val": 22,
     }  # fmt: skip
 
 
@@ -67,12 +67,12 @@ def test_one_scene_dataroot(tmp_path: Path) -> None:
     root = write_dataroot(tmp_path / "root", SynthConfig(scenes=1, seed=11))
     assert _scenes(root, version) == ["scene-0061"]
     assert _tables(root, version) == {
-        "scene": 1, "sample": 39, "instance": 16, "sample_annotation": 362,
+        "scene": 1, "sample": 39, "instance": 21, "sample_annotation": 517,
     }  # fmt: skip
     assert _entries(root) == {
-        "mini_train": 30, "mini_val": 0, "train": 0, "train_val": 30, "val": 0,
+        "mini_train": 151, "mini_val": 0, "train": 0, "train_val": 151, "val": 0,
     }  # fmt: skip
-    assert _converted(root, tmp_path / "out", version, ("train_val",)) == {"train_val": 30}
+    assert _converted(root, tmp_path / "out", version, ("train_val",)) == {"train_val": 151}
 
 
 @pytest.mark.parametrize(
@@ -81,15 +81,15 @@ def test_one_scene_dataroot(tmp_path: Path) -> None:
         pytest.param(
             SynthConfig(scenes=4, seed=1),
             ["scene-0061", "scene-0103", "scene-0301", "scene-0655"],
-            {"scene": 4, "sample": 162, "instance": 81, "sample_annotation": 1562},
-            {"mini_train": 99, "mini_val": 27, "train": 52, "train_val": 62, "val": 27},
+            {"scene": 4, "sample": 162, "instance": 74, "sample_annotation": 1451},
+            {"mini_train": 95, "mini_val": 82, "train": 94, "train_val": 28, "val": 82},
             id="trainval-4-scenes-seed-1",  # tests/test_nuscenes_convert.py's dataroot
         ),
         pytest.param(
             SynthConfig(scenes=3, seed=5, version="v1.0-mini"),
             ["scene-0061", "scene-0103", "scene-0655"],
-            {"scene": 3, "sample": 120, "instance": 62, "sample_annotation": 1436},
-            {"mini_train": 57, "mini_val": 43, "train": 27, "train_val": 30, "val": 43},
+            {"scene": 3, "sample": 120, "instance": 70, "sample_annotation": 1293},
+            {"mini_train": 70, "mini_val": 13, "train": 10, "train_val": 60, "val": 13},
             id="mini-3-scenes-seed-5",  # tests/test_nuscenes_convert.py's mini dataroot
         ),
     ],
