@@ -140,8 +140,8 @@ def test_the_committed_real_figures_are_the_eight_real_scenes() -> None:
 
 # Figures of the default dataroot (seed 0) that are not within the tolerance of the real
 # scenes, with the largest |relative difference| each may show; every other figure must be
-# within REL_TOLERANCE. The generator was chosen on seeds 1-17 (never on seed 0), whose
-# dataroots pooled match 19 of the 24 figures (benchmarks/results/motion-stats.json has
+# within REL_TOLERANCE. The generator was chosen on seeds 1-3 and 5-17 (never on seed 0);
+# seeds 0-17 pooled match 19 of the 24 figures (benchmarks/results/motion-stats.json has
 # every seed, the pool and the spread): six scenes hold a few dozen target vehicles, so
 # one seed's figures scatter by tens of percent around the pool's, and seed 0 is a slow,
 # queued draw.
