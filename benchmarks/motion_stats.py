@@ -142,9 +142,11 @@ _TABLES = ("ego_pose", "sample_data", "category", "sample_annotation", "instance
 DISTANCE_QUANTILES = (50, 90, 99, 100)
 
 
-def scene_bootstrap(rows: Rows, resamples: int) -> list[dict[str, Any]]:
+def scene_bootstrap(rows: Rows, resamples: int) -> tuple[list[dict[str, Any]], list[int]]:
     """Per compared figure: the 10th and 90th percentiles of (resampled - real) / |real|
-    over ``resamples`` draws of as many scenes as there are, with replacement (seed 0)."""
+    over ``resamples`` draws of as many scenes as there are, with replacement (seed 0);
+    and per draw, how many figures are within REL_TOLERANCE of the real ones (how often
+    the real scenes themselves pass the synthetic dataroot's test)."""
     scenes = sorted({r["scene_name"] for r in rows})
     by_scene = {name: [r for r in rows if r["scene_name"] == name] for name in scenes}
     real = motion_of_rows(rows)
@@ -161,6 +163,7 @@ def scene_bootstrap(rows: Rows, resamples: int) -> list[dict[str, Any]]:
             [c["relative_difference"] for c in compare_motion(motion_of_rows(picked), real)]
         )
     spread = np.array(draws)
+    within = [int(np.sum(np.abs(draw) <= REL_TOLERANCE)) for draw in spread]
     out = []
     for j, row in enumerate(compare_motion(real, real)):
         finite = spread[:, j][np.isfinite(spread[:, j])]
@@ -173,7 +176,7 @@ def scene_bootstrap(rows: Rows, resamples: int) -> list[dict[str, Any]]:
                 "p90": float(np.percentile(finite, 90)),
             }
         )
-    return out
+    return out, within
 
 
 def _table(rows: list[dict[str, Any]], label: str) -> str:
@@ -265,8 +268,18 @@ def main() -> None:
                 f"{r['seeds_within']} of {len(seed_rows)} |"
             )
     if args.bootstrap:
-        boot = scene_bootstrap(real_scene_rows, args.bootstrap)
-        result["real_scene_bootstrap"] = {"resamples": args.bootstrap, "figures": boot}
+        boot, within_per_draw = scene_bootstrap(real_scene_rows, args.bootstrap)
+        result["real_scene_bootstrap"] = {
+            "resamples": args.bootstrap,
+            "figures": boot,
+            "within_per_draw": within_per_draw,
+        }
+        print(
+            f"\nreal scenes resampled: figures within {REL_TOLERANCE:.0%} of the real ones per "
+            f"draw: mean {np.mean(within_per_draw):.1f}, {min(within_per_draw)} to "
+            f"{max(within_per_draw)}, all of them in {sum(w == len(boot) for w in within_per_draw)} "
+            f"of {args.bootstrap} draws"
+        )
         print(f"\nreal scenes resampled {args.bootstrap} times: 10th-90th percentile of the change")
         for b in boot:
             print(
