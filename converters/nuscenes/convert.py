@@ -23,9 +23,11 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import multiprocessing.pool
+import multiprocessing.process
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
+from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
@@ -65,23 +67,52 @@ def data_source_of(dataroot: Path, version: str) -> str:
 class MapPreload:
     """Map files parsed in one forked process while the caller parses the tables.
 
-    :meth:`start` reads ``log.json`` (a few kB) for the locations and starts one
-    :func:`~trajbench.converters.nuscenes_map.load_location_map` per location whose map file
-    exists, largest file first. Nothing is checked here: when ``log.json`` does not
-    read, nothing is started and the table reader reports it. :meth:`take` returns
-    the maps of the given locations, raising a load's own error (the one the serial
-    load gives); a location that was not started is loaded in this process.
+    :meth:`start` reads ``log.json`` (a few kB) for the locations and starts one forked
+    process that runs :func:`~trajbench.converters.nuscenes_map.load_location_map` for
+    each location whose map file exists, largest file first, and sends each result (or
+    the load's error) through a pipe of its own. Nothing is checked here: when ``log.json``
+    does not read, nothing is started and the table reader reports it. :meth:`take`
+    returns the maps of the given locations, raising a load's own error (the one the
+    serial load gives); a location that was not started is loaded in this process. A
+    thread receives the results as they come.
+    :meth:`close` kills the process, at once, whatever it is doing: the pipe is private to
+    the two processes, so no lock that another process needs can be left held (a
+    ``multiprocessing.Pool`` killed while its worker sends a result leaves the result
+    queue's lock held, and its own shutdown then waits for that lock for ever).
     """
 
     def __init__(
         self,
         dataroot: Path,
         resolution: float,
-        pool: multiprocessing.pool.Pool | None,
-        pending: dict[str, multiprocessing.pool.AsyncResult[LocationMap]],
+        process: multiprocessing.process.BaseProcess | None,
+        reader: Connection | None,
+        started: Sequence[str],
     ) -> None:
         self.dataroot, self.resolution = Path(dataroot), resolution
-        self.pool, self.pending = pool, pending
+        self.process, self.reader, self.started = process, reader, list(started)
+        self.arrived: dict[str, tuple[bool, Any]] = {}
+        self.ended = False  # the pipe reached its end: nothing more will arrive
+        self.ready = threading.Condition()
+        # results are received as they come, so the child goes on to the next map while
+        # the caller is still reading the tables
+        self.receiver: threading.Thread | None = None
+        if reader is not None:
+            self.receiver = threading.Thread(target=self._receive, daemon=True)
+            self.receiver.start()
+
+    def _receive(self) -> None:
+        assert self.reader is not None
+        try:
+            while True:
+                name, ok, value = self.reader.recv()
+                with self.ready:
+                    self.arrived[name] = (ok, value)
+                    self.ready.notify_all()
+        except (EOFError, OSError):
+            with self.ready:
+                self.ended = True
+                self.ready.notify_all()
 
     @classmethod
     def start(cls, dataroot: Path, version: str, resolution: float) -> MapPreload:
@@ -95,30 +126,68 @@ class MapPreload:
             files = {loc: map_path(dataroot, loc) for loc in named}
             sizes = {loc: path.stat().st_size for loc, path in files.items() if path.is_file()}
         except (OSError, ValueError, TypeError, AttributeError):
-            return cls(dataroot, resolution, None, {})
+            return cls(dataroot, resolution, None, None, [])
         if not sizes:
-            return cls(dataroot, resolution, None, {})
-        pool = multiprocessing.get_context("fork").Pool(1)
-        pending = {
-            location: pool.apply_async(_load_location_map, (dataroot, location, resolution))
-            for location in sorted(sizes, key=lambda loc: (-sizes[loc], loc))
-        }
-        return cls(dataroot, resolution, pool, pending)
+            return cls(dataroot, resolution, None, None, [])
+        order = sorted(sizes, key=lambda loc: (-sizes[loc], loc))
+        context = multiprocessing.get_context("fork")
+        reader, writer = context.Pipe(duplex=False)
+        process = context.Process(
+            target=_load_maps, args=(writer, Path(dataroot), order, resolution), daemon=True
+        )
+        process.start()
+        writer.close()  # the child's end: EOF here once the child has gone
+        return cls(dataroot, resolution, process, reader, order)
 
     def take(self, locations: Sequence[str]) -> list[LocationMap]:
-        return [
-            self.pending[location].get()
-            if location in self.pending
-            else _load_location_map(self.dataroot, location, self.resolution)
-            for location in locations
-        ]
+        out = []
+        for location in locations:
+            if location not in self.started:
+                out.append(_load_location_map(self.dataroot, location, self.resolution))
+                continue
+            with self.ready:
+                while location not in self.arrived and not self.ended:
+                    self.ready.wait()
+            if location not in self.arrived:
+                assert self.process is not None
+                self.process.join()
+                raise RuntimeError(
+                    f"the process loading the map files of {self.dataroot} ended (exit "
+                    f"code {self.process.exitcode}) before the map of {location} arrived"
+                )
+            ok, value = self.arrived[location]
+            if not ok:
+                raise value
+            out.append(value)
+        return out
 
     def close(self) -> None:
         """Stop the process (and any load still running that nothing took)."""
-        if self.pool is not None:
-            self.pool.terminate()
-            self.pool.join()
-            self.pool = None
+        if self.process is not None:
+            self.process.kill()
+            self.process.join()
+            self.process = None
+        if self.receiver is not None:
+            self.receiver.join()  # the child's end is closed: the receiver reads EOF
+            self.receiver = None
+        if self.reader is not None:
+            self.reader.close()
+            self.reader = None
+
+
+def _load_maps(writer: Connection, dataroot: Path, order: Sequence[str], resolution: float) -> None:
+    """The preload process: each location's map, or the error its load raised, in turn."""
+    for location in order:
+        result: tuple[str, bool, Any]
+        try:
+            result = (location, True, _load_location_map(dataroot, location, resolution))
+        except Exception as error:  # sent to the caller, which raises it where it is taken
+            result = (location, False, error)
+        try:
+            writer.send(result)
+        except Exception as error:  # e.g. an exception that does not pickle
+            writer.send((location, False, RuntimeError(f"{location}: {result[2]!r} ({error})")))
+    writer.close()
 
 
 def _load_location_map(dataroot: Path, location: str, resolution: float) -> LocationMap:
