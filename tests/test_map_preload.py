@@ -76,8 +76,10 @@ def test_a_broken_map_raises_the_serial_loads_error(dataroot: Path, tmp_path: Pa
 def test_close_kills_a_child_that_is_still_sending(
     dataroot: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # a result far larger than a pipe's buffer that nothing takes: the child blocks in
-    # send, where a killed multiprocessing.Pool worker would leave its queue lock held
+    # a result far larger than a pipe's buffer that nothing takes: close() returns
+    # whether the child is still loading, sending or done (a multiprocessing.Pool whose
+    # worker is killed while it sends a result leaves its queue's lock held, and the
+    # pool's shutdown then waits for ever)
     monkeypatch.setattr(convert_module, "_load_location_map", lambda *args: b"x" * (64 << 20))
     preload = MapPreload.start(dataroot, VERSION, RESOLUTION)
     process = preload.process
