@@ -30,7 +30,6 @@ from __future__ import annotations
 import argparse
 import datetime
 import json
-import pickle
 import platform
 import subprocess
 import tempfile
@@ -41,6 +40,8 @@ import numpy as np
 
 from trajbench.converters.common import ConvertConfig
 from trajbench.converters.scenarionet import convert_scenarionet
+from trajbench.converters.scenarionet.scenario import parse_scenario
+from trajbench.converters.scenarionet.unpickler import load_pickle
 from trajbench.converters.synthetic import SynthConfig, write_dataroot
 from trajbench.converters.synthetic.motion import (
     REAL_MOTION_FILE,
@@ -55,7 +56,6 @@ from trajbench.core.errors import DataError
 ROOT = Path(__file__).resolve().parents[1]
 REAL_SCENES = ROOT.parent / "shared" / "data" / "scenarionet-nuscenes-mini"
 RESULT = ROOT / "benchmarks" / "results" / "motion-stats.json"
-SYNTH_DISTANCES: dict[int, np.ndarray] = {}  # seed -> synthetic_ego_distances
 
 
 def _commit() -> str:
@@ -75,13 +75,14 @@ def real_rows(scenes: Path, work: Path) -> Rows:
     return list(shard_rows(out))
 
 
-def synthetic_rows(seed: int, work: Path) -> Rows:
+def synthetic_rows(seed: int, work: Path) -> tuple[Rows, np.ndarray]:
     """Shard rows of a default ``trajbench synth`` dataroot of ``seed`` (scene names and
-    sample ids prefixed by the seed, so that seeds pool without collisions)."""
+    sample ids prefixed by the seed, so that seeds pool without collisions), and its
+    :func:`synthetic_ego_distances`."""
     config = SynthConfig(seed=seed)
     root = write_dataroot(work / f"synth-{seed}", config)
-    SYNTH_DISTANCES[seed] = synthetic_ego_distances(root, config.version)
-    return dataroot_rows(root, config.version, prefix=f"{seed}/")
+    rows = dataroot_rows(root, config.version, prefix=f"{seed}/")
+    return rows, synthetic_ego_distances(root, config.version)
 
 
 MOVING_VEHICLE_MPS = 2.0  # a vehicle track whose median 2 Hz chord speed is above this moves
@@ -104,16 +105,14 @@ def real_ego_distances(scenes: Path) -> np.ndarray:
     (every fifth 10 Hz state: the keyframes)."""
     tracks = []
     for path in sorted(scenes.glob("*.pkl")):
-        with path.open("rb") as handle:
-            scenario = pickle.load(handle)
-        sdc = scenario["metadata"]["sdc_id"]
-        ego = np.asarray(scenario["tracks"][sdc]["state"]["position"])[::5, :2]
-        for name, track in scenario["tracks"].items():
-            if track["type"] != "VEHICLE" or name == sdc:
+        scenario = parse_scenario(load_pickle(path), path.name, str(path))
+        assert scenario.sdc_id is not None, path
+        ego = scenario.tracks[scenario.sdc_id].position[::5]
+        for name, track in scenario.tracks.items():
+            if track.agent_type != "vehicle" or name == scenario.sdc_id:
                 continue
-            valid = np.asarray(track["state"]["valid"])[::5].astype(bool)
-            xy = np.asarray(track["state"]["position"])[::5, :2]
-            tracks.append((xy[valid], ego[valid]))
+            valid = track.valid[::5]
+            tracks.append((track.position[::5][valid], ego[valid]))
     return _moving_distances(tracks)
 
 
@@ -152,6 +151,7 @@ def scene_bootstrap(rows: Rows, resamples: int) -> tuple[list[dict[str, Any]], l
     real = motion_of_rows(rows)
     rng = np.random.default_rng(0)
     draws = []
+    within = []
     for _ in range(resamples):
         picked: Rows = []
         for k, i in enumerate(rng.integers(len(scenes), size=len(scenes))):
@@ -159,11 +159,10 @@ def scene_bootstrap(rows: Rows, resamples: int) -> tuple[list[dict[str, Any]], l
                 {**r, "scene_name": f"{k}/{r['scene_name']}", "sample_id": f"{k}/{r['sample_id']}"}
                 for r in by_scene[scenes[int(i)]]
             ]
-        draws.append(
-            [c["relative_difference"] for c in compare_motion(motion_of_rows(picked), real)]
-        )
+        comparison = compare_motion(motion_of_rows(picked), real)
+        draws.append([c["relative_difference"] for c in comparison])
+        within.append(sum(c["within"] for c in comparison))
     spread = np.array(draws)
-    within = [int(np.sum(np.abs(draw) <= REL_TOLERANCE)) for draw in spread]
     out = []
     for j, row in enumerate(compare_motion(real, real)):
         finite = spread[:, j][np.isfinite(spread[:, j])]
@@ -212,10 +211,11 @@ def main() -> None:
         real_scene_rows = real_rows(args.real, work)
         real = motion_of_rows(real_scene_rows)
         seed_rows: dict[int, Rows] = {}
+        seed_distances: dict[int, np.ndarray] = {}
         refused: dict[str, str] = {}
         for seed in args.seeds:
             try:
-                seed_rows[seed] = synthetic_rows(seed, work)
+                seed_rows[seed], seed_distances[seed] = synthetic_rows(seed, work)
             except DataError as error:  # e.g. a prediction split without entries
                 refused[str(seed)] = str(error)
                 print(f"seed {seed}: the dataroot does not convert ({error}); left out")
@@ -287,7 +287,7 @@ def main() -> None:
                 f"{100 * b['p10']:+.0f} to {100 * b['p90']:+.0f} % |"
             )
     real_d = real_ego_distances(args.real)
-    synth_d = np.concatenate([SYNTH_DISTANCES[s] for s in seed_rows])
+    synth_d = np.concatenate(list(seed_distances.values()))
     result["moving_vehicle_ego_distance_m"] = {
         "what": "distance from the ego of every annotation of a moving vehicle (median "
         f"chord speed > {MOVING_VEHICLE_MPS} m/s), quantiles {list(DISTANCE_QUANTILES)}: "
