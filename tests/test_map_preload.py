@@ -88,6 +88,42 @@ def test_close_kills_a_child_that_is_still_sending(
     assert preload.process is None and not process.is_alive()
 
 
+class _TwoPartError(Exception):
+    """Pickles, but does not unpickle (its constructor wants two arguments)."""
+
+    def __init__(self, what: str, where: str) -> None:
+        super().__init__(f"{what} at {where}")
+
+
+def _raise_two_part(*args: object) -> None:
+    raise _TwoPartError("bad lane", "record 7")
+
+
+def test_an_error_that_does_not_unpickle_still_reaches_the_caller(
+    dataroot: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(convert_module, "_load_location_map", _raise_two_part)
+    preload = MapPreload.start(dataroot, VERSION, RESOLUTION)
+    raised: list[BaseException] = []
+
+    def take() -> None:
+        try:
+            preload.take([_location(dataroot)])
+        except BaseException as error:  # noqa: BLE001 - what the caller would see
+            raised.append(error)
+
+    taker = threading.Thread(target=take, daemon=True)
+    taker.start()
+    taker.join(120.0)
+    try:
+        assert not taker.is_alive()  # the receiving thread read the message
+        (error,) = raised
+        assert isinstance(error, RuntimeError)
+        assert "bad lane at record 7" in str(error) and _location(dataroot) in str(error)
+    finally:
+        preload.close()
+
+
 def test_a_child_that_dies_is_reported_with_the_dataroot(
     dataroot: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

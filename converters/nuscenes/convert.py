@@ -24,6 +24,7 @@ from __future__ import annotations
 import json
 import multiprocessing
 import multiprocessing.process
+import pickle
 import threading
 from collections.abc import Callable, Mapping, Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -182,12 +183,20 @@ def _load_maps(writer: Connection, dataroot: Path, order: Sequence[str], resolut
         try:
             result = (location, True, _load_location_map(dataroot, location, resolution))
         except Exception as error:  # sent to the caller, which raises it where it is taken
-            result = (location, False, error)
-        try:
-            writer.send(result)
-        except Exception as error:  # e.g. an exception that does not pickle
-            writer.send((location, False, RuntimeError(f"{location}: {result[2]!r} ({error})")))
+            result = (location, False, _portable(error, location))
+        writer.send(result)
     writer.close()
+
+
+def _portable(error: Exception, location: str) -> Exception:
+    """``error`` if it survives pickling both ways, else a RuntimeError with its text: the
+    caller's receiving thread must be able to read every message (one it cannot unpickle
+    would end the thread and leave :meth:`MapPreload.take` waiting)."""
+    try:
+        pickle.loads(pickle.dumps(error))
+    except Exception:
+        return RuntimeError(f"loading the map of {location}: {error!r}")
+    return error
 
 
 def _load_location_map(dataroot: Path, location: str, resolution: float) -> LocationMap:
