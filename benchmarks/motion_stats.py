@@ -11,8 +11,8 @@ and largest relative difference). ``--bootstrap N`` resamples the real scenes N 
 percentiles of the resampled figures' relative difference from the real ones: how much
 the real figures themselves move with the choice of scenes.
 
-Both sides go through the same code (:func:`trajbench.converters.synthetic.motion.shard_motion_stats`
-on converted shards): the eight real nuScenes-mini scenes in ``../shared/data``
+Both sides go through the same code (:func:`trajbench.converters.synthetic.motion.motion_of_rows`
+of the converted shards' :func:`~trajbench.converters.synthetic.motion.shard_rows`): the eight real nuScenes-mini scenes in ``../shared/data``
 (ScenarioNet pickles, converted as ``trajbench convert --source scenarionet``) and a
 default ``trajbench synth`` dataroot (6 scenes, light density, converted as
 ``trajbench convert``). Prints every compared figure (mean, 10th and 90th percentiles of
