@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from motion_diagnostics import diagnostics, diagnostics_table  # benchmarks/, beside this file
 
 from trajbench.converters.common import ConvertConfig
 from trajbench.converters.scenarionet import convert_scenarionet
@@ -286,6 +287,21 @@ def main() -> None:
                 f"| {b['group']} | {b['statistic']} | {b['key']} | "
                 f"{100 * b['p10']:+.0f} to {100 * b['p90']:+.0f} % |"
             )
+    if seed_rows:
+        pooled_rows = [r for rs in seed_rows.values() for r in rs]
+        result["diagnostics"] = {
+            "what": "where the motion differs (benchmarks/motion_diagnostics.py): the "
+            "all-agent figures by agent type, what fast targets do in the next 6 s, and "
+            "vehicles' yaw rate by speed; synthetic = every seed pooled",
+            "real": diagnostics(real_scene_rows),
+            "synthetic_pooled": diagnostics(pooled_rows),
+        }
+        print("\nwhere the motion differs (real against the seeds pooled):")
+        print(
+            diagnostics_table(
+                result["diagnostics"]["real"], result["diagnostics"]["synthetic_pooled"]
+            )
+        )
     real_d = real_ego_distances(args.real)
     synth_d = np.concatenate(list(seed_distances.values()))
     result["moving_vehicle_ego_distance_m"] = {

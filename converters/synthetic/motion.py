@@ -84,6 +84,7 @@ _COLUMNS = (
     "target_future_mask",
     "neighbor_count",
     "neighbor_id",
+    "neighbor_type",
     "neighbor_history",
     "neighbor_history_mask",
     "lane_is_connector",
