@@ -26,7 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from trajbench.converters.synthetic.motion import DT, MOVING_MPS, STOPPED_MPS, TURN_DEG
+from trajbench.converters.synthetic.motion import (
+    DT,
+    MOVING_MPS,
+    STOPPED_MPS,
+    TURN_DEG,
+    chord_stats,
+    new_neighbours,
+    target_track,
+)
 from trajbench.core.geometry import wrap_angle
 from trajbench.schema import AGENT_TYPE_NAMES, FUTURE_STEPS, HISTORY_STEPS
 
@@ -44,35 +52,11 @@ def _neighbours(rows: Rows) -> dict[int, tuple[np.ndarray, np.ndarray]]:
     tracks: dict[int, list[np.ndarray]] = {}
     masks: dict[int, list[np.ndarray]] = {}
     for row in rows:
-        ids = list(row["neighbor_id"])
         types = list(row["neighbor_type"])
-        hist = np.asarray(row["neighbor_history"], dtype=float).reshape(len(ids), HISTORY_STEPS, 2)
-        mask = np.asarray(row["neighbor_history_mask"], dtype=bool).reshape(len(ids), HISTORY_STEPS)
-        for j, agent in enumerate(ids):
-            key = (str(row["scene_name"]), str(agent), int(row["timestamp"]))
-            if key in seen:
-                continue
-            seen.add(key)
-            tracks.setdefault(int(types[j]), []).append(hist[j])
-            masks.setdefault(int(types[j]), []).append(mask[j])
+        for j, history, mask in new_neighbours(row, seen):
+            tracks.setdefault(int(types[j]), []).append(history)
+            masks.setdefault(int(types[j]), []).append(mask)
     return {t: (np.array(tracks[t]), np.array(masks[t])) for t in tracks}
-
-
-def _pairs(tracks: np.ndarray, masks: np.ndarray) -> dict[str, np.ndarray]:
-    """Chord speeds, |accelerations|, and the moving chord pairs' |yaw rate| and mean speed."""
-    d = np.diff(tracks, axis=1)
-    ok = masks[:, 1:] & masks[:, :-1]
-    v = np.linalg.norm(d, axis=-1) / DT
-    pair_ok = ok[:, 1:] & ok[:, :-1]
-    moving = pair_ok & (v[:, 1:] >= MOVING_MPS) & (v[:, :-1] >= MOVING_MPS)
-    ang = np.arctan2(d[..., 1], d[..., 0])
-    yaw = np.abs(wrap_angle(np.diff(ang, axis=1))) / DT
-    return {
-        "speed": v[ok],
-        "acceleration": (np.abs(np.diff(v, axis=1)) / DT)[pair_ok],
-        "yaw_rate": yaw[moving],
-        "pair_speed": (0.5 * (v[:, 1:] + v[:, :-1]))[moving],
-    }
 
 
 def _p(values: np.ndarray, q: float) -> float | None:
@@ -85,7 +69,7 @@ def by_agent_type(rows: Rows) -> dict[str, dict[str, Any]]:
     total = sum(len(t) for t, _ in groups.values())
     out: dict[str, dict[str, Any]] = {}
     for code, (tracks, masks) in sorted(groups.items()):
-        c = _pairs(tracks, masks)
+        c = chord_stats(tracks, masks)
         out[AGENT_TYPE_NAMES.get(code, str(code))] = {
             "agents": len(tracks),
             "share": len(tracks) / total,
@@ -107,11 +91,10 @@ def fast_target_outcomes(rows: Rows) -> dict[str, Any]:
         if row["sample_id"] in seen:
             continue
         seen.add(row["sample_id"])
-        hist = np.asarray(row["target_history"], dtype=float).reshape(HISTORY_STEPS, 2)
-        fut = np.asarray(row["target_future"], dtype=float).reshape(FUTURE_STEPS, 2)
-        hm = np.asarray(row["target_history_mask"], dtype=bool)
-        if not (hm[-1] and hm[-2] and np.asarray(row["target_future_mask"], dtype=bool).all()):
+        track, mask = target_track(row)
+        if not mask[HISTORY_STEPS - 2 :].all():  # the current chord and the whole future
             continue
+        hist, fut = track[:HISTORY_STEPS], track[HISTORY_STEPS:]
         chord0 = hist[-1] - hist[-2]
         if np.linalg.norm(chord0) / DT < FAST_MPS:
             continue
@@ -143,10 +126,11 @@ def vehicle_yaw_by_speed(rows: Rows) -> list[dict[str, Any]]:
     groups = _neighbours(rows)
     if 0 not in groups:
         return []
-    c = _pairs(*groups[0])
+    c = chord_stats(*groups[0])
     out = []
     for lo, hi in zip(SPEED_BINS_MPS[:-1], SPEED_BINS_MPS[1:], strict=True):
-        yaw = c["yaw_rate"][(c["pair_speed"] >= lo) & (c["pair_speed"] < hi)]
+        pair_speed = c["yaw_rate_pair_speed"]
+        yaw = c["yaw_rate"][(pair_speed >= lo) & (pair_speed < hi)]
         out.append(
             {
                 "speed_mps": [lo, hi],

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import json
 import tempfile
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -104,8 +104,9 @@ def summarise(values: np.ndarray) -> dict[str, float]:
     return out
 
 
-def _chord_stats(tracks: np.ndarray, masks: np.ndarray) -> dict[str, np.ndarray]:
-    """Speeds, |accelerations| and |yaw rates| of tracks (N, T, 2) between valid points."""
+def chord_stats(tracks: np.ndarray, masks: np.ndarray) -> dict[str, np.ndarray]:
+    """Speeds, |accelerations| and |yaw rates| of tracks (N, T, 2) between valid points,
+    and each |yaw rate|'s chord pair's mean speed."""
     d = np.diff(tracks, axis=1)  # (N, T-1, 2)
     ok = masks[:, 1:] & masks[:, :-1]
     v = np.linalg.norm(d, axis=-1) / DT
@@ -115,7 +116,12 @@ def _chord_stats(tracks: np.ndarray, masks: np.ndarray) -> dict[str, np.ndarray]
     moving = ok & (v >= MOVING_MPS)
     yaw_ok = moving[:, 1:] & moving[:, :-1]
     yaw = np.abs(wrap_angle(np.diff(ang, axis=1))) / DT
-    return {"speed": v[ok], "acceleration": acc[acc_ok], "yaw_rate": yaw[yaw_ok]}
+    return {
+        "speed": v[ok],
+        "acceleration": acc[acc_ok],
+        "yaw_rate": yaw[yaw_ok],
+        "yaw_rate_pair_speed": (0.5 * (v[:, 1:] + v[:, :-1]))[yaw_ok],
+    }
 
 
 def _turning(tracks: np.ndarray, masks: np.ndarray) -> np.ndarray:
@@ -143,6 +149,35 @@ def _flat(column: Any, shape: tuple[int, ...]) -> np.ndarray:
     return np.asarray(column.flatten().to_numpy(zero_copy_only=False)).reshape(shape)
 
 
+def target_track(row: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """A row's target history and future as one track (H + F, 2) and its mask (H + F,)."""
+    hist = np.asarray(row["target_history"], dtype=float).reshape(HISTORY_STEPS, 2)
+    fut = np.asarray(row["target_future"], dtype=float).reshape(FUTURE_STEPS, 2)
+    mask = np.concatenate(
+        [
+            np.asarray(row["target_history_mask"], dtype=bool),
+            np.asarray(row["target_future_mask"], dtype=bool),
+        ]
+    )
+    return np.concatenate([hist, fut]), mask
+
+
+def new_neighbours(
+    row: Mapping[str, Any], seen: set[tuple[str, str, int]]
+) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """The neighbours of ``row`` not in ``seen`` (keys (scene, agent, timestamp), added as
+    they are yielded): their index in the row, history (H, 2) and history mask (H,)."""
+    ids = list(row["neighbor_id"])
+    nh = np.asarray(row["neighbor_history"], dtype=float).reshape(len(ids), HISTORY_STEPS, 2)
+    nm = np.asarray(row["neighbor_history_mask"], dtype=bool).reshape(len(ids), HISTORY_STEPS)
+    for j, agent in enumerate(ids):
+        key = (str(row["scene_name"]), str(agent), int(row["timestamp"]))
+        if key in seen:
+            continue
+        seen.add(key)
+        yield j, nh[j], nm[j]
+
+
 def motion_of_rows(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
     """Motion statistics (see the module docstring) of sample rows (arrays in schema shapes).
 
@@ -158,28 +193,13 @@ def motion_of_rows(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
         if row["sample_id"] in seen:
             continue
         seen.add(row["sample_id"])
-        hist = np.asarray(row["target_history"], dtype=float).reshape(HISTORY_STEPS, 2)
-        fut = np.asarray(row["target_future"], dtype=float).reshape(FUTURE_STEPS, 2)
-        target_tracks.append(np.concatenate([hist, fut]))
-        target_masks.append(
-            np.concatenate(
-                [
-                    np.asarray(row["target_history_mask"], dtype=bool),
-                    np.asarray(row["target_future_mask"], dtype=bool),
-                ]
-            )
-        )
+        track, mask = target_track(row)
+        target_tracks.append(track)
+        target_masks.append(mask)
         junction.append(bool(np.any(row["lane_is_connector"])))
-        ids = list(row["neighbor_id"])
-        nh = np.asarray(row["neighbor_history"], dtype=float).reshape(len(ids), HISTORY_STEPS, 2)
-        nm = np.asarray(row["neighbor_history_mask"], dtype=bool).reshape(len(ids), HISTORY_STEPS)
-        for j, agent in enumerate(ids):
-            key = (str(row["scene_name"]), str(agent), int(row["timestamp"]))
-            if key in seen_agents:
-                continue
-            seen_agents.add(key)
-            agent_tracks.append(nh[j])
-            agent_masks.append(nm[j])
+        for _, history, history_mask in new_neighbours(row, seen_agents):
+            agent_tracks.append(history)
+            agent_masks.append(history_mask)
     tt = np.array(target_tracks).reshape(-1, HISTORY_STEPS + FUTURE_STEPS, 2)
     tm = np.array(target_masks, dtype=bool).reshape(-1, HISTORY_STEPS + FUTURE_STEPS)
     at = np.array(agent_tracks).reshape(-1, HISTORY_STEPS, 2)
@@ -193,7 +213,7 @@ def motion_of_rows(rows: Iterable[Mapping[str, Any]]) -> dict[str, Any]:
 def _group_stats(
     tracks: np.ndarray, masks: np.ndarray, junction: np.ndarray | None
 ) -> dict[str, Any]:
-    chords = _chord_stats(tracks, masks)
+    chords = chord_stats(tracks, masks)
     out: dict[str, Any] = {
         "tracks": int(len(tracks)),
         "speed_mps": summarise(chords["speed"]),
